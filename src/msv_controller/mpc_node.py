@@ -41,8 +41,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from msv_ais_bridge.obstacles import Obstacle, obstacles_from_marker_array
+from msv_ais_bridge.obstacles import obstacles_from_marker_array
 from msv_controller.nmpc import MPCResult, NMPCConfig, PathFollowingNMPC
+from msv_controller.obstacle_memory import ObstacleMemory
 from msv_guidance.path import WaypointPath
 from msv_model.mariner import Mariner
 from msv_ros import convert, qos
@@ -72,7 +73,6 @@ class MPCNodeParams:
     obstacle_delay: float = 0.0
 
 
-HISTORY = 8  # reports kept per target for obstacle_delay
 
 
 def _validate_node(p: MPCNodeParams) -> None:
@@ -101,8 +101,7 @@ class MPCNode(Node):
         self.mpc = PathFollowingNMPC(self.params.config, Mariner())
         self.dt_mpc = self.mpc.cfg.dt
         self.diag = Diagnostics(self, period=np_.diagnostics_period)
-        self.obstacles: dict[int, Obstacle] = {}
-        self._history: dict[int, list[Obstacle]] = {}  # per MMSI, by increasing t_report (obstacle_delay)
+        self.obstacles = ObstacleMemory()
         self._next_solve: float | None = None
         self._last_answered: float | None = None
         self._last_odom_t: float | None = None
@@ -147,23 +146,8 @@ class MPCNode(Node):
         except Exception as e:  # noqa: BLE001 - malformed markers must never stop the node
             self.diag.problem("rejected_obstacles", f"{type(e).__name__}: {e}")
             return
-        for m in deleted:
-            self.obstacles.pop(m, None)
-            self._history.pop(m, None)
-        bad = 0
-        for o in obs:
-            if np.all(np.isfinite(o.position)) and np.isfinite(o.heading) and np.isfinite(o.sog) \
-                    and o.polygon.ndim == 2 and len(o.polygon) >= 3 and np.all(np.isfinite(o.polygon)):
-                self.obstacles[o.mmsi] = o
-                hist = self._history.setdefault(o.mmsi, [])
-                if hist and o.t_report <= hist[-1].t_report:
-                    if o.t_report == hist[-1].t_report:
-                        hist[-1] = o  # same report (the bridge republishes every snapshot)
-                else:
-                    hist.append(o)
-                    del hist[:-HISTORY]
-            else:
-                bad += 1
+        self.obstacles.delete(deleted)
+        bad = self.obstacles.add(obs)
         if bad:
             self.diag.problem("rejected_targets", f"{bad} target(s) with non-finite or too small footprints")
         self.diag.set("targets", len(self.obstacles))
@@ -207,18 +191,11 @@ class MPCNode(Node):
 
     # -------------------------------------------------------------------------------------- helpers
     def _solve(self, t: float, x_hat: np.ndarray) -> None:
-        tout = self.node_params.config.obstacle_timeout
-        for m in [m for m, o in self.obstacles.items() if t - o.t_report > tout]:
-            del self.obstacles[m]
-            self._history.pop(m, None)
-            self.diag.count("targets_timed_out")
-        delay = self.node_params.config.obstacle_delay
-        if delay > 0.0:
-            used = [next((o for o in reversed(self._history.get(m, [])) if o.t_report <= t - delay + 1e-9), None)
-                    for m in self.obstacles]
-            obstacles = [o for o in used if o is not None]
-        else:
-            obstacles = list(self.obstacles.values())
+        cfg = self.node_params.config
+        timed_out = self.obstacles.expire(t, cfg.obstacle_timeout)
+        if timed_out:
+            self.diag.count("targets_timed_out", timed_out)
+        obstacles = self.obstacles.select(t, cfg.obstacle_delay)
         try:
             res = self.mpc.step(t, x_hat, obstacles)
         except Exception as e:  # noqa: BLE001 - the core should not raise; never let it stop the loop

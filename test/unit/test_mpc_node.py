@@ -150,7 +150,7 @@ def test_obstacle_delay_uses_the_newest_report_old_enough(rclpy_context) -> None
         h.send_path([[0.0, 0.0], [5000.0, 0.0]])
         h.send_odom(8.0, np.array([0.0, 0.0, 0.0, U0, 0.0, 0.0]))
         assert [(o.mmsi, o.t_report, o.position[0]) for o in seen[-1]] == [(1, 6.0, 106.0)]  # 2 s old; 2 too new
-        assert [o.t_report for o in h.node._history[1]] == [5.0, 6.0, 7.0]
+        assert [o.t_report for o in h.node.obstacles._history[1]] == [5.0, 6.0, 7.0]
     finally:
         h.close()
 
