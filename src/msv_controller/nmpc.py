@@ -37,10 +37,11 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+import scipy.linalg
 
 from msv_controller.collision import IPOPT_OPTIONS, ConstraintForm
-from msv_controller.nmpc_collision import CollisionBlock
-from msv_guidance.path import SEG_PARAMS, WaypointPath, path_error_ca, timing_law
+from msv_controller.nmpc_collision import CollisionBlock, rk4_rollout
+from msv_guidance.path import SEG_PARAMS, WaypointPath, path_error_ca, path_point_ca, timing_law
 from msv_model.mariner import Mariner
 
 log = logging.getLogger(__name__)
@@ -99,14 +100,23 @@ class NMPCConfig:
     theta_ahead: float = 50.0  # m, and ahead of it (plus twice the distance sailed at u0 since)
     w_rate: float = 0.0  # optional weight on (u_k+1 - u_k)^2 (thesis: 0)
     # optional terminal cost phi (6.74a): ||p_N + T pdot_N - p(theta_N + T thetadot_N)||^2 * T, the path error
-    # extrapolated T s beyond the horizon (damps the heading at the horizon end); the thesis names none (T = 0
-    # reproduces it literally; without it the 32 s horizon of a 161 m ship overshoots, see docs/MPC.md)
+    # extrapolated T s beyond the horizon (damps the heading at the horizon end); the thesis names none
+    # (terminal_cost "none" or T = 0 reproduces it literally; without one the 32 s horizon of a 161 m ship
+    # overshoots, see docs/MPC.md)
     terminal_lookahead: float = 90.0
-    # collision constraints also at this many poses extrapolated straight on from x_N over terminal_lookahead
-    # (a terminal set (6.74d) in the spirit of "can still evade": a 32 s horizon alone sees a blocking obstacle
-    # only when it is too late for a 161 m ship to turn); their slack does not count as a violation
-    terminal_collision_stages: int = 2
+    terminal_cost: str = "extrapolated"  # "extrapolated" (above), "lyapunov" (a cost-to-go), "none" (thesis)
+    terminal_tau: float = 30.0  # s, "lyapunov": time constant of the assumed return to the path
+    terminal_order: int = 2  # "lyapunov": 2 (e, edot) or 3 (e, edot, eddot)
+    # optional: collision constraints also at this many poses extrapolated straight on from x_N (a terminal set
+    # (6.74d) in the spirit of "can still evade"); their slack does not count as a violation. Off by default:
+    # over 16 seeds of pf_kiel (scripts/bench_pf_seeds.py, docs/MPC.md) 2 such poses over 60 s gave
+    # collisions in 7 runs and RMS 32 m on average (a pose 60 s straight on crosses banks and crossing
+    # traffic and bends the plan), none gave 1 collision and 25 m
+    terminal_collision_stages: int = 0
     terminal_collision_lookahead: float = 60.0  # s, the last of these poses; the others evenly before it
+    # obstacles at those poses: False -> where the linear prediction for the horizon time leaves them (Sec. 10.2:
+    # a crossing ship extrapolated further sweeps the whole canal); True -> moved on for the same T_j
+    terminal_obstacle_extrapolation: bool = False
     max_cpu_time: float = 0.5  # s, IPOPT budget per solve
     max_iter: int = 200
     tol: float = 1e-6
@@ -133,6 +143,10 @@ class NMPCConfig:
         if self.max_cpu_time <= 0.0:
             raise ValueError("max_cpu_time must be positive")
         self.constraint_form = ConstraintForm(self.constraint_form)  # accepts the value string too
+        if self.terminal_cost not in ("extrapolated", "lyapunov", "none"):
+            raise ValueError(f"terminal_cost must be extrapolated, lyapunov or none, got {self.terminal_cost!r}")
+        if self.terminal_order not in (2, 3) or self.terminal_tau <= 0.0:
+            raise ValueError("terminal_order must be 2 or 3 and terminal_tau > 0")
 
     @property
     def dt(self) -> float:
@@ -189,6 +203,18 @@ class MPCResult:
     def command(self, t: float) -> np.ndarray:
         """Planned input at time ``t`` by piece-wise linear interpolation (6.69), held beyond the ends."""
         return np.array([np.interp(t, self.t_plan, self.u_plan[:, j]) for j in range(self.u_plan.shape[1])])
+
+
+def terminal_lyapunov_weight(tau: float, order: int) -> np.ndarray:
+    """P of the ``lyapunov`` terminal cost: A^T P + P A = -diag(1, 0, ...) for the companion matrix A of
+    (s + 1/tau)^order, so that z^T P z = integral_0^inf e(t)^2 dt along z' = A z, z = (e, edot, ...)."""
+    w = 1.0 / tau
+    coeff = np.poly(np.full(order, -w))[1:][::-1]  # a_0 .. a_{n-1} of s^n + a_{n-1} s^{n-1} + ... + a_0
+    A = np.eye(order, k=1)
+    A[-1, :] = -coeff
+    Q = np.zeros((order, order))
+    Q[0, 0] = 1.0
+    return np.asarray(scipy.linalg.solve_continuous_lyapunov(A.T, -Q))
 
 
 class PathFollowingNMPC:
@@ -255,17 +281,12 @@ class PathFollowingNMPC:
             ubg += list(du_max)
         # running cost (10.5), trapezoidal quadrature (6.72)
         lk = [ca.sumsqr(es[k]) for k in range(N + 1)]
-        cost = 0
+        cost: Any = 0
         for k in range(N):
             cost += dt / 2 * (lk[k] + lk[k + 1])
             if cfg.w_rate > 0.0:
                 cost += cfg.w_rate * ca.sumsqr(U[k + 1] - U[k])
-        T = cfg.terminal_lookahead
-        if T > 0.0:
-            xN, xdN = X[N], fe[N]
-            e_T = path_error_ca(xN[0:2] + T * xdN[0:2], xN[6] + T * xdN[6], p_first, p_seg, cfg.n_seg_max,
-                                cfg.path_eps)
-            cost += T * ca.sumsqr(e_T)  # phi(T_i, x(T_i)) of (6.74a)
+        cost += self._terminal_cost(X[N], fe[N], p_first, p_seg)
         self._n_core_w = int(sum(v.numel() for v in w))
         self._n_core_g = int(sum(v.numel() for v in g))
         # collision avoidance (Ch. 7) adds variables, parameters, constraints and the slack cost
@@ -305,6 +326,7 @@ class PathFollowingNMPC:
                          "ipopt.warm_start_mult_bound_push": 1e-6})
         nlp = {"x": self._w, "p": self._p, "f": cost, "g": self._g}
         self._solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
+        self._rollout_fn = rk4_rollout(m, N, dt)  # the fallback's prediction from the current estimate
         # index helpers into w
         stride = N_XE + nu
         self._ix = np.array([[k * stride + i for i in range(N_XE)] for k in range(N + 1)])
@@ -314,6 +336,36 @@ class PathFollowingNMPC:
         self._lbx0[self._iu] = np.broadcast_to(m.u_min, self._iu.shape)
         self._ubx0[self._iu] = np.broadcast_to(m.u_max, self._iu.shape)
         self._collision.set_default_bounds(self._lbx0, self._ubx0)
+
+    def _terminal_cost(self, xN: ca.SX, xdN: ca.SX, p_first: ca.SX, p_seg: ca.SX) -> ca.SX:
+        """phi(T_i, x(T_i)) of (6.74a); the thesis names none (``terminal_cost: none``).
+
+        ``extrapolated``: T ||p_N + T pdot_N - p(theta_N + T thetadot_N)||^2 with T = terminal_lookahead.
+        ``lyapunov``: the running cost's cross-track part integrated to infinity along a linear return to the
+        path's tangent at theta_N, e^(n) = -sum_j a_j e^(j) with the poles of (s + 1/tau)^n (n =
+        terminal_order, tau = terminal_tau): z^T P z with z = (e, edot[, eddot]) the cross-track error at x_N
+        and its derivatives, and A^T P + P A = -diag(1, 0[, 0]) (a cost-to-go in the sense of Sec. 6.3).
+        """
+        cfg = self.cfg
+        if cfg.terminal_cost == "none":
+            return ca.SX(0)
+        if cfg.terminal_cost == "extrapolated":
+            T = cfg.terminal_lookahead
+            e_T = path_error_ca(xN[0:2] + T * xdN[0:2], xN[6] + T * xdN[6], p_first, p_seg, cfg.n_seg_max,
+                                cfg.path_eps)
+            return T * ca.sumsqr(e_T)
+        th = xN[6]
+        p_th = path_point_ca(th, p_first, p_seg, cfg.n_seg_max, cfg.path_eps)
+        tan = ca.jacobian(p_th, th)
+        tan = tan / ca.sqrt(ca.sumsqr(tan) + 1e-9)
+        nrm = ca.vertcat(-tan[1], tan[0])  # left-hand normal of the path direction (NED)
+        z = [ca.dot(nrm, xN[0:2] - p_th), ca.dot(nrm, xdN[0:2])]
+        if cfg.terminal_order == 3:
+            acc = ca.jtimes(xdN[0:2], xN, xdN)  # d/dt pdot along the dynamics (input held)
+            z.append(ca.dot(nrm, acc))
+        P = terminal_lyapunov_weight(cfg.terminal_tau, cfg.terminal_order)
+        zv = ca.vertcat(*z)
+        return ca.bilin(ca.DM(P), zv, zv)
 
     # -------------------------------------------------------------------------------------------- public
     def set_path(self, path: WaypointPath) -> None:
@@ -414,7 +466,7 @@ class PathFollowingNMPC:
         solve_time = time.perf_counter() - t_s
         status_str = str(st.get("return_status", "unknown"))
         if sol is None:
-            res = self._fallback(t, x_hat, u_applied, MPCStatus.FALLBACK_HOLD, status_str)
+            res = self._fallback(t, x_hat, u_applied, MPCStatus.FALLBACK_HOLD, status_str, tau)
             res.solve_time, res.cull_time = solve_time, cull_time
             return res
         wopt = np.asarray(sol["x"], dtype=float).ravel()
@@ -439,9 +491,9 @@ class PathFollowingNMPC:
             why = (f"no collision-free plan: best plan needs collision slack {max_slack:.3g} > "
                    f"{cfg.slack_accept}")
             if prev is not None and prev.t_plan[-1] > t + 1e-9 and \
-                    self._plan_clearance(prev, t) >= cfg.d_safe - cfg.slack_accept:
+                    self._plan_clearance(prev, t, x_hat, tau) >= cfg.d_safe - cfg.slack_accept:
                 self._theta_prev = theta0
-                res = self._fallback(t, x_hat, u_applied, MPCStatus.FALLBACK_SHIFTED, why)
+                res = self._fallback(t, x_hat, u_applied, MPCStatus.FALLBACK_SHIFTED, why, tau)
                 for k, v in common.items():
                     setattr(res, k, v)
                 return res
@@ -457,7 +509,7 @@ class PathFollowingNMPC:
             return self._accept(t, wopt, status, float(sol["f"]), theta0, sol, common)
         why = f"IPOPT '{status_str}'" + ("" if feasible else f", constraint violation {viol:.3g}")
         self._theta_prev = theta0
-        res = self._fallback(t, x_hat, u_applied, MPCStatus.FALLBACK_SHIFTED, why)
+        res = self._fallback(t, x_hat, u_applied, MPCStatus.FALLBACK_SHIFTED, why, tau)
         for k, v in common.items():
             setattr(res, k, v)
         return res
@@ -475,18 +527,24 @@ class PathFollowingNMPC:
         self._last = res
         return res
 
-    def _plan_clearance(self, plan: MPCResult, t: float) -> float:
-        """Smallest exact signed distance of a plan's remaining predicted hulls to the current obstacle stages."""
+    def _rollout(self, plan: MPCResult, t: float, x_hat: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """(N+1, 6) states of the plan's inputs applied from the current estimate at t (held beyond its end)."""
+        u = np.array([plan.command(t + self.cfg.dt * k)[0] for k in range(self.cfg.N + 1)])  # the rudder
+        return np.asarray(self._rollout_fn(x_hat, u, tau), dtype=float).T
+
+    def _plan_clearance(self, plan: MPCResult, t: float, x_hat: np.ndarray, tau: np.ndarray) -> float:
+        """Smallest exact signed distance to the current obstacle stages of the hulls that the plan's remaining
+        inputs give when applied from the current estimate (not of its stale prediction: the vessel has left it)."""
         from msv_controller.geometry import signed_distance, transform_points
 
         polys = self._collision.stage_polygons
         fp = self.model.geometry.footprint
+        xs = self._rollout(plan, t, x_hat, tau)
         best = np.inf
         for k in range(self.cfg.N):
-            tk = t + self.cfg.dt * (k + 1)
-            if tk > plan.t_plan[-1]:
+            if t + self.cfg.dt * (k + 1) > plan.t_plan[-1]:
                 break
-            pose = np.array([np.interp(tk, plan.t_plan, plan.x_pred[:, i]) for i in range(3)])
+            pose = xs[k + 1, 0:3]
             hull = transform_points(fp, pose) if self.cfg.full_body else pose[None, :2]
             for poly in polys[k] if k < len(polys) else []:
                 if poly is not None:
@@ -555,14 +613,17 @@ class PathFollowingNMPC:
                          x_pred=Xs[:, :N_X].copy(), theta_pred=Xs[:, N_X].copy(), status=status, cost=cost, **kw)
 
     def _fallback(self, t: float, x_hat: np.ndarray, u_applied: np.ndarray, status: MPCStatus,
-                  why: str) -> MPCResult:
+                  why: str, tau: np.ndarray | None = None) -> MPCResult:
         """Previous feasible plan shifted (if it still covers t), else rudder hold at the applied command."""
         cfg = self.cfg
         t_plan = t + cfg.dt * np.arange(cfg.N + 1)
         prev = self._last_feasible
         if prev is not None and prev.t_plan[-1] > t + 1e-9:
             u_plan = np.stack([prev.command(tk) for tk in t_plan])
-            x_pred = np.stack([np.interp(t_plan, prev.t_plan, prev.x_pred[:, i]) for i in range(N_X)], axis=1)
+            if tau is not None:  # valid estimate: predict from it
+                x_pred = self._rollout(prev, t, x_hat, tau)
+            else:
+                x_pred = np.stack([np.interp(t_plan, prev.t_plan, prev.x_pred[:, i]) for i in range(N_X)], axis=1)
             th = np.interp(t_plan, prev.t_plan, prev.theta_pred)
             st: MPCStatus = status if status is not MPCStatus.FALLBACK_HOLD else MPCStatus.FALLBACK_SHIFTED
             msg = f"{why}; using the previous feasible plan of t={prev.t0:.2f} s shifted"

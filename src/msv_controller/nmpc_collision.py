@@ -113,9 +113,17 @@ class CollisionBlock:
         self.cull_cfg = CullingConfig(view_angle=float(np.deg2rad(cfg.view_angle_deg)), far_plane=cfg.far_plane,
                                       side_offset=cfg.side_offset, solid_angle_min=cfg.solid_angle_min)
         self._model = model
-        self._rollout = _rk4_rollout(model, cfg.N, dt)
+        self._rollout = rk4_rollout(model, cfg.N, dt)
         # culling guard radius: no obstacle closer than this to a sampled vessel position is left out entirely
         self.cull_guard = 0.5 * model.geometry.L_oa + cfg.d_safe + cfg.cull_guard_margin
+
+    def _terminal_poses_np(self, xN: np.ndarray) -> np.ndarray:
+        """The terminal stages' states (..., n_term, 6) from states x_N (..., 6), as in the NLP."""
+        c, s_ = np.cos(xN[..., 2]), np.sin(xN[..., 2])
+        vel = np.stack([c * xN[..., 3] - s_ * xN[..., 4], s_ * xN[..., 3] + c * xN[..., 4]], axis=-1)
+        ext = np.repeat(xN[..., None, 0:6], self.t_term.size, axis=-2)
+        ext[..., 0:2] += self.t_term[:, None] * vel[..., None, :]
+        return ext
 
     @property
     def lbg(self) -> list[float]:
@@ -171,7 +179,10 @@ class CollisionBlock:
         cfg = self.cfg
         N = self.n_stages
         slots = self._assign_slots(t, x_hat[0:2], obstacles)
-        times = np.concatenate([t + self.dt * np.arange(1, self.cfg.N + 1), t + self.cfg.t_hor + self.t_term])
+        # the terminal stages meet the obstacles where the linear prediction "for the horizon time" (Sec. 10.2)
+        # leaves them, unless terminal_obstacle_extrapolation moves them on as far as the own vessel
+        t_term = self.t_term if self.cfg.terminal_obstacle_extrapolation else np.zeros_like(self.t_term)
+        times = np.concatenate([t + self.dt * np.arange(1, self.cfg.N + 1), t + self.cfg.t_hor + t_term])
         polys: list[list[ConvexPolygon | None]] = [[None] * cfg.k_max for _ in range(N)]
         for i, o in enumerate(slots):
             if o is None:
@@ -230,13 +241,8 @@ class CollisionBlock:
                                float(m.u_rate_max[0]), self.dt, self.cfg.N)
         tau = np.zeros(3) if tau_ext is None else tau_ext
         xs = np.stack([np.asarray(self._rollout(x_hat, sq, tau), dtype=float).T for sq in seqs])
-        if self.t_term.size:  # the extrapolated terminal stages, as in the NLP
-            xN = xs[:, -1, :]
-            c, s_ = np.cos(xN[:, 2]), np.sin(xN[:, 2])
-            vel = np.stack([c * xN[:, 3] - s_ * xN[:, 4], s_ * xN[:, 3] + c * xN[:, 4]], axis=-1)
-            ext = np.repeat(xN[:, None, :], self.t_term.size, axis=1)
-            ext[:, :, 0:2] += self.t_term[None, :, None] * vel[:, None, :]
-            xs = np.concatenate([xs, ext], axis=1)
+        if self.t_term.size:  # the terminal stages, as in the NLP
+            xs = np.concatenate([xs, self._terminal_poses_np(xs[:, -1, :])], axis=1)
         return xs
 
     def _cull(self, x_hat: np.ndarray, u_applied: np.ndarray, slots: Sequence[Obstacle | None],
@@ -257,12 +263,7 @@ class CollisionBlock:
         if x_guess is not None and x_guess.shape[0] == self.cfg.N + 1:
             g = x_guess[1:, 0:6]
             if self.t_term.size:
-                xN = x_guess[-1]
-                c, s_ = np.cos(xN[2]), np.sin(xN[2])
-                v = np.array([c * xN[3] - s_ * xN[4], s_ * xN[3] + c * xN[4]])
-                ext = np.repeat(xN[None, 0:6], self.t_term.size, axis=0)
-                ext[:, 0:2] += self.t_term[:, None] * v[None, :]
-                g = np.concatenate([g, ext])
+                g = np.concatenate([g, self._terminal_poses_np(x_guess[-1, 0:6])])
             xs = np.concatenate([xs, g[None]], axis=0)
         c, s_ = np.cos(xs[..., 2]), np.sin(xs[..., 2])
         vel = np.stack([c * xs[..., 3] - s_ * xs[..., 4], s_ * xs[..., 3] + c * xs[..., 4]], axis=-1)
@@ -354,7 +355,7 @@ class CollisionBlock:
         return self._polys
 
 
-def _rk4_rollout(model: Any, N: int, dt: float) -> ca.Function:
+def rk4_rollout(model: Any, N: int, dt: float) -> ca.Function:
     """``F(x0[6], u[N+1], tau[3]) -> X[6, N+1]``: RK4 over each MPC step, input linear in between (6.69)."""
     f = model.casadi_dynamics()
     x0 = ca.SX.sym("x0", 6)
