@@ -14,7 +14,8 @@ with ``msv_tools.pf_analysis`` (the numbers are printed with ``-s``):
 - the rudder command within +-30 deg and 5 deg/s (10.2);
 - culling removes >= 50 % of the dual variables on average (thesis Tab. 10.3: 63.08 %);
 - the scenario does include obstacle interactions (targets close to the own hull, obstacles kept after culling);
-- a second, 30 s lockstep run with the same seeds repeats the first one exactly (truth, estimate, rudder).
+- a second, 30 s lockstep run with the same seeds repeats the first one exactly (truth, estimate, rudder);
+- the in-process loop (``msv_tools.inprocess_pf``, the tool of the seed study) reproduces the graph's run.
 """
 
 from __future__ import annotations
@@ -88,8 +89,9 @@ def test_topics_complete_and_at_rate(run) -> None:
 @pytest.mark.xfail(strict=True, reason=(
     "real limitation, reported: the first 100 s hold the S-bend of waypoints 1-3 (26 deg starboard 14 s after the "
     "start, 38 deg port 248 m later) and the Mariner turns at most ~1 deg/s, so the MPC sails one line through it "
-    "(docs/MPC.md, known limits): measured RMS 35.6 m (pf_kiel_short, lockstep, seed 1; 28.2 m over the 400 s "
-    "pf_kiel, docs/BENCHMARKS.md pf_forms)"))
+    "(docs/MPC.md, known limits): measured RMS 36.2 m (pf_kiel_short, lockstep, the scenario's seeds; 28.3 m over "
+    "the 400 s pf_kiel, docs/BENCHMARKS.md pf_forms; over the first 100 s of 16 seeds 31.9 m on average, "
+    "section pf_seeds)"))
 def test_rms_cross_track_error(run) -> None:
     _, _, k = run
     assert k.rms_cross_track <= 25.0, f"RMS cross-track error {k.rms_cross_track:.2f} m"
@@ -151,3 +153,18 @@ def test_lockstep_run_repeats(run, tmp_path: Path) -> None:
         n = int(np.searchsorted(b.t, 29.9))
         assert n > 500 and np.array_equal(a.t[:n], b.t[:n]), name
         np.testing.assert_allclose(b.v[:n], a.v[:n], rtol=0, atol=1e-9, err_msg=name)
+
+
+def test_inprocess_loop_reproduces_the_graph(run) -> None:
+    """The in-process PF loop follows the lockstep protocol of the graph: same cores, same order, same seeds,
+    so the same run (it is what scripts/bench_pf_seeds.py studies the seeds with)."""
+    from msv_tools.inprocess_pf import run_pf_inprocess
+
+    res, r, k = run
+    if res is None:
+        pytest.skip("MSV_PF_BAG: re-checking an earlier bag, no graph run to compare with")
+    ip = run_pf_inprocess(SCENARIO)
+    assert ip.rms_cross_track == pytest.approx(k.rms_cross_track, abs=1e-6)
+    n = min(r.truth.t.size, ip.t.size)
+    idx = np.searchsorted(ip.t, r.truth.t[:n] - 1e-9)
+    np.testing.assert_allclose(ip.x[idx, :3], r.truth.v[:n, :3], rtol=0, atol=1e-6)
