@@ -137,7 +137,8 @@ def main() -> None:
             r = res[c]
             red = 100.0 * (1.0 - r["dual_after"] / r["dual_before"]) if r["dual_before"] else 0.0
             ratio = res[True]["cull_sum"] / res[False]["solve_sum"] if c else float("nan")
-            rows.append((form.value, "on" if c else "off", r, red, ratio))
+            whole = (res[True]["cull_sum"] + res[True]["solve_sum"]) / res[False]["solve_sum"] if c else float("nan")
+            rows.append((form.value, "on" if c else "off", r, red, ratio, whole))
             print(f"{form.value:26s} culling {'on ' if c else 'off'}: solve median {r['solve_med']:.1f} ms, p95 "
                   f"{r['solve_p95']:.1f}, max {r['solve_max']:.1f}; iteration median {r['it_med']:.1f} ms, p95 "
                   f"{r['it_p95']:.1f}; culling {r['cull_med']:.1f} ms median; fallbacks {int(r['fallbacks'])}; "
@@ -154,22 +155,33 @@ def main() -> None:
         "the same situations in order (warm-started from its own previous solution). Times in ms; "
         "*iteration* = NLP solve + culling. Duals: mean over iterations with obstacles of the dual variables "
         "(mu and lambda) before / after culling (Tab. 10.3). *cull/solve(off)*: total culling time over "
-        "total NLP time of the same form without culling (target <= 0.5). *IPOPT it.*: iterations per solve "
+        "total NLP time of the same form without culling; *iteration(on)/solve(off)*: total iteration time "
+        "with culling over that NLP time (the two readings of the target). *IPOPT it.*: iterations per solve "
         f"(median / max; less load-dependent than times). Best of {args.repeats} replays per row.",
         "",
         "| form | culling | solve median | solve p95 | solve max | iteration median | iteration p95 | "
         "culling median | IPOPT it. | fallbacks | decision vars (free median) | duals before -> after | reduction | "
-        "cull/solve(off) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "cull/solve(off) | iteration(on)/solve(off) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, c, r, red, ratio in rows:
+    for name, c, r, red, ratio, whole in rows:
         md.append(f"| {name} | {c} | {r['solve_med']:.1f} | {r['solve_p95']:.1f} | {r['solve_max']:.1f} | "
                   f"{r['it_med']:.1f} | {r['it_p95']:.1f} | {r['cull_med']:.1f} | {int(r['iters_med'])} / "
                   f"{int(r['iters_max'])} | {int(r['fallbacks'])} | "
                   f"{int(r['n_w'])} ({int(r['free_med'])}) | {r['dual_before']:.1f} -> {r['dual_after']:.1f} | "
-                  f"{red:.1f} % | {'' if math.isnan(ratio) else f'{ratio:.2f}'} |")
-    md += ["", "Targets (issue 3): iteration median <= 20 ms and p95 <= 100 ms with culling; culling at most half "
-           "the solve time without."]
+                  f"{red:.1f} % | {'' if math.isnan(ratio) else f'{ratio:.2f}'} | "
+                  f"{'' if math.isnan(whole) else f'{whole:.2f}'} |")
+    on = [r for r in rows if r[1] == "on"]
+    med_ok = all(r[2]["it_med"] <= 20.0 for r in on)
+    p95_ok = all(r[2]["it_p95"] <= 100.0 for r in on)
+    md += ["", "Targets (issue 3): iteration median <= 20 ms and p95 <= 100 ms with culling "
+           f"({'met' if med_ok and p95_ok else 'not met'} by every form: medians "
+           f"{min(r[2]['it_med'] for r in on):.1f}-{max(r[2]['it_med'] for r in on):.1f} ms, p95 "
+           f"{min(r[2]['it_p95'] for r in on):.1f}-{max(r[2]['it_p95'] for r in on):.1f} ms); culling at most half "
+           "the solve time without: read as the culling's own cost (cull/solve(off) <= 0.5) "
+           f"{'met' if all(r[4] <= 0.5 for r in on) else 'not met'} by "
+           f"{sum(r[4] <= 0.5 for r in on)} of {len(on)} forms; read as the whole iteration with culling "
+           f"(iteration(on)/solve(off) <= 0.5) met by {sum(r[5] <= 0.5 for r in on)} of {len(on)} forms."]
     text = "\n".join(md)
     print(text)
     if not args.no_write:
