@@ -6,8 +6,8 @@ Thin: converts each message once (msv_ros.convert; ENU/FLU -> NED/FRD), calls
 - sub ``estimator/odometry`` (Odometry): x_hat. Every odometry message stamped t is answered by one
   ``allocation/actuators`` message stamped t (lockstep: the simulator waits for it, docs/INTERFACES.md): the
   planned rudder at t by piece-wise linear interpolation (6.69). When t has reached the next MPC time
-  (every ``t_hor / N`` s of simulated time) the OCP is solved first, from this x_hat, and the answer uses
-  the new plan.
+  (the grid t_i = i t_hor / N of simulated time, :func:`~msv_controller.nmpc.next_mpc_time`) the OCP is solved
+  first, from this x_hat, and the answer uses the new plan.
 - sub ``/clock``: a tick whose odometry has not come within ``odometry_timeout`` s of *wall* time (a steady
   timer; simulated time stands still while the lockstep simulator waits) is answered directly with the current
   plan (or rudder hold), so that a dead or decimating estimator never blocks the simulator (reported).
@@ -42,7 +42,7 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from msv_ais_bridge.obstacles import obstacles_from_marker_array
-from msv_controller.nmpc import MPCResult, NMPCConfig, PathFollowingNMPC
+from msv_controller.nmpc import MPCResult, NMPCConfig, PathFollowingNMPC, next_mpc_time
 from msv_controller.obstacle_memory import ObstacleMemory
 from msv_guidance.path import WaypointPath
 from msv_model.mariner import Mariner
@@ -200,9 +200,9 @@ class MPCNode(Node):
             res = self.mpc.step(t, x_hat, obstacles)
         except Exception as e:  # noqa: BLE001 - the core should not raise; never let it stop the loop
             self.diag.error("mpc_exception", f"{type(e).__name__}: {e}; keeping the previous plan")
-            self._next_solve = t + self.dt_mpc
+            self._next_solve = next_mpc_time(t, self.dt_mpc)
             return
-        self._next_solve = t + self.dt_mpc
+        self._next_solve = next_mpc_time(t, self.dt_mpc)
         self._report(t, res)
         if np.all(np.isfinite(res.x_pred)):
             try:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -103,15 +104,19 @@ class NMPCConfig:
     # extrapolated T s beyond the horizon (damps the heading at the horizon end); the thesis names none
     # (terminal_cost "none" or T = 0 reproduces it literally; without one the 32 s horizon of a 161 m ship
     # overshoots, see docs/MPC.md)
-    terminal_lookahead: float = 90.0
-    terminal_cost: str = "extrapolated"  # "extrapolated" (above), "lyapunov" (a cost-to-go), "none" (thesis)
+    terminal_lookahead: float = 45.0
+    # "tangent": the same, but the path's point extrapolated along its tangent at theta_N (corners beyond the
+    # horizon do not pull the plan); "extrapolated": along the path itself; "lyapunov": a cost-to-go (below);
+    # "none": the thesis. Over 16 seeds of pf_kiel (docs/MPC.md): tangent 45 s RMS 18.9 m on average, no
+    # collision; extrapolated 90 s 25.1 m, 1 collision; lyapunov 16.4 m, 15 contacts (the blocker)
+    terminal_cost: str = "tangent"
     terminal_tau: float = 30.0  # s, "lyapunov": time constant of the assumed return to the path
     terminal_order: int = 2  # "lyapunov": 2 (e, edot) or 3 (e, edot, eddot)
     # optional: collision constraints also at this many poses extrapolated straight on from x_N (a terminal set
     # (6.74d) in the spirit of "can still evade"); their slack does not count as a violation. Off by default:
     # over 16 seeds of pf_kiel (scripts/bench_pf_seeds.py, docs/MPC.md) 2 such poses over 60 s gave
-    # collisions in 7 runs and RMS 32 m on average (a pose 60 s straight on crosses banks and crossing
-    # traffic and bends the plan), none gave 1 collision and 25 m
+    # collisions in 4 runs and RMS 31.5 m on average (a pose 60 s straight on crosses banks and crossing
+    # traffic and bends the plan), none gave 1 collision and 25.1 m (both with the extrapolated 90 s tail)
     terminal_collision_stages: int = 0
     terminal_collision_lookahead: float = 60.0  # s, the last of these poses; the others evenly before it
     # obstacles at those poses: False -> where the linear prediction for the horizon time leaves them (Sec. 10.2:
@@ -143,8 +148,9 @@ class NMPCConfig:
         if self.max_cpu_time <= 0.0:
             raise ValueError("max_cpu_time must be positive")
         self.constraint_form = ConstraintForm(self.constraint_form)  # accepts the value string too
-        if self.terminal_cost not in ("extrapolated", "lyapunov", "none"):
-            raise ValueError(f"terminal_cost must be extrapolated, lyapunov or none, got {self.terminal_cost!r}")
+        if self.terminal_cost not in ("extrapolated", "tangent", "lyapunov", "none"):
+            raise ValueError("terminal_cost must be extrapolated, tangent, lyapunov or none, "
+                             f"got {self.terminal_cost!r}")
         if self.terminal_order not in (2, 3) or self.terminal_tau <= 0.0:
             raise ValueError("terminal_order must be 2 or 3 and terminal_tau > 0")
 
@@ -203,6 +209,15 @@ class MPCResult:
     def command(self, t: float) -> np.ndarray:
         """Planned input at time ``t`` by piece-wise linear interpolation (6.69), held beyond the ends."""
         return np.array([np.interp(t, self.t_plan, self.u_plan[:, j]) for j in range(self.u_plan.shape[1])])
+
+
+def next_mpc_time(t: float, dt: float) -> float:
+    """The MPC time after a solve at ``t``: the next point of the grid t_i = i dt (Sec. 6.3, dt = t_hor / N).
+
+    Solves happen at the first loop step at or after t_i; scheduling from the grid (not t + dt) keeps a loop
+    whose step does not divide dt (pf_kiel: 0.05 s vs 32/13 s) at one solve per dt on average instead of
+    drifting to a multiple of the loop step (2.50 s)."""
+    return (math.floor(t / dt + 1e-9) + 1) * dt
 
 
 def terminal_lyapunov_weight(tau: float, order: int) -> np.ndarray:
@@ -341,6 +356,7 @@ class PathFollowingNMPC:
         """phi(T_i, x(T_i)) of (6.74a); the thesis names none (``terminal_cost: none``).
 
         ``extrapolated``: T ||p_N + T pdot_N - p(theta_N + T thetadot_N)||^2 with T = terminal_lookahead.
+        ``tangent``: T ||p_N + T pdot_N - (p(theta_N) + T thetadot_N t(theta_N))||^2, t the unit tangent.
         ``lyapunov``: the running cost's cross-track part integrated to infinity along a linear return to the
         path's tangent at theta_N, e^(n) = -sum_j a_j e^(j) with the poles of (s + 1/tau)^n (n =
         terminal_order, tau = terminal_tau): z^T P z with z = (e, edot[, eddot]) the cross-track error at x_N
@@ -358,6 +374,9 @@ class PathFollowingNMPC:
         p_th = path_point_ca(th, p_first, p_seg, cfg.n_seg_max, cfg.path_eps)
         tan = ca.jacobian(p_th, th)
         tan = tan / ca.sqrt(ca.sumsqr(tan) + 1e-9)
+        if cfg.terminal_cost == "tangent":
+            T = cfg.terminal_lookahead
+            return T * ca.sumsqr(xN[0:2] + T * xdN[0:2] - p_th - T * xdN[6] * tan)
         nrm = ca.vertcat(-tan[1], tan[0])  # left-hand normal of the path direction (NED)
         z = [ca.dot(nrm, xN[0:2] - p_th), ca.dot(nrm, xdN[0:2])]
         if cfg.terminal_order == 3:

@@ -30,7 +30,7 @@ from msv_ais_bridge.core import AisBridge
 from msv_ais_bridge.node import DEFAULT_LOG, BridgeNodeConfig
 from msv_ais_bridge.traffic import DATA_DIR, TruthTrack, truth_tracks
 from msv_controller.mpc_node import MPCNodeParams
-from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC
+from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC, next_mpc_time
 from msv_controller.obstacle_memory import ObstacleMemory
 from msv_estimator.config import config_from_parameters as estimator_config
 from msv_estimator.estimator import Estimator
@@ -123,7 +123,7 @@ def run_pf_inprocess(scenario: str | Path | dict[str, Any], duration: float | No
             memory.expire(t, ncfg.obstacle_timeout)
             res = mpc.step(t, x_hat, memory.select(t, ncfg.obstacle_delay))
             statuses.append(res.status.value)
-            next_solve = t + mpc.cfg.dt
+            next_solve = next_mpc_time(t, mpc.cfg.dt)
         u = mpc.current_command(t)
         est.set_input(u, t)
         plant.set_command(u)

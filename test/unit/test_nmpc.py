@@ -277,12 +277,15 @@ def test_terminal_lyapunov_weight_is_the_integrated_cost(order: int) -> None:
     assert np.all(np.linalg.eigvalsh(P) > 0.0)
 
 
-def test_lyapunov_terminal_cost_converges_faster() -> None:
-    """terminal_cost "lyapunov" (cost-to-go of a return with time constant tau) brings a 40 m offset down
-    faster than the default extrapolated tail, without overshooting to the other side."""
-    errors = {}
-    for kind in ("extrapolated", "lyapunov"):
-        mpc = PathFollowingNMPC(NMPCConfig(k_max=0, max_cpu_time=TEST_BUDGET, terminal_cost=kind, terminal_tau=60.0))
+def test_terminal_costs_on_a_straight_path() -> None:
+    """From a 40 m offset over 98 s: without a terminal cost (the thesis literally) the 32 s horizon overshoots;
+    the default tangent tail (45 s) converges without overshoot and equals the extrapolated tail on a straight
+    path; the extrapolated tail of 90 s is slower; the lyapunov tail converges with a small overshoot."""
+    runs = {}
+    for kind, T in (("none", 0.0), ("tangent", 45.0), ("extrapolated", 45.0), ("extrapolated", 90.0),
+                    ("lyapunov", 45.0)):
+        mpc = PathFollowingNMPC(NMPCConfig(k_max=0, max_cpu_time=TEST_BUDGET, terminal_cost=kind,
+                                           terminal_lookahead=T, terminal_tau=60.0))
         mpc.set_path(STRAIGHT)
         x, t, e = mpc.model.initial_state(north=0.0, east=40.0, psi=0.0), 0.0, []
         for _ in range(40):  # 98 s
@@ -291,9 +294,14 @@ def test_lyapunov_terminal_cost_converges_faster() -> None:
             x = simulate(mpc, x, t, mpc.cfg.dt)
             t += mpc.cfg.dt
             e.append(STRAIGHT.cross_track_error(x[:2]))
-        errors[kind] = np.array(e)
-    assert abs(errors["lyapunov"][-1]) < 0.5 * abs(errors["extrapolated"][-1])
-    assert np.all(errors["lyapunov"] > -5.0)
+        runs[(kind, T)] = np.array(e)
+    assert runs[("none", 0.0)].min() < -10.0  # overshoot (measured -25 m)
+    tangent = runs[("tangent", 45.0)]
+    assert abs(tangent[-1]) < 2.0 and tangent.min() > -2.0
+    np.testing.assert_allclose(tangent, runs[("extrapolated", 45.0)], atol=1e-3)
+    assert runs[("extrapolated", 90.0)][-1] > 5.0  # still on its way (measured 11 m)
+    lyap = runs[("lyapunov", 45.0)]
+    assert abs(lyap[-1]) < 2.0 and lyap.min() > -5.0
     with pytest.raises(ValueError, match="terminal_cost"):
         NMPCConfig(terminal_cost="bogus")
 
@@ -304,7 +312,7 @@ def test_shifted_fallback_is_checked_from_the_current_state() -> None:
     least-penetration plan is applied. The fallback's prediction starts at the current estimate."""
     mpc = PathFollowingNMPC(NMPCConfig(constraint_form="signed_distance", k_max=2, max_cpu_time=TEST_BUDGET))
     mpc.set_path(STRAIGHT)
-    ok = mpc.step(0.0, mpc.model.initial_state(east=40.0), [])  # plan from 40 m east of the path
+    ok = mpc.step(0.0, mpc.model.initial_state(east=70.0), [])  # plan from 70 m east of the path
     assert ok.status is MPCStatus.OPTIMAL
     block = np.array([[30.0, 14.0], [30.0, -40.0], [-30.0, -40.0], [-30.0, 14.0]])  # east -40 .. 14 m
     obs = Obstacle(mmsi=9, t_report=0.0, position=np.array([260.0, 0.0]), heading=0.0, sog=0.0, course=0.0,
@@ -317,3 +325,20 @@ def test_shifted_fallback_is_checked_from_the_current_state() -> None:
     res = mpc.step(mpc.cfg.dt, x, [obs])
     assert res.status is MPCStatus.UNAVOIDABLE, res.message
     assert "previous plan is no better" in res.message
+
+
+def test_mpc_times_follow_the_grid_without_drift() -> None:
+    """A 0.05 s loop solving whenever t reaches the next MPC time: one solve per t_hor / N on average (the
+    first step at or after each t_i = i dt), not one per 2.50 s as with t_solve + dt."""
+    from msv_controller.nmpc import next_mpc_time
+
+    dt = 32.0 / 13.0
+    solves, nxt = [], 0.0
+    for k in range(8000):  # 400 s
+        t = k * 0.05
+        if t >= nxt - 1e-6:
+            solves.append(t)
+            nxt = next_mpc_time(t, dt)
+    grid = np.arange(len(solves)) * dt
+    assert len(solves) == 163  # t_i <= 399.95 s
+    assert np.all(np.asarray(solves) >= grid - 1e-6) and np.all(np.asarray(solves) < grid + 0.05)
