@@ -178,8 +178,7 @@ def main() -> None:
            f"({'met' if med_ok and p95_ok else 'not met'} by every form: medians "
            f"{min(r[2]['it_med'] for r in on):.1f}-{max(r[2]['it_med'] for r in on):.1f} ms, p95 "
            f"{min(r[2]['it_p95'] for r in on):.1f}-{max(r[2]['it_p95'] for r in on):.1f} ms); culling at most half "
-           "the solve time without: read as the culling's own cost (cull/solve(off) <= 0.5) "
-           f"{'met' if all(r[4] <= 0.5 for r in on) else 'not met'} by "
+           "the solve time without: read as the culling's own cost (cull/solve(off) <= 0.5) met by "
            f"{sum(r[4] <= 0.5 for r in on)} of {len(on)} forms; read as the whole iteration with culling "
            f"(iteration(on)/solve(off) <= 0.5) met by {sum(r[5] <= 0.5 for r in on)} of {len(on)} forms."]
     text = "\n".join(md)

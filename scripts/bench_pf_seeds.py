@@ -9,7 +9,7 @@ and the number of seeds with a collision (true hulls overlapping). A single seed
 
 Usage: ``.venv/bin/python scripts/bench_pf_seeds.py [--seeds 1-16] [--duration 400] [--jobs 2]
 [--variant NAME [NODE:]PARAM=VALUE ...] [--no-write]``. The default variants are the scenario as shipped and
-the alternatives of docs/MPC.md. ~15 s per run and core (16 seeds x 3 variants: ~6 min on 2 cores).
+the alternatives of docs/MPC.md. ~15 s per run and core (16 seeds x 5 variants: ~10 min on 2 cores).
 """
 
 from __future__ import annotations
@@ -23,10 +23,14 @@ from msv_tools.benchmarks import machine_line, write_section
 from msv_tools.inprocess_pf import parse_overrides, run_pf_inprocess, scenario_with
 
 DEFAULT_VARIANTS: dict[str, list[str]] = {  # the variants of docs/MPC.md's table
-    "scenario as shipped (no terminal collision stages)": [],
-    "previous default: 2 terminal collision stages over 60 s, obstacles extrapolated there": [
-        "mpc.terminal_collision_stages=2", "mpc.terminal_obstacle_extrapolation=true"],
-    "terminal_cost lyapunov, tau 180 s": ["mpc.terminal_cost=lyapunov", "mpc.terminal_tau=180"],
+    "shipped: tangent tail 45 s, signed distance (7.56)": [],
+    "the same, indicator form (7.17)": ["mpc.constraint_form=indicator"],
+    "extrapolated tail 90 s, no terminal collision stages": ["mpc.terminal_cost=extrapolated",
+                                                              "mpc.terminal_lookahead=90"],
+    "extrapolated tail 90 s + 2 terminal collision stages over 60 s (default until 2026-12-15)": [
+        "mpc.terminal_cost=extrapolated", "mpc.terminal_lookahead=90", "mpc.terminal_collision_stages=2",
+        "mpc.terminal_obstacle_extrapolation=true"],
+    "lyapunov tail, tau 180 s": ["mpc.terminal_cost=lyapunov", "mpc.terminal_tau=180"],
 }
 
 

@@ -1,4 +1,4 @@
-# CI variant of pf_kiel.yaml (keep the two in step: only name, description and final_time differ). 100 s cover
+# Quick variant of pf_kiel.yaml (keep the two in step: only name, description and final_time differ). 100 s cover
 # the corner at waypoint 2, the crossing ferry (on the crossing point at t = 60 s), catching up with the blocker
 # (t ~ 75-100 s) and meeting the oncoming ship near waypoint 4.
 # Predictive path following of the Mariner in the Kiel Canal among AIS traffic: thesis Tab. 10.2 (Sec. 10.1-10.2).

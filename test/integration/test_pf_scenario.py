@@ -1,10 +1,11 @@
 """Predictive path following among AIS traffic (thesis Ch. 10) launched as the real node graph, checked on its bag.
 
-``pf_kiel_short`` (the first 100 s of ``pf_kiel``, Tab. 10.2: corner at waypoint 2, the crossing ferry, the
-blocker, the oncoming ship) runs once per module in lockstep on its own (locked) ROS domain: msv_sim (Mariner,
-random wind, pose noise), msv_estimator (Mariner EKF), msv_guidance (the waypoint path), msv_ais_bridge (the
-generated NMEA log replayed against simulated time), msv_mpc (NMPC, signed distance (7.56), culling). Checked,
-with ``msv_tools.pf_analysis`` (the numbers are printed with ``-s``):
+``pf_kiel`` (Tab. 10.2, the full 400 s: the S-bend of waypoints 1-3, the crossing ferry, the yacht, the
+oncoming ship, the blocker on the last segment, moored ships) runs once per module in lockstep (~50 s of wall
+time) on its own (locked) ROS domain: msv_sim (Mariner, random wind, pose noise), msv_estimator (Mariner EKF),
+msv_guidance (the waypoint path), msv_ais_bridge (the generated NMEA log replayed against simulated time),
+msv_mpc (NMPC, signed distance (7.56), culling). Checked, with ``msv_tools.pf_analysis`` (the numbers are
+printed with ``-s``):
 
 - the bag is complete and every expected topic is there at its rate (simulated time);
 - RMS cross-track error (10.13)-(10.14) <= 25 m (issue 3 item 7);
@@ -31,8 +32,8 @@ from msv_tools.pf_analysis import PFKpis, PFRun, compute_kpis, load_pf_run
 
 pytestmark = pytest.mark.integration
 
-SCENARIO = "pf_kiel_short"
-FINAL_TIME = 100.0
+SCENARIO = "pf_kiel"
+FINAL_TIME = 400.0
 
 
 @pytest.fixture(scope="module")
@@ -86,13 +87,9 @@ def test_topics_complete_and_at_rate(run) -> None:
     assert ais["targets"] == 7 and ais["dropped_total"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "real limitation, reported: the first 100 s hold the S-bend of waypoints 1-3 (26 deg starboard 14 s after the "
-    "start, 38 deg port 248 m later) and the Mariner turns at most ~1 deg/s, so the MPC sails one line through it "
-    "(docs/MPC.md, known limits): measured RMS 36.2 m (pf_kiel_short, lockstep, the scenario's seeds; 28.3 m over "
-    "the 400 s pf_kiel, docs/BENCHMARKS.md pf_forms; over the first 100 s of 16 seeds 31.9 m on average, "
-    "section pf_seeds)"))
 def test_rms_cross_track_error(run) -> None:
+    """<= 25 m over the 400 s (measured 18.0 m; over 16 seeds 18.9 m on average, 20.7 m the worst: section
+    pf_seeds of docs/BENCHMARKS.md). The first 100 s alone (the S-bend, ``pf_kiel_short``) give 28.1 m."""
     _, _, k = run
     assert k.rms_cross_track <= 25.0, f"RMS cross-track error {k.rms_cross_track:.2f} m"
 
@@ -164,7 +161,10 @@ def test_inprocess_loop_reproduces_the_graph(run) -> None:
     if res is None:
         pytest.skip("MSV_PF_BAG: re-checking an earlier bag, no graph run to compare with")
     ip = run_pf_inprocess(SCENARIO)
-    assert ip.rms_cross_track == pytest.approx(k.rms_cross_track, abs=1e-6)
-    n = min(r.truth.t.size, ip.t.size)
-    idx = np.searchsorted(ip.t, r.truth.t[:n] - 1e-9)
-    np.testing.assert_allclose(ip.x[idx, :3], r.truth.v[:n, :3], rtol=0, atol=1e-6)
+    assert r.truth.t[-1] <= ip.t[-1] + 1e-9  # the bag ends at the final time or a step before it
+    idx = np.searchsorted(ip.t, r.truth.t - 1e-9)
+    np.testing.assert_allclose(ip.t[idx], r.truth.t, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ip.x[idx, :3], r.truth.v[:, :3], rtol=0, atol=1e-6)
+    assert r.path is not None
+    assert r.path.rms_cross_track_error(ip.x[idx, :2]) == pytest.approx(k.rms_cross_track, abs=1e-6)
+    assert len(ip.statuses) >= k.solves
