@@ -2,7 +2,7 @@
 wind, pose noise), EKF, AIS bridge core on the scenario's NMEA log, NMPC, built from the same scenario file as
 the nodes build them and called in the order of the lockstep protocol.
 
-A 400 s run takes ~15 s instead of minutes, so it is the tool for questions that need many runs: how the
+A 400 s run takes ~14 s (the lockstep graph ~50 s), so it is the tool for questions that need many runs: how the
 closed loop varies with the random wind and measurement noise (``scripts/bench_pf_seeds.py``), or what a
 parameter does. It mirrors the graph, it does not replace it: the node graph's bag stays the evaluated record.
 
@@ -28,7 +28,7 @@ import yaml
 
 from msv_ais_bridge.core import AisBridge
 from msv_ais_bridge.node import DEFAULT_LOG, BridgeNodeConfig
-from msv_ais_bridge.traffic import DATA_DIR, TruthTrack, truth_tracks
+from msv_ais_bridge.traffic import TruthTrack, truth_tracks
 from msv_controller.mpc_node import MPCNodeParams
 from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC, next_mpc_time
 from msv_controller.obstacle_memory import ObstacleMemory
@@ -41,9 +41,7 @@ from msv_ros.node_utils import config_from_parameters
 from msv_sim.config import SimNodeConfig, build_plant
 from msv_tools.dp_analysis import Series
 from msv_tools.inprocess import load_scenario, node_parameters
-from msv_tools.pf_analysis import min_signed_distances
-
-TRUTH_CSV = DATA_DIR / "pf_kiel_traffic_truth.csv"
+from msv_tools.pf_analysis import TRUTH_CSV, min_signed_distances
 
 
 @dataclass
