@@ -41,7 +41,7 @@ import numpy as np
 import scipy.linalg
 
 from msv_controller.collision import IPOPT_OPTIONS, ConstraintForm
-from msv_controller.nmpc_collision import CollisionBlock, rk4_rollout
+from msv_controller.nmpc_collision import CollisionBlock
 from msv_guidance.path import SEG_PARAMS, WaypointPath, path_error_ca, path_point_ca, timing_law
 from msv_model.mariner import Mariner
 
@@ -341,7 +341,6 @@ class PathFollowingNMPC:
                          "ipopt.warm_start_mult_bound_push": 1e-6})
         nlp = {"x": self._w, "p": self._p, "f": cost, "g": self._g}
         self._solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
-        self._rollout_fn = rk4_rollout(m, N, dt)  # the fallback's prediction from the current estimate
         # index helpers into w
         stride = N_XE + nu
         self._ix = np.array([[k * stride + i for i in range(N_XE)] for k in range(N + 1)])
@@ -549,7 +548,7 @@ class PathFollowingNMPC:
     def _rollout(self, plan: MPCResult, t: float, x_hat: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """(N+1, 6) states of the plan's inputs applied from the current estimate at t (held beyond its end)."""
         u = np.array([plan.command(t + self.cfg.dt * k)[0] for k in range(self.cfg.N + 1)])  # the rudder
-        return np.asarray(self._rollout_fn(x_hat, u, tau), dtype=float).T
+        return np.asarray(self._collision.rollout(x_hat, u, tau), dtype=float).T
 
     def _plan_clearance(self, plan: MPCResult, t: float, x_hat: np.ndarray, tau: np.ndarray) -> float:
         """Smallest exact signed distance to the current obstacle stages of the hulls that the plan's remaining

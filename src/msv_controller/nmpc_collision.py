@@ -113,7 +113,7 @@ class CollisionBlock:
         self.cull_cfg = CullingConfig(view_angle=float(np.deg2rad(cfg.view_angle_deg)), far_plane=cfg.far_plane,
                                       side_offset=cfg.side_offset, solid_angle_min=cfg.solid_angle_min)
         self._model = model
-        self._rollout = rk4_rollout(model, cfg.N, dt)
+        self.rollout = rk4_rollout(model, cfg.N, dt)  # also the NMPC's fallback prediction
         # culling guard radius: no obstacle closer than this to a sampled vessel position is left out entirely
         self.cull_guard = 0.5 * model.geometry.L_oa + cfg.d_safe + cfg.cull_guard_margin
 
@@ -240,7 +240,7 @@ class CollisionBlock:
         seqs = input_sequences(float(u_applied[0]), float(m.u_min[0]), float(m.u_max[0]),
                                float(m.u_rate_max[0]), self.dt, self.cfg.N)
         tau = np.zeros(3) if tau_ext is None else tau_ext
-        xs = np.stack([np.asarray(self._rollout(x_hat, sq, tau), dtype=float).T for sq in seqs])
+        xs = np.stack([np.asarray(self.rollout(x_hat, sq, tau), dtype=float).T for sq in seqs])
         if self.t_term.size:  # the terminal stages, as in the NLP
             xs = np.concatenate([xs, self._terminal_poses_np(xs[:, -1, :])], axis=1)
         return xs
