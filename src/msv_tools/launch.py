@@ -479,6 +479,10 @@ def child_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str
     # launched nodes spin with msv_ros.node_utils.spin_lean (about half the CPU per callback of rclpy's
     # executor, which matters for the lockstep graph on 2 cores); MSV_SPIN=executor in the caller's env opts out
     env.setdefault("MSV_SPIN", "lean")
+    # one BLAS / OpenMP thread per node: the nodes' linear algebra is small, five processes share 2 cores, and a
+    # reduction split over threads can differ in the last bit between runs (a lockstep run must repeat exactly)
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
     return env
 
 
