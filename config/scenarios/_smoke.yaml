@@ -11,9 +11,11 @@ scenario:
     - name: sim
       module: msv_tools.smoke
       args: [sim]
+      component: "msv_tools.smoke:SmokeSim"      # for --compose
     - name: listener
       module: msv_tools.smoke
       args: [listener]
+      component: "msv_tools.smoke:Listener"
 parameters:
   sim:
     ros__parameters:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
@@ -123,8 +124,9 @@ class _Input:
 
 
 class ControllerNode(Node):
-    def __init__(self) -> None:
-        super().__init__("msv_controller")
+    def __init__(self, **kwargs: Any) -> None:
+        """``kwargs`` go to :class:`rclpy.node.Node` (``cli_args`` in a container, ``context`` in tests)."""
+        super().__init__("msv_controller", **kwargs)
         self.params = declare_dataclass_parameters(self, ControllerNodeConfig(), validate=validate_config)
         cfg = self.params.config
         self.model = CyberShip2(cfg.vessel)

@@ -38,7 +38,7 @@ import os
 import time
 import types
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 import numpy as np
@@ -62,73 +62,91 @@ RCLError = _rclpy.RCLError
 # ------------------------------------------------------------------------------------------ run_node
 
 
-def spin_lean(node: Node, other_period: float = 0.05) -> None:
-    """Spin one node with less overhead per callback than rclpy's SingleThreadedExecutor.
+def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05) -> None:
+    """Spin one node, or several nodes of one process, with less overhead per callback than rclpy's
+    SingleThreadedExecutor.
 
-    Subscriptions and timers are served from one wait set, rebuilt only when the node's entities change, and
-    every ready subscription is drained (all queued messages) per wake-up; rclpy's executor instead builds a
-    new wait set and an asyncio-style task for every callback (~80 us each in Python here). Everything else
-    (parameter services, other waitables) is served by a SingleThreadedExecutor every ``other_period`` s.
-    Callbacks run in this thread, in order; exceptions propagate. Returns when the context shuts down.
-    With ``MSV_TRACE=<dir>`` every callback and publish is timed (:mod:`msv_ros.trace`).
+    Subscriptions and timers of all ``nodes`` are served from one wait set, rebuilt only when their entities
+    change, and every ready subscription is drained (all queued messages) per wake-up; rclpy's executor instead
+    builds a new wait set and an asyncio-style task for every callback (~80 us each in Python here). Everything
+    else (parameter services, other waitables) is served by a SingleThreadedExecutor every ``other_period`` s.
+    Callbacks run in this thread, in order (nodes in the given order); exceptions propagate, with a note naming
+    the node and the topic. Returns when the context shuts down. With ``MSV_TRACE=<dir>`` every callback and
+    publish is timed (:mod:`msv_ros.trace`); the trace file is named after the node, or ``container`` for
+    several.
     """
+    group: list[Node] = [nodes] if isinstance(nodes, Node) else list(nodes)
+    if not group:
+        raise ValueError("spin_lean: no node to spin")
     trace = Trace.from_env()
     if trace is not None:
         trace.trace_publishes()
     import contextlib
 
-    ctx = node.context
+    ctx = group[0].context
     fallback = SingleThreadedExecutor(context=ctx)
-    fallback.add_node(node)
+    for node in group:
+        fallback.add_node(node)
     stack = contextlib.ExitStack()
     key: tuple[tuple[int, ...], tuple[int, ...]] | None = None
-    subs: list[Any] = []
-    timers: list[Any] = []
+    # (handle, its pointer, callback, message type, raw, with_info, node, topic) per subscription; a handle stays
+    # valid while entered in ``stack`` (rclpy defers its destruction), so the pointers are stable between rebuilds
+    subs: list[tuple[Any, int, Callable[..., Any], Any, bool, bool, Node, str]] = []
+    timers: list[tuple[Any, int, Callable[..., Any], Node]] = []
     wait_set: Any = None
     next_other = time.monotonic()
     try:
         while ctx.ok():
-            cur = (tuple(id(s) for s in node.subscriptions), tuple(id(t) for t in node.timers))
-            if cur != key:
-                stack.close()
-                stack = contextlib.ExitStack()
-                subs, timers = list(node.subscriptions), list(node.timers)
-                for e in (*subs, *timers):
-                    stack.enter_context(e.handle)
-                stack.enter_context(ctx.handle)  # type: ignore[arg-type]
-                wait_set = _rclpy.WaitSet(len(subs), 0, len(timers), 0, 0, 0, ctx.handle) if subs or timers else None
-                key = cur
+            if key is None or time.monotonic() >= next_other:  # entities change rarely: checked with the fallback
+                cur = (tuple(id(s) for n in group for s in n.subscriptions),
+                       tuple(id(t) for n in group for t in n.timers))
+                if cur != key:
+                    stack.close()
+                    stack = contextlib.ExitStack()
+                    subs, timers = [], []
+                    for n in group:
+                        for sub in n.subscriptions:
+                            stack.enter_context(sub.handle)
+                            subs.append((sub.handle, sub.handle.pointer, sub.callback, sub.msg_type, sub.raw,
+                                         sub._callback_type is not sub.CallbackType.MessageOnly, n, sub.topic_name))
+                        for tm in n.timers:
+                            stack.enter_context(tm.handle)
+                            timers.append((tm.handle, tm.handle.pointer, tm.callback, n))
+                    stack.enter_context(ctx.handle)  # type: ignore[arg-type]
+                    wait_set = (_rclpy.WaitSet(len(subs), 0, len(timers), 0, 0, 0, ctx.handle)
+                                if subs or timers else None)
+                    key = cur
             timeout = max(0.0, next_other - time.monotonic())
             if wait_set is not None:
                 wait_set.clear_entities()
-                for s in subs:
-                    wait_set.add_subscription(s.handle)
-                for t in timers:
-                    wait_set.add_timer(t.handle)
+                for sub_entry in subs:
+                    wait_set.add_subscription(sub_entry[0])
+                for timer_entry in timers:
+                    wait_set.add_timer(timer_entry[0])
                 wait_set.wait(int(timeout * 1e9))
                 if not ctx.ok():
                     break
                 woke = time.perf_counter()
-                ready_subs = set(wait_set.get_ready_entities("subscription"))
                 ready_timers = set(wait_set.get_ready_entities("timer"))
-                for t in timers:
-                    if t.handle.pointer in ready_timers:
-                        t.handle.call_timer()
-                        a = time.perf_counter()
-                        t.callback()
-                        if trace is not None:
-                            trace.add(woke, a, time.perf_counter(), "timer")
-                for s in subs:
-                    if s.handle.pointer in ready_subs:
-                        with_info = s._callback_type is not s.CallbackType.MessageOnly
-                        while (taken := _take(s, ctx)) is not None:
+                if ready_timers:
+                    for handle, pointer, callback, node in timers:
+                        if pointer in ready_timers:
+                            handle.call_timer()
+                            a = time.perf_counter()
+                            _run(node, "a timer", callback)
+                            if trace is not None:
+                                trace.add(woke, a, time.perf_counter(), "timer")
+                ready_subs = set(wait_set.get_ready_entities("subscription"))
+                for handle, pointer, callback, msg_type, raw, with_info, node, topic in subs:
+                    if pointer in ready_subs:
+                        while (taken := _take(handle, msg_type, raw, ctx)) is not None:
                             a = time.perf_counter()
                             if with_info:
-                                s.callback(taken[0], taken[1])
+                                _run(node, topic, callback, taken[0], taken[1])
                             else:
-                                s.callback(taken[0])
+                                _run(node, topic, callback, taken[0])
                             if trace is not None:
-                                trace.add(woke, a, time.perf_counter(), s.topic_name)
+                                trace.add(woke, a, time.perf_counter(), topic)
             else:
                 time.sleep(timeout)
             if time.monotonic() >= next_other:
@@ -136,17 +154,30 @@ def spin_lean(node: Node, other_period: float = 0.05) -> None:
                 next_other = time.monotonic() + other_period
     finally:
         if trace is not None:
-            trace.dump(node.get_name())
+            trace.dump(group[0].get_name() if len(group) == 1 else "container")
         stack.close()
-        fallback.remove_node(node)
+        for node in group:
+            fallback.remove_node(node)
         fallback.shutdown()
 
 
-def _take(sub: Any, ctx: Any) -> Any:
-    """``take_message`` of ``sub``; None once the context is shut down (rclpy's conversion raises a
-    RuntimeError when the subscription is torn down under a take at shutdown)."""
+def _run(node: Node, what: str, callback: Callable[..., Any], *args: Any) -> None:
+    """``callback(*args)``; an exception leaves with a note naming the node and the callback (in a container
+    of several nodes the traceback alone does not say whose callback it was)."""
     try:
-        return sub.handle.take_message(sub.msg_type, sub.raw)
+        callback(*args)
+    except (KeyboardInterrupt, ExternalShutdownException, RCLError):
+        raise
+    except Exception as e:
+        e.add_note(f"in node {node.get_fully_qualified_name()}, callback of {what}")
+        raise
+
+
+def _take(handle: Any, msg_type: Any, raw: bool, ctx: Any) -> Any:
+    """``take_message`` of a subscription handle; None once the context is shut down (rclpy's conversion raises
+    a RuntimeError when the subscription is torn down under a take at shutdown)."""
+    try:
+        return handle.take_message(msg_type, raw)
     except (RuntimeError, RCLError):
         if ctx.ok():
             raise

@@ -59,11 +59,13 @@ from typing import IO, Any
 
 import yaml
 
+from msv_ros.container import registered_components
 from msv_tools.record import default_bag_path, utc_stamp
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO_DIR = REPO / "config" / "scenarios"
 RECORDER = "recorder"
+CONTAINER = "container"  # the process of --compose
 START_TOPIC = "launcher/start"  # std_msgs/msg/Empty, latched: the sim's `wait_for_start` gate
 
 
@@ -92,6 +94,7 @@ class NodeSpec:
     name: str
     command: tuple[str, ...]
     use_sim_time: bool = True
+    component: str = ""  # the node class for --compose (msv_ros.container): registered name or module:Class
 
 
 @dataclass
@@ -108,6 +111,7 @@ class Scenario:
     parameters: dict[str, dict[str, Any]]
     summary: str
     raw: dict[str, Any]
+    compose: bool = False
 
 
 @dataclass
@@ -157,6 +161,20 @@ def _resolve_executable(entry: Mapping[str, Any]) -> tuple[str, ...]:
     return (found, *args)
 
 
+def _component_of(entry: Mapping[str, Any]) -> str:
+    """The node class of a scenario entry for a container: its ``component`` key, else its executable's name
+    (registered in the ``msv_gnc.components`` entry points), else the registered component of its module."""
+    if entry.get("component"):
+        return str(entry["component"])
+    if entry.get("executable"):
+        return str(entry["executable"])
+    module = str(entry.get("module", ""))
+    for name, target in registered_components().items():
+        if target.partition(":")[0] == module:
+            return name
+    return ""
+
+
 def parse_set(items: Sequence[str]) -> dict[str, dict[str, Any]]:
     """``["sim.wind.speed=3", "estimator.model=WIND"]`` -> ``{"sim": {"wind.speed": 3}, ...}`` (YAML values)."""
     out: dict[str, dict[str, Any]] = {}
@@ -192,10 +210,11 @@ def load_scenario(
     for entry in nodes_cfg:
         if not isinstance(entry, dict) or "name" not in entry:
             raise ScenarioError(f"{path}: every node needs a `name` ({entry!r})")
-        nodes.append(NodeSpec(str(entry["name"]), _resolve_executable(entry), bool(entry.get("use_sim_time", True))))
+        nodes.append(NodeSpec(str(entry["name"]), _resolve_executable(entry), bool(entry.get("use_sim_time", True)),
+                              _component_of(entry)))
     names = [n.name for n in nodes]
-    if len(set(names)) != len(names) or RECORDER in names:
-        raise ScenarioError(f"{path}: node names must be unique and not {RECORDER!r}: {names}")
+    if len(set(names)) != len(names) or RECORDER in names or CONTAINER in names:
+        raise ScenarioError(f"{path}: node names must be unique and not {RECORDER!r} or {CONTAINER!r}: {names}")
     try:
         run_mode = mode or Mode(str(sc.get("mode", "lockstep")))
     except ValueError:
@@ -230,6 +249,7 @@ def load_scenario(
         name=str(sc.get("name", path.stem)), final_time=final_time, mode=run_mode, sim_node=sim_node,
         record=bool(sc.get("record", True)), namespace=str(sc.get("namespace", "/msv")), nodes=nodes,
         parameters=params, summary=str(sc.get("summary", "msv_tools.summary:summarize")), raw=dict(sc),
+        compose=bool(sc.get("compose", False)),
     )
 
 
@@ -285,8 +305,9 @@ class _Proc:
     """A child process with its output pumped to a log file and (optionally) the console."""
 
     def __init__(self, name: str, cmd: Sequence[str], env: Mapping[str, str], log_dir: Path, quiet: bool,
-                 console: IO[str]):
+                 console: IO[str], members: Sequence[str] = ()):
         self.name = name
+        self.members = tuple(members) or (name,)  # the nodes it runs (several for a container)
         self.log_path = log_dir / f"{name}.log"
         self._log = open(self.log_path, "w")  # noqa: SIM115 (closed by the pump thread)
         self._log.write(" ".join(cmd) + "\n")
@@ -508,6 +529,7 @@ def launch_scenario(
     stop_event: threading.Event | None = None,
     hurry_event: threading.Event | None = None,
     summarize: bool = True,
+    compose: bool | None = None,
 ) -> LaunchResult:
     """Run a scenario to its end and return what happened (the Python API of ``msv-launch``).
 
@@ -535,6 +557,9 @@ def launch_scenario(
         Set it to stop the run as if interrupted (used by the CLI's signal handlers).
     hurry_event : threading.Event, optional
         Set it (second Ctrl-C) to shorten the waits between SIGINT, SIGTERM and SIGKILL to 0.5 s.
+    compose : bool, optional
+        Run all nodes as components of one ``msv-container`` process (ROS 2 composition) instead of one process
+        each (default: the scenario's ``compose`` key, else False). Same nodes, names, parameters and topics.
     """
     console = console or sys.stdout
     sc = load_scenario(name, overrides, duration=duration, mode=mode, seed=seed)
@@ -586,11 +611,17 @@ def launch_scenario(
                 time.sleep(0.02)
             say(f"recording to {bag}")
         ros_args = ["--ros-args", "-r", f"__ns:={sc.namespace}", "--params-file", str(params_file)]
-        for spec in sc.nodes:
-            cmd = [*spec.command, *ros_args, "-r", f"__node:={spec.name}"]
-            if spec.use_sim_time:
-                cmd += ["-p", "use_sim_time:=true"]
-            procs.append(_Proc(spec.name, cmd, env, logs, quiet, console))
+        if sc.compose if compose is None else compose:
+            procs.append(_Proc(CONTAINER, container_command(sc, ros_args), env, logs, quiet, console,
+                               members=[s.name for s in sc.nodes]))
+            say(f"nodes composed in one process ({CONTAINER}): {', '.join(s.name for s in sc.nodes)}")
+        else:
+            for spec in sc.nodes:
+                cmd = [*spec.command, *ros_args, "-r", f"__node:={spec.name}"]
+                if spec.use_sim_time:
+                    cmd += ["-p", "use_sim_time:=true"]
+                procs.append(_Proc(spec.name, cmd, env, logs, quiet, console))
+        sim_proc = next((p.name for p in procs if sc.sim_node in p.members), sc.sim_node)
         # ---- settle: every node up and heard by the recorder, then release the sim (wait_for_start)
         deadline = time.monotonic() + settle_timeout
         settled_since: float | None = None
@@ -619,10 +650,10 @@ def launch_scenario(
                 break
             exited: dict[str, int] = {p.name: c for p in procs if (c := p.poll()) is not None}
             if exited:
-                if sc.sim_node in exited and exited[sc.sim_node] == 0 and len(exited) == 1:
+                if sim_proc in exited and exited[sim_proc] == 0 and len(exited) == 1:
                     reason = StopReason.SIM_EXITED
                 else:
-                    died = {n: int(c) for n, c in exited.items() if c != 0 or n != sc.sim_node}
+                    died = {n: int(c) for n, c in exited.items() if c != 0 or n != sim_proc}
                     reason = StopReason.NODE_DIED
                 break
             if recorder is not None and recorder.poll() is not None:
@@ -645,8 +676,11 @@ def launch_scenario(
     except KeyboardInterrupt:
         reason = StopReason.INTERRUPTED
     finally:
+        members = {p.name: p.members for p in procs}
         for name_, code in died.items():
-            say(f"node {name_} died with exit code {code} (log: {logs / (name_ + '.log')}); its last lines:")
+            what = f"node {name_}" if len(members.get(name_, ())) <= 1 else \
+                f"{name_} (nodes {', '.join(members[name_])})"
+            say(f"{what} died with exit code {code} (log: {logs / (name_ + '.log')}); its last lines:")
             console.write(_tail(logs / f"{name_}.log", 12))
         if reason is not StopReason.NODE_DIED:
             say(f"stopping: {reason.value} (sim time {_fmt(watch.sim_time)} s)")
@@ -682,6 +716,16 @@ def launch_scenario(
         + (f" (real-time factor {rtf:.2f})" if rtf else "") + f"; exit code {returncode}")
     console.flush()
     return result
+
+
+def container_command(sc: Scenario, ros_args: Sequence[str]) -> list[str]:
+    """The ``msv-container`` command running every node of ``sc`` (in the scenario's order)."""
+    cmd = [sys.executable, "-m", "msv_ros.container"]
+    for spec in sc.nodes:
+        if not spec.component:
+            raise ScenarioError(f"node {spec.name!r}: no component known for --compose (give `component:`)")
+        cmd += ["--node", f"{spec.name}={spec.component}" + (":sim_time" if spec.use_sim_time else "")]
+    return [*cmd, *ros_args]
 
 
 def _read_status(path: Path) -> dict[str, int]:
@@ -726,6 +770,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="node output only to the log files")
     p.add_argument("--timeout", type=float, help="wall-time limit [s]")
     p.add_argument("--stall-timeout", type=float, default=30.0, help="s without /clock progress -> stop")
+    c = p.add_mutually_exclusive_group()
+    c.add_argument("--compose", dest="compose", action="store_const", const=True,
+                   help="run the nodes as components of one process (msv-container) instead of one process each")
+    c.add_argument("--processes", dest="compose", action="store_const", const=False,
+                   help="one process per node (the default unless the scenario sets `compose: true`)")
     return p
 
 
@@ -750,6 +799,7 @@ def main(args: list[str] | None = None) -> int:
             domain_id=opts.domain_id, bag_dir=opts.bag_dir, bag_path=opts.output,
             record=False if opts.no_record else None, log_dir=opts.log_dir, quiet=opts.quiet,
             timeout=opts.timeout, stall_timeout=opts.stall_timeout, stop_event=stop, hurry_event=hurry,
+            compose=opts.compose,
         )
     except ScenarioError as e:
         print(f"msv-launch: {e}", file=sys.stderr)

@@ -15,6 +15,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from nav_msgs.msg import Odometry
@@ -50,8 +51,8 @@ class SmokeExit(Exception):
 
 
 class SmokeSim(Node):
-    def __init__(self) -> None:
-        super().__init__("sim")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("sim", **kwargs)
         self.cfg = declare_dataclass_parameters(self, SmokeSimConfig()).config
         self.k = 0
         self._matched_at: float | None = None
@@ -99,8 +100,8 @@ class ListenerConfig:
 
 
 class Listener(Node):
-    def __init__(self) -> None:
-        super().__init__("listener")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("listener", **kwargs)
         self.cfg = declare_dataclass_parameters(self, ListenerConfig()).config
         self.count = 0
         self.create_subscription(Odometry, "sim/ground_truth", self.on_truth, qos.COMMAND)

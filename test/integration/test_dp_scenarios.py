@@ -1,7 +1,8 @@
 """The dynamic-positioning scenarios of Ch. 9 launched as the real node graph (lockstep), checked on their bags.
 
-Each scenario is run once per module (``dp_lumped`` = Tab. 9.2, ``dp_wind`` = Tab. 9.3) plus a short second
-``dp_lumped`` run with the same seed for the determinism check. What is checked, and against what:
+Each scenario is run once per module (``dp_lumped`` = Tab. 9.2, ``dp_wind`` = Tab. 9.3), one process per node,
+plus a short second ``dp_lumped`` run with the same seed and all nodes composed in one ``msv-container`` process
+(``--compose``) for the determinism check. What is checked, and against what:
 
 - every expected topic is recorded at its rate (in simulated time, from the header stamps);
 - the pose converges to eta* = 0 (thesis Sec. 9.2). With Tab. 9.1's rate limits applied in the allocation (6.24d)
@@ -10,7 +11,7 @@ Each scenario is run once per module (``dp_lumped`` = Tab. 9.2, ``dp_wind`` = Ta
   ``test_thesis_convergence_times_without_rate_limits`` in ``test_dp_inprocess.py`` (docs/DP_RESULTS.md);
 - the adaptive R (8.20)/(8.26) converges to the true pose noise std (Fig. 9.4);
 - every actuator command is inside its bounds and rate limits (Tab. 9.1);
-- the same seed gives the same bag content.
+- the same seed gives the same bag content, whether the nodes run as processes or composed in one.
 """
 
 from __future__ import annotations
@@ -31,8 +32,9 @@ MODEL = CyberShip2()
 TRUE_POSE_STD = np.array([5e-2, 5e-2, 5e-2])  # Tab. 9.2 / 9.3 sqrt(R_c,eta)
 
 
-def _launch(name: str, bag: Path, domain: int, duration: float | None = None) -> LaunchResult:
-    res = launch_scenario(name, duration=duration, domain_id=domain, bag_path=bag, quiet=True, timeout=600.0)
+def _launch(name: str, bag: Path, domain: int, duration: float | None = None, compose: bool = False) -> LaunchResult:
+    res = launch_scenario(name, duration=duration, domain_id=domain, bag_path=bag, quiet=True, timeout=600.0,
+                          compose=compose)
     assert res.returncode == 0, f"{name} failed: {res.reason}, died {res.died}, logs in {res.log_dir}"
     # the launcher sees the final /clock, or the simulator's own normal exit at its final time first
     assert res.reason in (StopReason.FINAL_TIME, StopReason.SIM_EXITED), res.reason
@@ -51,7 +53,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[LaunchResu
     for key, name, duration in (("lumped", "dp_lumped", None), ("wind", "dp_wind", None),
                                 ("lumped_again", "dp_lumped", 10.0)):
         bag = d / f"{key}.mcap"
-        res = None if (keep and bag.exists()) else _launch(name, bag, next_domain_id(), duration)
+        compose = key == "lumped_again"  # the same graph composed in one process (msv-container)
+        res = None if (keep and bag.exists()) else _launch(name, bag, next_domain_id(), duration, compose)
         out[key] = (res, load_dp_run(bag))
     return out
 
@@ -161,6 +164,8 @@ def test_lumped_disturbance_tracks_wind_force(runs: dict) -> None:
 
 
 def test_same_seed_same_bag_content(runs: dict) -> None:
+    """Bit-identical streams from the same seed: lockstep makes a run deterministic, and composing the nodes in
+    one process (``lumped_again``) must not change what they compute (only how messages travel)."""
     _, a = runs["lumped"]
     _, b = runs["lumped_again"]
     # a wait that timed out (a load spike longer than the scenario's sync timeouts) is the one designed way to

@@ -66,6 +66,20 @@ def test_launch_reports_a_crashing_node(tmp_path, ros_domain):
     _check_ground_truth(bag, t_max=0.5)
 
 
+def test_launch_reports_a_crashing_node_in_a_container(tmp_path, ros_domain):
+    """--compose: the nodes run in one msv-container process; a crash of one takes the container down, the
+    launcher names the container and its nodes, the traceback names the node, and the bag is complete."""
+    res = launch_scenario("_smoke", {"sim": {"crash_at": 0.5}}, duration=30.0, domain_id=ros_domain,
+                          bag_dir=tmp_path, log_dir=tmp_path / "logs", timeout=90, compose=True)
+    assert res.returncode == 1 and res.reason is StopReason.NODE_DIED
+    assert res.died == {"container": 1}
+    log = (tmp_path / "logs" / "container.log").read_text()
+    assert "deliberate crash" in log and "in node /msv/sim" in log
+    bag = read_bag(res.bag_path)
+    assert not bag.truncated
+    _check_ground_truth(bag, t_max=0.5)
+
+
 def test_ctrl_c_leaves_a_complete_bag(tmp_path, ros_env):
     out = tmp_path / "run.mcap"
     proc = subprocess.Popen([PY, "-m", "msv_tools.launch", "_smoke", "--duration", "100", "--set", "sim.speed=2",
