@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """Benchmark of the DP node graph (issue 2, item 10): real-time factor of the lockstep graph for ``dp_lumped``
 against the same loop in one process without ROS (ratio = middleware cost), and the closed-loop latency in
-real-time mode; each with ``MSV_SPIN=executor`` (rclpy's SingleThreadedExecutor) and ``MSV_SPIN=lean``
-(``msv_ros.node_utils.spin_lean``, the launcher's default), which the launcher passes on to every node.
+real-time mode; each in three layouts: one process per node spinning rclpy's SingleThreadedExecutor
+(``executor``, ``MSV_SPIN=executor``), one process per node spinning ``msv_ros.node_utils.spin_lean`` (``lean``,
+the launcher's default), and all nodes composed in one ``msv-container`` process (``composed``,
+``msv-launch --compose``).
 
 Real-time factor of the *stepping phase* only (node start-up and the wait for the first command excluded):
 ``(t_last - t_first) / (wall_last - wall_first)`` over the ``/clock`` ticks with t >= dt (a tick with t > 0
@@ -19,7 +21,7 @@ Writes the section ``dp_graph`` of docs/BENCHMARKS.md and prints the same table.
 estimator predict/update have their own scripts (``bench_allocation.py``, ``bench_estimator.py``); their
 current headline figures are quoted from their sections.
 
-    scripts/bench_dp.py [--duration 35] [--rt-duration 10] [--domain-id 77] [--no-write]
+    scripts/bench_dp.py [--duration 35] [--rt-duration 10] [--domain-id 77] [--layout all] [--no-write]
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from msv_tools.benchmarks import BENCHMARKS_MD, machine_line, write_section
 SCENARIO = "dp_lumped"
 DT = 0.01  # s, the scenario's sim step (checked against the bag)
 LATE_S = 2.0  # s of simulated time after which the real-time latency is also shown separately
+LAYOUTS = ("executor", "lean", "composed")
 MARKER = "MSV_BENCH_DP_OWNER"  # env marker inherited by every process this script starts (stray check)
 
 
@@ -103,6 +106,8 @@ _TCK = os.sysconf("SC_CLK_TCK")
 
 
 def _proc_name(cmdline: str) -> str:
+    if "msv_ros.container" in cmdline:
+        return "container"
     m = re.search(r"__node:=(\S+)", cmdline)
     if m:
         return m.group(1)
@@ -267,19 +272,20 @@ def _float(d: dict[str, str], key: str) -> float | None:
 def run_graph(spin: str, mode_name: str, record: bool, duration: float, domain: int, bag_dir: Path) -> RunFigures:
     from msv_tools.launch import Mode, StopReason, launch_scenario
 
-    # the launcher passes MSV_SPIN on to its nodes (its own default is lean); "executor" opts out
-    os.environ["MSV_SPIN"] = "lean" if spin == "lean" else "executor"
+    # the launcher passes MSV_SPIN on to its nodes (its own default is lean); "executor" opts out; "composed"
+    # runs every node in one msv-container process (which always spins spin_lean)
+    os.environ["MSV_SPIN"] = "executor" if spin == "executor" else "lean"
     mode = Mode.LOCKSTEP if mode_name == "lockstep" else Mode.REALTIME
     listener = GraphListener(domain)
     try:
         res = launch_scenario(SCENARIO, mode=mode, duration=duration, domain_id=domain, record=record,
                               bag_dir=bag_dir, quiet=True, summarize=False, timeout=max(240.0, 20 * duration),
-                              console=open(os.devnull, "w"))
+                              console=open(os.devnull, "w"), compose=spin == "composed")
     finally:
         time.sleep(0.2)
         listener.close()
         os.environ.pop("MSV_SPIN", None)
-    if listener.cpu.spin_seen - {spin}:
+    if listener.cpu.spin_seen - {"executor" if spin == "executor" else "lean"}:
         raise RuntimeError(f"asked for MSV_SPIN={spin}, the launched processes had {listener.cpu.spin_seen}")
     if res.reason is StopReason.INTERRUPTED:
         raise KeyboardInterrupt  # the launcher stopped its nodes; do not start the next run
@@ -360,7 +366,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="simulated time of each lockstep run [s] (default: the scenario's final time)")
     ap.add_argument("--rt-duration", type=float, default=10.0, help="simulated time of each real-time run [s]")
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "77")))
-    ap.add_argument("--spin", choices=["both", "executor", "lean"], default="both")
+    ap.add_argument("--layout", choices=["all", *LAYOUTS], default="all",
+                    help="node layout(s) to run: one process per node (executor / lean spin) or composed")
     ap.add_argument("--no-write", action="store_true", help="print only, do not touch docs/BENCHMARKS.md")
     a = ap.parse_args(argv)
 
@@ -369,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("AMENT_PREFIX_PATH", str(Path(sys.prefix)))
     signal.signal(signal.SIGINT, signal.default_int_handler)  # also when started in the background
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    spins = ["executor", "lean"] if a.spin == "both" else [a.spin]
+    spins = list(LAYOUTS) if a.layout == "all" else [a.layout]
     t_start = time.monotonic()
     load0 = os.getloadavg()[0]
 
@@ -397,10 +404,10 @@ def main(argv: list[str] | None = None) -> int:
             plan = [("lockstep", False, a.duration), ("lockstep", True, a.duration),
                     ("realtime", True, a.rt_duration)]
             for mode_name, record, dur in plan:
-                for spin in spins:  # interleaved: the two spin modes see the same machine load
+                for spin in spins:  # interleaved: the layouts see the same machine load
                     f = run_graph(spin, mode_name, record, dur, a.domain_id, bag_dir)
                     runs.append(f)
-                    print(f"{f.label:<26} spin {spin:<7}: exit {f.returncode}, wall {f.wall:5.1f} s, "
+                    print(f"{f.label:<26} {spin:<8}: exit {f.returncode}, wall {f.wall:5.1f} s, "
                           f"RTF {_fmt(f.rtf)} ({f.rtf_source}), sim's RTF {_fmt(f.rtf_sim)}"
                           + (f", latency median {_fmt(f.lat_median_ms, '.3f')} ms p99 "
                              f"{_fmt(f.lat_p99_ms, '.3f')} ms (bag {_fmt(f.bag_lat_median_ms, '.3f')} / "
@@ -434,16 +441,18 @@ def main(argv: list[str] | None = None) -> int:
         f"`python scripts/bench_dp.py --duration {a.duration:g} --rt-duration {a.rt_duration:g}` · {machine_line()}"
         f" · load average (1 min) {load0:.1f} at start, {load1:.1f} at end · total {total:.0f} s",
         "",
-        f"`{SCENARIO}` (5 node processes, Fast DDS on loopback) for {a.duration:g} s simulated time in lockstep "
-        f"and {a.rt_duration:g} s in real time, each with `MSV_SPIN=executor` (`executor`: every node spins "
-        "rclpy's SingleThreadedExecutor) and `MSV_SPIN=lean` (`lean`: every node, the sim included, spins "
-        "`msv_ros.node_utils.spin_lean`; the launcher's default). Runs interleaved. RTF = real-time factor "
+        f"`{SCENARIO}` (5 nodes, Fast DDS on loopback) for {a.duration:g} s simulated time in lockstep "
+        f"and {a.rt_duration:g} s in real time, in three layouts: `executor` = one process per node, each "
+        "spinning rclpy's SingleThreadedExecutor (`MSV_SPIN=executor`); `lean` = one process per node, each "
+        "spinning `msv_ros.node_utils.spin_lean` (the launcher's default); `composed` = the same five nodes as "
+        "components of one `msv-container` process, spun by one `spin_lean` thread (`msv-launch --compose`; "
+        "the recorder stays a process of its own). Runs interleaved. RTF = real-time factor "
         "of the stepping phase (ticks with t ≥ dt: start-up and the first answer excluded); source `bag` = "
         "`/clock` stamps vs their `log_time`, `listener` = the same on the receive times of a `/clock` "
         "subscriber in the benchmark process; `sim` = the sim's diagnostics `real_time_factor` (from its first "
         "received command) as a cross-check. Middleware cost = RTF in process / RTF of the graph.",
         "",
-        "| run | spin | exit | RTF | source | sim's RTF | in-process RTF / graph RTF |",
+        "| run | layout | exit | RTF | source | sim's RTF | in-process RTF / graph RTF |",
         "|---|---|---:|---:|---|---:|---:|",
     ]
     for f in runs:
@@ -462,10 +471,11 @@ def main(argv: list[str] | None = None) -> int:
         names = sorted({k for f in cpu_runs for k in f.cpu_ms}, key=lambda k: (k == "recorder", k))
         ip_cpu = min(inproc_cpu)
         md += ["", "CPU time per step (ms; utime + stime from `/proc/<pid>/stat` every 0.2 s over the stepping "
-               "phase; less sensitive to the other jobs on the machine than the RTF). Graph = the five nodes "
-               "(recorder and launcher not included); middleware cost = graph CPU / in-process CPU "
+               "phase; less sensitive to the other jobs on the machine than the RTF). Graph = the five nodes, "
+               "or the container holding them (recorder and launcher not included); "
+               "middleware cost = graph CPU / in-process CPU "
                f"({ip_cpu:.3f} ms per step, the lower of the two in-process runs).", "",
-               "| run | spin | " + " | ".join(names) + " | graph | graph / in process |",
+               "| run | layout | " + " | ".join(names) + " | graph | graph / in process |",
                "|---|---|" + "---:|" * (len(names) + 2)]
         for f in cpu_runs:
             graph = sum(v for k, v in f.cpu_ms.items() if k != "recorder")
@@ -483,7 +493,7 @@ def main(argv: list[str] | None = None) -> int:
         keys = list(hop_runs[0].hops_ms)
         md += ["", "Where a lockstep step's wall time goes (recorded runs; median per step of the recorder's "
                "receive times, ms):", "",
-               "| spin | " + " | ".join(keys) + " |", "|---|" + "---:|" * len(keys)]
+               "| layout | " + " | ".join(keys) + " |", "|---|" + "---:|" * len(keys)]
         for f in hop_runs:
             md.append(f"| {f.spin} | " + " | ".join(_fmt(f.hops_ms.get(k), '.2f') for k in keys) + " |")
     md += ["", "Closed-loop latency in real-time mode (`mode=Mode.REALTIME`, recorded, with the scenario's "
@@ -494,7 +504,7 @@ def main(argv: list[str] | None = None) -> int:
            "`bag` = `log_time` of that command minus `log_time` of `/clock` t_k at the recorder; "
            f"`bag, t ≥ {LATE_S:g} s` = the same without the first {LATE_S:g} s of the run. Commands matched = "
            "steps whose command the recorder saw.", "",
-           "| spin | exit | sim: median ms | sim: p99 ms | bag: median ms | bag: p99 ms | "
+           "| layout | exit | sim: median ms | sim: p99 ms | bag: median ms | bag: p99 ms | "
            f"bag, t ≥ {LATE_S:g} s: median / p99 ms | commands matched (bag) | RTF (bag) |",
            "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for f in runs:
@@ -503,16 +513,25 @@ def main(argv: list[str] | None = None) -> int:
                       f" | {_fmt(f.bag_lat_median_ms, '.3f')} | {_fmt(f.bag_lat_p99_ms, '.3f')} | "
                       + (f"{f.bag_lat_late[0]:.3f} / {f.bag_lat_late[1]:.3f}" if f.bag_lat_late else "–")
                       + f" | {f.lat_n} | {_fmt(f.rtf)} |")
-    lock = [f.rtf for f in runs if f.mode == "lockstep" and np.isfinite(f.rtf)]
-    rt = [f for f in runs if f.mode == "realtime"]
-    best_lock = max(lock) if lock else float("nan")
-    lat_ok = [f for f in rt if f.lat_median_ms is not None and f.lat_median_ms <= 2.0
-              and f.lat_p99_ms is not None and f.lat_p99_ms <= 10.0]
-    md += ["", "Targets (issue 2): lockstep graph ≥ 5× real time: "
-           f"{'met' if best_lock >= 5 else 'NOT met'} (best {_fmt(best_lock)}×); latency median ≤ 2 ms and "
-           f"p99 ≤ 10 ms in real-time mode: "
-           f"{'met' if lat_ok else 'NOT met'}"
-           + (f" ({', '.join(f.spin for f in lat_ok)})" if lat_ok else "") + ".",
+    def lock_best(layout: str) -> float:
+        v = [f.rtf for f in runs if f.mode == "lockstep" and f.spin == layout and np.isfinite(f.rtf)]
+        return max(v) if v else float("nan")
+
+    def lat_line(layout: str) -> str:
+        rt = [f for f in runs if f.mode == "realtime" and f.spin == layout]
+        if not rt:
+            return f"{layout}: not run"
+        f = rt[0]
+        ok = (f.lat_median_ms is not None and f.lat_median_ms <= 2.0 and f.lat_p99_ms is not None
+              and f.lat_p99_ms <= 10.0)
+        return (f"{layout}: {'met' if ok else 'NOT met'} (median {_fmt(f.lat_median_ms, '.2f')} ms, "
+                f"p99 {_fmt(f.lat_p99_ms, '.2f')} ms)")
+
+    md += ["", "Targets (issue 2), per layout: lockstep graph ≥ 5× real time (best of the lockstep runs): "
+           + "; ".join(f"{lay}: {'met' if lock_best(lay) >= 5 else 'NOT met'} ({_fmt(lock_best(lay))}×)"
+                       for lay in spins)
+           + ". Latency median ≤ 2 ms and p99 ≤ 10 ms in real-time mode (the sim's measurement): "
+           + "; ".join(lat_line(lay) for lay in spins) + ".",
            "", "Per part (their own scripts and sections):", "", *quoted_figures()]
     if strays:
         md += ["", f"Stray processes after the runs (killed): {len(strays)}."]

@@ -79,6 +79,7 @@ class SimNode(Node):
         self.wall_first_cmd: float | None = None
         self.last: StepOutput | None = None
         self.last_msgs: list[tuple[object, object]] = []
+        self._pending_eval: tuple[StepOutput, int] | None = None  # evaluation topics of the last step, unsent
         self.waiting_ns = -1
         self.last_command_ns = -1
         self.published_at = time.monotonic()
@@ -109,19 +110,22 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ publishing one step
     def publish_step(self, resend: bool = False) -> None:
-        """Publish step k: the graph's inputs (sensors, then the ``/clock`` tick) first, so the estimator can
-        start on them, then the evaluation topics (truth, disturbance, wind, applied command), built only after
-        the tick is out. A ``resend`` (lockstep timeout) repeats only the graph's inputs: the evaluation topics
-        of a step are published once, so a bag never holds a step's ground truth twice."""
+        """Publish step k's graph inputs (sensors, then the ``/clock`` tick) and queue its evaluation topics.
+
+        The evaluation topics (truth, disturbance, wind, applied command) are built and published by
+        :meth:`flush_evaluation` once the command for the step has arrived (or before the next step at the
+        latest), so they are off the step's critical path: in a container (one thread for all nodes) publishing
+        them here would delay the estimator by their cost. Their stamps, and so the bag's content, do not
+        depend on when they are sent. A ``resend`` (lockstep timeout) repeats only the graph's inputs: the
+        evaluation topics of a step are published once, so a bag never holds a step's ground truth twice."""
         fresh = not resend or self.last is None
         if fresh:
+            self.flush_evaluation()  # the previous step's, if no command came for it
             self.last = self.plant.output()
             self.last_msgs = self._graph_messages(self.last)
+            self._pending_eval = (self.last, self.plant.k)
         for pub, msg in self.last_msgs:
             pub.publish(msg)  # type: ignore[attr-defined]
-        if fresh and self._evaluation_wanted():
-            for pub, msg in self._evaluation_messages(self.last):
-                pub.publish(msg)  # type: ignore[attr-defined]
         now = time.monotonic()
         self.published_at = now
         self.waiting_ns = convert.stamp_ns(convert.to_stamp(self.last.t))
@@ -148,14 +152,21 @@ class SimNode(Node):
         return any(p.get_subscription_count() > 0 for p in (self.pub_truth, self.pub_dist, self.pub_wind_force,
                                                              self.pub_wind_true, self.pub_applied))
 
-    def _evaluation_messages(self, out: StepOutput) -> list[tuple[object, object]]:
-        """Evaluation topics of the step (for the recorder; no node of the loop uses them)."""
+    def flush_evaluation(self) -> None:
+        """Publish the queued evaluation topics of the last published step (if anyone subscribes to them)."""
+        pending, self._pending_eval = self._pending_eval, None
+        if pending is not None and self._evaluation_wanted():
+            for pub, msg in self._evaluation_messages(*pending):
+                pub.publish(msg)  # type: ignore[attr-defined]
+
+    def _evaluation_messages(self, out: StepOutput, k: int) -> list[tuple[object, object]]:
+        """Evaluation topics of step ``k`` (for the recorder; no node of the loop uses them)."""
         t = out.t
         msgs: list[tuple[object, object]] = [
             (self.pub_truth, convert.odometry_msg(t, out.x[:3], out.x[3:])),
             (self.pub_dist, convert.wrench_msg(t, out.d_lumped_ned, Frame.WORLD)),
         ]
-        if self.plant.k % self.wind_truth_every == 0:
+        if k % self.wind_truth_every == 0:
             msgs.append((self.pub_wind_force, convert.wrench_msg(t, out.tau_wind, Frame.BODY)))
             vn, ve = true_wind_velocity(*out.wind_true)
             msgs.append((self.pub_wind_true, convert.vector3_stamped_msg(t, np.array([vn, ve]), Frame.WORLD)))
@@ -190,6 +201,7 @@ class SimNode(Node):
             self.diag.set("latency_p99_ms", float(np.percentile(lat, 99) * 1e3))
 
     def finish(self) -> None:
+        self.flush_evaluation()
         wall = time.monotonic() - (self.wall_first_cmd or self.wall_start)
         t = self.n_steps * self.params.config.dt
         msg = f"final time {t:.2f} s reached after {wall:.2f} s wall (real-time factor {t / wall:.2f})"
@@ -229,6 +241,8 @@ class SimNode(Node):
             self.started = True
             self.wall_first_cmd = time.monotonic()
             self.get_logger().info("first actuator command received: the graph is running")
+        if stamp == self.waiting_ns:
+            self.flush_evaluation()  # the step is answered: its evaluation topics go out now
         if lockstep and not self.done and stamp == self.waiting_ns:
             self.advance()
 

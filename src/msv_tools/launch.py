@@ -30,7 +30,8 @@ Each node runs as ``<exe> [args] --ros-args -r __ns:=/msv -r __node:=NAME --para
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; each node's output goes to ``<log-dir>/<NAME>.log`` and,
 prefixed with ``[NAME]``, to the console (unless ``--quiet``).
 
-The run stops when ``/clock`` reaches the final time, when the sim node exits, when any node dies, on
+The run stops when ``/clock`` reaches the final time (once the sim node has exited, or after ``final_grace``),
+when the sim node exits, when any node dies, on
 Ctrl-C/SIGTERM, when ``/clock`` stalls (``--stall-timeout``) or after ``--timeout`` s of wall time. Nodes
 are stopped with SIGINT, then SIGTERM, then SIGKILL (with timeouts), the recorder last, so the bag is
 complete. Exit code 0 for a normal run (final time reached or the sim ended normally), 1 if a node died,
@@ -530,6 +531,7 @@ def launch_scenario(
     hurry_event: threading.Event | None = None,
     summarize: bool = True,
     compose: bool | None = None,
+    final_grace: float = 2.0,
 ) -> LaunchResult:
     """Run a scenario to its end and return what happened (the Python API of ``msv-launch``).
 
@@ -557,6 +559,9 @@ def launch_scenario(
         Set it to stop the run as if interrupted (used by the CLI's signal handlers).
     hurry_event : threading.Event, optional
         Set it (second Ctrl-C) to shorten the waits between SIGINT, SIGTERM and SIGKILL to 0.5 s.
+    final_grace : float
+        Once ``/clock`` has reached the final time, wait at most this long [s] for the sim node to finish its
+        last step and exit by itself (``SIM_EXITED``) before stopping the nodes (``FINAL_TIME``).
     compose : bool, optional
         Run all nodes as components of one ``msv-container`` process (ROS 2 composition) instead of one process
         each (default: the scenario's ``compose`` key, else False). Same nodes, names, parameters and topics.
@@ -622,6 +627,7 @@ def launch_scenario(
                     cmd += ["-p", "use_sim_time:=true"]
                 procs.append(_Proc(spec.name, cmd, env, logs, quiet, console))
         sim_proc = next((p.name for p in procs if sc.sim_node in p.members), sc.sim_node)
+        final_seen: float | None = None
         # ---- settle: every node up and heard by the recorder, then release the sim (wait_for_start)
         deadline = time.monotonic() + settle_timeout
         settled_since: float | None = None
@@ -662,8 +668,12 @@ def launch_scenario(
                 reason = StopReason.NODE_DIED
                 break
             if watch.sim_time is not None and watch.sim_time >= sc.final_time - 1e-9:
-                reason = StopReason.FINAL_TIME
-                break
+                # the sim answers its last step (and sends that step's evaluation topics) and exits by itself:
+                # give it final_grace s to do so before stopping it
+                final_seen = now if final_seen is None else final_seen
+                if now - final_seen >= final_grace:
+                    reason = StopReason.FINAL_TIME
+                    break
             if watch.sim_time is not None and now - watch.last_advance > stall_timeout:
                 reason = StopReason.STALLED
                 break

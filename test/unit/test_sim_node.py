@@ -90,4 +90,9 @@ def test_resend_repeats_the_tick_not_the_evaluation_topics(harness):
     h.settle(0.1)
     assert h.node.diag.counters["lockstep_timeout"] == 1
     assert h.ticks.count(0.01) == 2  # the tick of step 1 and its re-send
+    # step 1's ground truth went out once (before step 2); step 2's waits for its command (off the critical path)
+    assert truth.count(0.01) == 1 and truth.count(0.02) == 0
+    h.answer(0.02)
+    h.spin_until(lambda: truth.count(0.02) == 1)
+    h.settle(0.1)
     assert truth.count(0.01) == 1 and truth.count(0.02) == 1
