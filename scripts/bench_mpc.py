@@ -87,9 +87,12 @@ def reference_run(duration: float) -> tuple[list[tuple[float, np.ndarray, list[O
     return situations, figs
 
 
-def replay(form: ConstraintForm, culling: bool, situations) -> dict[str, float]:
+def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = None) -> dict[str, float]:
     path, _ = pf_kiel_path()
-    mpc = PathFollowingNMPC(NMPCConfig(constraint_form=form, culling=culling))
+    cfg = NMPCConfig(constraint_form=form, culling=culling)
+    if k_max is not None:  # fewer obstacle slots than the default (k_max = 0: the NLP without collision avoidance)
+        cfg = NMPCConfig(constraint_form=form, culling=culling, k_max=k_max)
+    mpc = PathFollowingNMPC(cfg)
     mpc.set_path(path)
     n = len(situations)
     solve, cull, fb, free, dual_b, dual_a, present, iters = (np.zeros(n) for _ in range(8))
@@ -112,9 +115,10 @@ def replay(form: ConstraintForm, culling: bool, situations) -> dict[str, float]:
     }
 
 
-def best_replay(form: ConstraintForm, culling: bool, situations, repeats: int) -> dict[str, float]:
+def best_replay(form: ConstraintForm, culling: bool, situations, repeats: int,
+                k_max: int | None = None) -> dict[str, float]:
     """The replay with the lowest median iteration time of ``repeats`` (other engineers share the cores)."""
-    runs = [replay(form, culling, situations) for _ in range(repeats)]
+    runs = [replay(form, culling, situations, k_max) for _ in range(repeats)]
     return min(runs, key=lambda r: r["it_med"])
 
 
@@ -143,6 +147,11 @@ def main() -> None:
                   f"{r['solve_p95']:.1f}, max {r['solve_max']:.1f}; iteration median {r['it_med']:.1f} ms, p95 "
                   f"{r['it_p95']:.1f}; culling {r['cull_med']:.1f} ms median; fallbacks {int(r['fallbacks'])}; "
                   f"duals {r['dual_before']:.1f} -> {r['dual_after']:.1f} ({red:.1f} %)")
+    # the floor of the strict reading: the same NLP with 0 or 1 obstacle slot (culling on), default form
+    floor = {k: best_replay(ConstraintForm.SIGNED_DISTANCE, True, situations, args.repeats, k_max=k) for k in (0, 1)}
+    for k, r in floor.items():
+        print(f"k_max={k}: solve median {r['solve_med']:.1f} ms, total {r['solve_sum'] * 1e3:.0f} ms; iteration "
+              f"total {(r['solve_sum'] + r['cull_sum']) * 1e3:.0f} ms")
     md = [
         "## NMPC path following (scripts/bench_mpc.py)",
         "",
@@ -171,7 +180,15 @@ def main() -> None:
                   f"{int(r['n_w'])} ({int(r['free_med'])}) | {r['dual_before']:.1f} -> {r['dual_after']:.1f} | "
                   f"{red:.1f} % | {'' if math.isnan(ratio) else f'{ratio:.2f}'} | "
                   f"{'' if math.isnan(whole) else f'{whole:.2f}'} |")
+    md += ["", "The same situations with fewer obstacle slots (form signed_distance, culling on; the obstacles beyond "
+           "the slots are ignored, so these rows are not safe controllers, only the cost floor of the NLP):", "",
+           "| obstacle slots k_max | decision vars | solve median | solve total | iteration total |",
+           "|---|---|---|---|---|"]
+    for k, r in floor.items():
+        md.append(f"| {k} | {int(r['n_w'])} | {r['solve_med']:.1f} | {r['solve_sum'] * 1e3:.0f} | "
+                  f"{(r['solve_sum'] + r['cull_sum']) * 1e3:.0f} |")
     on = [r for r in rows if r[1] == "on"]
+    off_sum = {name: r["solve_sum"] for name, c, r, *_ in rows if c == "off"}
     med_ok = all(r[2]["it_med"] <= 20.0 for r in on)
     p95_ok = all(r[2]["it_p95"] <= 100.0 for r in on)
     md += ["", "Targets (issue 3): iteration median <= 20 ms and p95 <= 100 ms with culling "
@@ -180,7 +197,13 @@ def main() -> None:
            f"{min(r[2]['it_p95'] for r in on):.1f}-{max(r[2]['it_p95'] for r in on):.1f} ms); culling at most half "
            "the solve time without: read as the culling's own cost (cull/solve(off) <= 0.5) met by "
            f"{sum(r[4] <= 0.5 for r in on)} of {len(on)} forms; read as the whole iteration with culling "
-           f"(iteration(on)/solve(off) <= 0.5) met by {sum(r[5] <= 0.5 for r in on)} of {len(on)} forms."]
+           f"(iteration(on)/solve(off) <= 0.5) met by {sum(r[5] <= 0.5 for r in on)} of {len(on)} forms. "
+           "The second reading asks for a total iteration time of at most "
+           f"{0.5 * min(off_sum.values()) * 1e3:.0f}-{0.5 * max(off_sum.values()) * 1e3:.0f} ms over these "
+           f"{len(situations)} iterations; the NLP with no obstacle slot at all needs "
+           f"{floor[0]['solve_sum'] * 1e3:.0f} ms and with one slot {floor[1]['solve_sum'] * 1e3:.0f} ms, so "
+           "with this transcription (Sec. 10.1, IPOPT) culling cannot halve the solve time even if it removed "
+           "the whole collision part of the NLP and cost nothing itself."]
     text = "\n".join(md)
     print(text)
     if not args.no_write:

@@ -64,6 +64,8 @@ DISTANCE and the two signed-distance forms equal the exact distance / signed dis
 
 from __future__ import annotations
 
+import functools
+
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
@@ -225,19 +227,20 @@ class DualBlock:
     value: Any
     d_safe: Any = field(repr=False, default=0.0)
 
-    @property
+    # sizes of the symbolic vectors, fixed once built (cached: they are read per block on every solve)
+    @functools.cached_property
     def n_mu(self) -> int:
         return int(self.mu.numel())
 
-    @property
+    @functools.cached_property
     def n_lam(self) -> int:
         return int(self.lam.numel())
 
-    @property
+    @functools.cached_property
     def n_w(self) -> int:
         return int(self.w.numel())
 
-    @property
+    @functools.cached_property
     def n_g(self) -> int:
         return int(self.g.numel())
 
@@ -523,10 +526,13 @@ def pad_halfspaces(A: np.ndarray, b: np.ndarray, n_faces: int) -> tuple[np.ndarr
     return np.vstack([A, np.repeat(A[-1:], n_faces - m, axis=0)]), np.concatenate([b, np.repeat(b[-1], n_faces - m)])
 
 
+@functools.lru_cache(maxsize=8)
 def _dummy_obstacle(n_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """A unit square 1e6 m away (values of an empty slot; its rows are relaxed anyway)."""
+    """A unit square 1e6 m away (values of an empty slot; its rows are relaxed anyway). Cached, read-only."""
     sq = ConvexPolygon.rectangle(1.0, 1.0, center=(1e6, 1e6))
-    return pad_halfspaces(sq.A, sq.b, n_faces)
+    A, b = (np.array(v) for v in pad_halfspaces(sq.A, sq.b, n_faces))
+    A.flags.writeable = b.flags.writeable = False
+    return A, b
 
 
 class CollisionConstraintSet:
@@ -585,6 +591,13 @@ class CollisionConstraintSet:
         self.w0 = np.concatenate([blk.w0 for blk in flat]) if flat else np.zeros(0)
         self._w_off = np.cumsum([0] + [blk.n_w for blk in flat])
         self._g_off = np.cumsum([0] + [blk.n_g for blk in flat])
+        self._w_slices = [slice(int(a), int(b)) for a, b in zip(self._w_off[:-1], self._w_off[1:], strict=True)]
+        self._g_slices = [slice(int(a), int(b)) for a, b in zip(self._g_off[:-1], self._g_off[1:], strict=True)]
+        # positions of every mu and every lambda in w (for counting the free ones per solve)
+        self._mu_idx = np.array([j for blk, o in zip(flat, self._w_off, strict=False)
+                                 for j in range(int(o), int(o) + blk.n_mu)], dtype=int)
+        self._lam_idx = np.array([j for blk, o in zip(flat, self._w_off, strict=False)
+                                  for j in range(int(o) + blk.n_mu, int(o) + blk.n_mu + blk.n_lam)], dtype=int)
         self.slacks = ca.vertcat(*[blk.slack for blk in flat]) if flat else sym(0, 1)
 
     @property
@@ -596,12 +609,10 @@ class CollisionConstraintSet:
         return int(self.g.numel())
 
     def w_slice(self, k: int, i: int) -> slice:
-        j = k * self.n_slots + i
-        return slice(int(self._w_off[j]), int(self._w_off[j + 1]))
+        return self._w_slices[k * self.n_slots + i]
 
     def g_slice(self, k: int, i: int) -> slice:
-        j = k * self.n_slots + i
-        return slice(int(self._g_off[j]), int(self._g_off[j + 1]))
+        return self._g_slices[k * self.n_slots + i]
 
     def slack_cost(self, weight: float) -> Any:
         """``weight * sum(s)`` over the pair slacks (0 if the config is not soft)."""
@@ -614,16 +625,18 @@ class CollisionConstraintSet:
 
     def parameter_values(self, obstacles: Sequence[Sequence[ConvexPolygon | None]] | None) -> np.ndarray:
         """Numeric ``p`` of the blocks: ``obstacles[k][i]`` is the world polygon of slot i at stage k, or None."""
-        out = np.empty(self.p.numel())
-        pos = 0
         n = self.n_faces
+        out = np.empty((self.n_stages * self.n_slots, 3 * n))
+        A0, b0 = _dummy_obstacle(n)
+        out[:] = np.concatenate([A0[:, 0], A0[:, 1], b0])
         for k in range(self.n_stages):
             for i in range(self.n_slots):
                 poly = self._obstacle(obstacles, k, i)
-                A, b = _dummy_obstacle(n) if poly is None else pad_halfspaces(poly.A, poly.b, n)
-                out[pos:pos + 3 * n] = np.concatenate([A[:, 0], A[:, 1], b])
-                pos += 3 * n
-        return out
+                if poly is not None:
+                    A, b = pad_halfspaces(poly.A, poly.b, n)
+                    row = out[k * self.n_slots + i]
+                    row[:n], row[n:2 * n], row[2 * n:] = A[:, 0], A[:, 1], b
+        return out.reshape(-1)
 
     def bounds(self, culling: Any = None, obstacles: Sequence[Sequence[ConvexPolygon | None]] | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -683,12 +696,5 @@ class CollisionConstraintSet:
 
     def active_counts(self, lbw: np.ndarray, ubw: np.ndarray) -> dict[str, int]:
         """Numbers of free (not fixed) dual variables ``mu``, ``lambda`` under the bounds (Tab. 10.3)."""
-        n_mu = n_lam = 0
-        for k in range(self.n_stages):
-            for i in range(self.n_slots):
-                blk = self.blocks[k][i]
-                ws = self.w_slice(k, i)
-                free = ubw[ws] > lbw[ws]
-                n_mu += int(free[: blk.n_mu].sum())
-                n_lam += int(free[blk.n_mu: blk.n_mu + blk.n_lam].sum())
-        return {"n_mu": n_mu, "n_lambda": n_lam}
+        free = ubw > lbw
+        return {"n_mu": int(free[self._mu_idx].sum()), "n_lambda": int(free[self._lam_idx].sum())}
