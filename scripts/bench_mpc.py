@@ -200,10 +200,17 @@ def main() -> None:
            f"(iteration(on)/solve(off) <= 0.5) met by {sum(r[5] <= 0.5 for r in on)} of {len(on)} forms. "
            "The second reading asks for a total iteration time of at most "
            f"{0.5 * min(off_sum.values()) * 1e3:.0f}-{0.5 * max(off_sum.values()) * 1e3:.0f} ms over these "
-           f"{len(situations)} iterations; the NLP with no obstacle slot at all needs "
-           f"{floor[0]['solve_sum'] * 1e3:.0f} ms and with one slot {floor[1]['solve_sum'] * 1e3:.0f} ms, so "
-           "with this transcription (Sec. 10.1, IPOPT) culling cannot halve the solve time even if it removed "
-           "the whole collision part of the NLP and cost nothing itself."]
+           f"{len(situations)} iterations. The NLP with no obstacle slot at all already needs "
+           f"{floor[0]['solve_sum'] * 1e3:.0f} ms, which leaves "
+           f"{(0.5 * min(off_sum.values()) - floor[0]['solve_sum']) * 1e3:.0f}-"
+           f"{(0.5 * max(off_sum.values()) - floor[0]['solve_sum']) * 1e3:.0f} ms "
+           f"({(0.5 * min(off_sum.values()) - floor[0]['solve_sum']) / len(situations) * 1e3:.1f}-"
+           f"{(0.5 * max(off_sum.values()) - floor[0]['solve_sum']) / len(situations) * 1e3:.1f} ms per iteration) "
+           "for the culling and every collision constraint it keeps; one slot on every stage costs "
+           f"{floor[1]['solve_sum'] * 1e3:.0f} ms, more than the whole budget, and obstacle preparation with "
+           "culling costs "
+           f"{min(r[2]['cull_med'] for r in on):.1f}-{max(r[2]['cull_med'] for r in on):.1f} ms per iteration "
+           "(median). With this transcription (Sec. 10.1) and IPOPT the second reading is out of reach."]
     text = "\n".join(md)
     print(text)
     if not args.no_write:
