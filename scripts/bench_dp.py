@@ -4,7 +4,8 @@ against the same loop in one process without ROS (ratio = middleware cost), and 
 real-time mode; each in three layouts: one process per node spinning rclpy's SingleThreadedExecutor
 (``executor``, ``MSV_SPIN=executor``), one process per node spinning ``msv_ros.node_utils.spin_lean`` (``lean``,
 the launcher's default), and all nodes composed in one ``msv-container`` process (``composed``,
-``msv-launch --compose``).
+``msv-launch --compose``); in real time also ``composed+poll``: composed, the container busy-polling instead of
+sleeping between messages (``msv-launch --compose --busy-poll``).
 
 Real-time factor of the *stepping phase* only (node start-up and the wait for the first command excluded):
 ``(t_last - t_first) / (wall_last - wall_first)`` over the ``/clock`` ticks with t >= dt (a tick with t > 0
@@ -45,7 +46,8 @@ from msv_tools.benchmarks import BENCHMARKS_MD, machine_line, write_section
 SCENARIO = "dp_lumped"
 DT = 0.01  # s, the scenario's sim step (checked against the bag)
 LATE_S = 2.0  # s of simulated time after which the real-time latency is also shown separately
-LAYOUTS = ("executor", "lean", "composed")
+LAYOUTS = ("executor", "lean", "composed", "composed+poll")
+LOCKSTEP_LAYOUTS = ("executor", "lean", "composed")  # busy polling changes nothing when the chain never sleeps
 MARKER = "MSV_BENCH_DP_OWNER"  # env marker inherited by every process this script starts (stray check)
 
 
@@ -275,12 +277,13 @@ def run_graph(spin: str, mode_name: str, record: bool, duration: float, domain: 
     # the launcher passes MSV_SPIN on to its nodes (its own default is lean); "executor" opts out; "composed"
     # runs every node in one msv-container process (which always spins spin_lean)
     os.environ["MSV_SPIN"] = "executor" if spin == "executor" else "lean"
+    composed = spin.startswith("composed")
     mode = Mode.LOCKSTEP if mode_name == "lockstep" else Mode.REALTIME
     listener = GraphListener(domain)
     try:
         res = launch_scenario(SCENARIO, mode=mode, duration=duration, domain_id=domain, record=record,
                               bag_dir=bag_dir, quiet=True, summarize=False, timeout=max(240.0, 20 * duration),
-                              console=open(os.devnull, "w"), compose=spin == "composed")
+                              console=open(os.devnull, "w"), compose=composed, busy_poll=spin == "composed+poll")
     finally:
         time.sleep(0.2)
         listener.close()
@@ -405,6 +408,8 @@ def main(argv: list[str] | None = None) -> int:
                     ("realtime", True, a.rt_duration)]
             for mode_name, record, dur in plan:
                 for spin in spins:  # interleaved: the layouts see the same machine load
+                    if mode_name == "lockstep" and spin not in LOCKSTEP_LAYOUTS:
+                        continue
                     f = run_graph(spin, mode_name, record, dur, a.domain_id, bag_dir)
                     runs.append(f)
                     print(f"{f.label:<26} {spin:<8}: exit {f.returncode}, wall {f.wall:5.1f} s, "
@@ -446,7 +451,9 @@ def main(argv: list[str] | None = None) -> int:
         "spinning rclpy's SingleThreadedExecutor (`MSV_SPIN=executor`); `lean` = one process per node, each "
         "spinning `msv_ros.node_utils.spin_lean` (the launcher's default); `composed` = the same five nodes as "
         "components of one `msv-container` process, spun by one `spin_lean` thread (`msv-launch --compose`; "
-        "the recorder stays a process of its own). Runs interleaved. RTF = real-time factor "
+        "the recorder stays a process of its own); in real time also `composed+poll` = composed with "
+        "`--busy-poll` (the container's thread polls instead of sleeping: one core kept busy). Runs interleaved. "
+        "RTF = real-time factor "
         "of the stepping phase (ticks with t ≥ dt: start-up and the first answer excluded); source `bag` = "
         "`/clock` stamps vs their `log_time`, `listener` = the same on the receive times of a `/clock` "
         "subscriber in the benchmark process; `sim` = the sim's diagnostics `real_time_factor` (from its first "
@@ -529,7 +536,7 @@ def main(argv: list[str] | None = None) -> int:
 
     md += ["", "Targets (issue 2), per layout: lockstep graph ≥ 5× real time (best of the lockstep runs): "
            + "; ".join(f"{lay}: {'met' if lock_best(lay) >= 5 else 'NOT met'} ({_fmt(lock_best(lay))}×)"
-                       for lay in spins)
+                       for lay in spins if lay in LOCKSTEP_LAYOUTS)
            + ". Latency median ≤ 2 ms and p99 ≤ 10 ms in real-time mode (the sim's measurement): "
            + "; ".join(lat_line(lay) for lay in spins) + ".",
            "", "Per part (their own scripts and sections):", "", *quoted_figures()]

@@ -65,7 +65,6 @@ DISTANCE and the two signed-distance forms equal the exact distance / signed dis
 from __future__ import annotations
 
 import functools
-
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum

@@ -14,6 +14,9 @@ Usage (``msv-launch SCENARIO --compose`` builds this command)::
     msv-container --node msv_sim=msv-sim --node msv_estimator=msv-estimator:sim_time ... \\
         --ros-args -r __ns:=/msv --params-file params.yaml
 
+``--busy-poll`` makes the spin thread poll instead of sleeping between messages (lower real-time latency for
+one core kept busy; :func:`msv_ros.node_utils.spin_lean`).
+
 ``--node NAME=COMPONENT[:sim_time]``: ``COMPONENT`` is an executable name registered in the entry-point group
 ``msv_gnc.components`` (pyproject.toml) or ``package.module:Class``; ``sim_time`` sets ``use_sim_time`` for
 that node. The arguments after ``--ros-args`` are the process's global ROS arguments (namespace, parameter
@@ -99,8 +102,10 @@ def build_nodes(specs: Sequence[ComponentSpec], **node_kwargs: Any) -> list[Node
     return nodes
 
 
-def run_container(specs: Sequence[ComponentSpec], ros_args: Sequence[str] | None = None) -> int:
-    """Build the nodes and spin them until shutdown or until the run's owner is done; the exit code."""
+def run_container(specs: Sequence[ComponentSpec], ros_args: Sequence[str] | None = None,
+                  busy_poll: bool = False) -> int:
+    """Build the nodes and spin them until shutdown or until the run's owner is done; the exit code.
+    ``busy_poll``: see :func:`msv_ros.node_utils.spin_lean` (one core kept busy for lower latency)."""
     rclpy.init(args=["msv-container", *(ros_args or [])])
     nodes: list[Node] = []
     try:
@@ -108,7 +113,7 @@ def run_container(specs: Sequence[ComponentSpec], ros_args: Sequence[str] | None
         for node in nodes:
             if hasattr(node, "on_done") and hasattr(node, "exit_code"):
                 node.on_done = rclpy.try_shutdown  # the simulator ends the run at its final time
-        spin_lean(nodes)
+        spin_lean(nodes, busy_poll=busy_poll)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:
@@ -131,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--node", action="append", default=[], metavar="NAME=COMPONENT[:sim_time]",
                    help="a node of the container (repeatable; spun in this order)")
     p.add_argument("--list", action="store_true", help="print the registered components and exit")
+    p.add_argument("--busy-poll", action="store_true",
+                   help="never block in the wait set: lower latency, one core kept busy (spin_lean)")
     opts = p.parse_args(args)
     if opts.list:
         for name, target in sorted(registered_components().items()):
@@ -145,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     except ComponentError as e:
         print(f"msv-container: {e}", file=sys.stderr)
         return 2
-    return run_container(specs, ros_args)
+    return run_container(specs, ros_args, busy_poll=opts.busy_poll)
 
 
 if __name__ == "__main__":

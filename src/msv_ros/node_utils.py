@@ -62,7 +62,7 @@ RCLError = _rclpy.RCLError
 # ------------------------------------------------------------------------------------------ run_node
 
 
-def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05) -> None:
+def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05, busy_poll: bool = False) -> None:
     """Spin one node, or several nodes of one process, with less overhead per callback than rclpy's
     SingleThreadedExecutor.
 
@@ -71,7 +71,14 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05) -> None:
     builds a new wait set and an asyncio-style task for every callback (~80 us each in Python here). Everything
     else (parameter services, other waitables) is served by a SingleThreadedExecutor every ``other_period`` s.
     Callbacks run in this thread, in order (nodes in the given order); exceptions propagate, with a note naming
-    the node and the topic. Returns when the context shuts down. With ``MSV_TRACE=<dir>`` every callback and
+    the node and the topic. Returns when the context shuts down.
+
+    With ``busy_poll=True`` the wait never blocks: the thread polls its wait set and keeps one core busy all the
+    time. On this VM a thread that sleeps between steps comes back slowly (in real time the same chain took
+    ~1.6x as long per step as in lockstep, where it never sleeps); polling removes that at the price of a core,
+    the classic trade of low-latency control loops. Use it for one process (a container), not for every node.
+
+    With ``MSV_TRACE=<dir>`` every callback and
     publish is timed (:mod:`msv_ros.trace`); the trace file is named after the node, or ``container`` for
     several.
     """
@@ -123,7 +130,7 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05) -> None:
                     wait_set.add_subscription(sub_entry[0])
                 for timer_entry in timers:
                     wait_set.add_timer(timer_entry[0])
-                wait_set.wait(int(timeout * 1e9))
+                wait_set.wait(0 if busy_poll else int(timeout * 1e9))
                 if not ctx.ok():
                     break
                 woke = time.perf_counter()

@@ -532,6 +532,7 @@ def launch_scenario(
     summarize: bool = True,
     compose: bool | None = None,
     final_grace: float = 2.0,
+    busy_poll: bool = False,
 ) -> LaunchResult:
     """Run a scenario to its end and return what happened (the Python API of ``msv-launch``).
 
@@ -565,9 +566,16 @@ def launch_scenario(
     compose : bool, optional
         Run all nodes as components of one ``msv-container`` process (ROS 2 composition) instead of one process
         each (default: the scenario's ``compose`` key, else False). Same nodes, names, parameters and topics.
+    busy_poll : bool
+        With ``compose``: the container polls instead of sleeping between messages (``msv-container
+        --busy-poll``): lower latency in real time, one core kept busy. Not for one process per node.
     """
     console = console or sys.stdout
     sc = load_scenario(name, overrides, duration=duration, mode=mode, seed=seed)
+    composed = sc.compose if compose is None else compose
+    if busy_poll and not composed:
+        raise ScenarioError("busy polling needs the nodes composed (--compose): one polling process per node "
+                            "would keep every core busy")
     do_record = sc.record if record is None else record
     domain = default_domain_id() if domain_id is None else int(domain_id)
     stem = f"{sc.name}-{utc_stamp()}"
@@ -616,9 +624,9 @@ def launch_scenario(
                 time.sleep(0.02)
             say(f"recording to {bag}")
         ros_args = ["--ros-args", "-r", f"__ns:={sc.namespace}", "--params-file", str(params_file)]
-        if sc.compose if compose is None else compose:
-            procs.append(_Proc(CONTAINER, container_command(sc, ros_args), env, logs, quiet, console,
-                               members=[s.name for s in sc.nodes]))
+        if composed:
+            cmd = container_command(sc, ros_args, busy_poll=busy_poll)
+            procs.append(_Proc(CONTAINER, cmd, env, logs, quiet, console, members=[s.name for s in sc.nodes]))
             say(f"nodes composed in one process ({CONTAINER}): {', '.join(s.name for s in sc.nodes)}")
         else:
             for spec in sc.nodes:
@@ -728,9 +736,9 @@ def launch_scenario(
     return result
 
 
-def container_command(sc: Scenario, ros_args: Sequence[str]) -> list[str]:
+def container_command(sc: Scenario, ros_args: Sequence[str], busy_poll: bool = False) -> list[str]:
     """The ``msv-container`` command running every node of ``sc`` (in the scenario's order)."""
-    cmd = [sys.executable, "-m", "msv_ros.container"]
+    cmd = [sys.executable, "-m", "msv_ros.container", *(["--busy-poll"] if busy_poll else [])]
     for spec in sc.nodes:
         if not spec.component:
             raise ScenarioError(f"node {spec.name!r}: no component known for --compose (give `component:`)")
@@ -785,6 +793,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the nodes as components of one process (msv-container) instead of one process each")
     c.add_argument("--processes", dest="compose", action="store_const", const=False,
                    help="one process per node (the default unless the scenario sets `compose: true`)")
+    p.add_argument("--busy-poll", action="store_true",
+                   help="with --compose: the container polls instead of sleeping (lower latency, one core busy)")
     return p
 
 
@@ -809,7 +819,7 @@ def main(args: list[str] | None = None) -> int:
             domain_id=opts.domain_id, bag_dir=opts.bag_dir, bag_path=opts.output,
             record=False if opts.no_record else None, log_dir=opts.log_dir, quiet=opts.quiet,
             timeout=opts.timeout, stall_timeout=opts.stall_timeout, stop_event=stop, hurry_event=hurry,
-            compose=opts.compose,
+            compose=opts.compose, busy_poll=opts.busy_poll,
         )
     except ScenarioError as e:
         print(f"msv-launch: {e}", file=sys.stderr)

@@ -58,6 +58,7 @@ def test_launcher_builds_the_container_command():
     assert nodes == ["msv_sim=msv-sim", "msv_estimator=msv-estimator:sim_time", "msv_guidance=msv-guidance",
                      "msv_controller=msv-controller:sim_time", "msv_allocation=msv-allocation:sim_time"]
     assert cmd[-3:] == ["--ros-args", "-r", "__ns:=/msv"]
+    assert container_command(sc, [], busy_poll=True)[3] == "--busy-poll"
     sc.nodes[0] = type(sc.nodes[0])("odd", ("/bin/true",), True, "")
     with pytest.raises(ScenarioError, match="no component known"):
         container_command(sc, [])
@@ -141,3 +142,11 @@ def test_a_raising_callback_is_named_in_the_traceback(rclpy_context):
     assert any("node /faulty" in n and "/tick" in n for n in caught[0].__notes__)
     for n in (quiet, faulty, talker):
         n.destroy_node()
+
+
+def test_busy_polling_needs_a_container(tmp_path):
+    """One polling process per node would keep every core busy: refused before anything starts."""
+    from msv_tools.launch import launch_scenario
+
+    with pytest.raises(ScenarioError, match="busy polling needs the nodes composed"):
+        launch_scenario("dp_lumped", busy_poll=True, compose=False, log_dir=tmp_path, record=False)
