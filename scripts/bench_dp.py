@@ -22,7 +22,8 @@ Writes the section ``dp_graph`` of docs/BENCHMARKS.md and prints the same table.
 estimator predict/update have their own scripts (``bench_allocation.py``, ``bench_estimator.py``); their
 current headline figures are quoted from their sections.
 
-    scripts/bench_dp.py [--duration 35] [--rt-duration 10] [--domain-id 77] [--layout all] [--no-write]
+    scripts/bench_dp.py [--duration 35] [--rt-duration 10] [--domain-id 77] [--layout all] [--repeats 2]
+                        [--no-write]
 """
 
 from __future__ import annotations
@@ -53,13 +54,17 @@ MARKER = "MSV_BENCH_DP_OWNER"  # env marker inherited by every process this scri
 
 # ------------------------------------------------------------------------------------------- listener
 class GraphListener:
-    """``/clock`` receive times and the sim's last diagnostics, from a thread of this process."""
+    """``/clock`` receive times and the sim's last diagnostics, from a thread of this process.
+
+    Light on purpose (every remote reader of ``/clock`` costs the graph a delivery per step, and this process
+    shares the 2 cores with it): the ``/clock`` subscription is raw (the CDR bytes are kept with their receive
+    time and deserialized after the run, or the latest one when the CPU sampler asks) and the thread spins
+    ``spin_lean`` instead of rclpy's executor."""
 
     def __init__(self, domain_id: int, namespace: str = "/msv") -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.signals import SignalHandlerOptions
         from rosgraph_msgs.msg import Clock
@@ -69,38 +74,52 @@ class GraphListener:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node("bench_dp_listener", context=self.context, start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.clock: list[tuple[int, int]] = []  # (stamp ns, monotonic ns)
+        self._raw: list[tuple[bytes, int]] = []  # (serialized Clock, monotonic ns)
         self.sim_diag: dict[str, str] = {}
-        self.node.create_subscription(Clock, "/clock", self._on_clock, qos.CLOCK)
+        self.node.create_subscription(Clock, "/clock", self._on_clock, qos.CLOCK, raw=True)
         self.node.create_subscription(DiagnosticArray, f"{namespace}/msv_sim/diagnostics", self._on_diag,
                                       qos.COMMAND)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
-        self.cpu = CpuSampler(lambda: self.clock[-1][0] if self.clock else -1, self._stop)
+        self.cpu = CpuSampler(self.latest_stamp, self._stop)
 
-    def _on_clock(self, msg: Any) -> None:
-        self.clock.append((msg.clock.sec * 1_000_000_000 + msg.clock.nanosec, time.monotonic_ns()))
+    def _on_clock(self, raw: bytes) -> None:
+        self._raw.append((raw, time.monotonic_ns()))
+
+    @staticmethod
+    def _stamp(raw: bytes) -> int:
+        from rclpy.serialization import deserialize_message
+        from rosgraph_msgs.msg import Clock
+
+        m = deserialize_message(raw, Clock)
+        return int(m.clock.sec * 1_000_000_000 + m.clock.nanosec)
+
+    def latest_stamp(self) -> int:
+        return self._stamp(self._raw[-1][0]) if self._raw else -1
+
+    @property
+    def clock(self) -> list[tuple[int, int]]:
+        """(stamp ns, monotonic ns) of every /clock received."""
+        return [(self._stamp(raw), t) for raw, t in self._raw]
 
     def _on_diag(self, msg: Any) -> None:
         for st in msg.status:
             self.sim_diag.update({kv.key: kv.value for kv in st.values})
 
     def _spin(self) -> None:
-        while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
+        from msv_ros.node_utils import spin_lean
+
+        spin_lean(self.node)  # returns when close() shuts the context down
 
     def close(self) -> None:
         import rclpy
 
         self._stop.set()
-        self._thread.join(timeout=2.0)
         self.cpu.join()
-        self.executor.shutdown()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=2.0)
         self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
 
 
 # ------------------------------------------------------------------------------------------- CPU time
@@ -371,6 +390,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "77")))
     ap.add_argument("--layout", choices=["all", *LAYOUTS], default="all",
                     help="node layout(s) to run: one process per node (executor / lean spin) or composed")
+    ap.add_argument("--repeats", type=int, default=2,
+                    help="lockstep --no-record runs per layout (the host's load varies between runs)")
     ap.add_argument("--no-write", action="store_true", help="print only, do not touch docs/BENCHMARKS.md")
     a = ap.parse_args(argv)
 
@@ -404,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory(prefix="bench_dp_") as tmp:
             bag_dir = Path(tmp)
             in_process()
-            plan = [("lockstep", False, a.duration), ("lockstep", True, a.duration),
+            plan = [*[("lockstep", False, a.duration)] * a.repeats, ("lockstep", True, a.duration),
                     ("realtime", True, a.rt_duration)]
             for mode_name, record, dur in plan:
                 for spin in spins:  # interleaved: the layouts see the same machine load
@@ -520,8 +541,11 @@ def main(argv: list[str] | None = None) -> int:
                       f" | {_fmt(f.bag_lat_median_ms, '.3f')} | {_fmt(f.bag_lat_p99_ms, '.3f')} | "
                       + (f"{f.bag_lat_late[0]:.3f} / {f.bag_lat_late[1]:.3f}" if f.bag_lat_late else "–")
                       + f" | {f.lat_n} | {_fmt(f.rtf)} |")
+    def lock_rtfs(layout: str) -> list[float]:
+        return [f.rtf for f in runs if f.mode == "lockstep" and f.spin == layout and np.isfinite(f.rtf)]
+
     def lock_best(layout: str) -> float:
-        v = [f.rtf for f in runs if f.mode == "lockstep" and f.spin == layout and np.isfinite(f.rtf)]
+        v = lock_rtfs(layout)
         return max(v) if v else float("nan")
 
     def lat_line(layout: str) -> str:
@@ -535,7 +559,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"p99 {_fmt(f.lat_p99_ms, '.2f')} ms)")
 
     md += ["", "Targets (issue 2), per layout: lockstep graph ≥ 5× real time (best of the lockstep runs): "
-           + "; ".join(f"{lay}: {'met' if lock_best(lay) >= 5 else 'NOT met'} ({_fmt(lock_best(lay))}×)"
+           + "; ".join(f"{lay}: {'met' if lock_best(lay) >= 5 else 'NOT met'} ({_fmt(lock_best(lay))}×; "
+                       f"{sum(r >= 5 for r in lock_rtfs(lay))} of {len(lock_rtfs(lay))} runs ≥ 5×)"
                        for lay in spins if lay in LOCKSTEP_LAYOUTS)
            + ". Latency median ≤ 2 ms and p99 ≤ 10 ms in real-time mode (the sim's measurement): "
            + "; ".join(lat_line(lay) for lay in spins) + ".",
