@@ -82,90 +82,127 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05, busy_pol
     publish is timed (:mod:`msv_ros.trace`); the trace file is named after the node, or ``container`` for
     several.
     """
-    group: list[Node] = [nodes] if isinstance(nodes, Node) else list(nodes)
-    if not group:
-        raise ValueError("spin_lean: no node to spin")
-    trace = Trace.from_env()
-    if trace is not None:
-        trace.trace_publishes()
-    import contextlib
-
-    ctx = group[0].context
-    fallback = SingleThreadedExecutor(context=ctx)
-    for node in group:
-        fallback.add_node(node)
-    stack = contextlib.ExitStack()
-    key: tuple[tuple[int, ...], tuple[int, ...]] | None = None
-    # (handle, its pointer, callback, message type, raw, with_info, node, topic) per subscription; a handle stays
-    # valid while entered in ``stack`` (rclpy defers its destruction), so the pointers are stable between rebuilds
-    subs: list[tuple[Any, int, Callable[..., Any], Any, bool, bool, Node, str]] = []
-    timers: list[tuple[Any, int, Callable[..., Any], Node]] = []
-    wait_set: Any = None
-    next_other = time.monotonic()
+    spinner = LeanSpinner(nodes, other_period=other_period, busy_poll=busy_poll)
     try:
-        while ctx.ok():
-            if key is None or time.monotonic() >= next_other:  # entities change rarely: checked with the fallback
-                cur = (tuple(id(s) for n in group for s in n.subscriptions),
-                       tuple(id(t) for n in group for t in n.timers))
-                if cur != key:
-                    stack.close()
-                    stack = contextlib.ExitStack()
-                    subs, timers = [], []
-                    for n in group:
-                        for sub in n.subscriptions:
-                            stack.enter_context(sub.handle)
-                            subs.append((sub.handle, sub.handle.pointer, sub.callback, sub.msg_type, sub.raw,
-                                         sub._callback_type is not sub.CallbackType.MessageOnly, n, sub.topic_name))
-                        for tm in n.timers:
-                            stack.enter_context(tm.handle)
-                            timers.append((tm.handle, tm.handle.pointer, tm.callback, n))
-                    stack.enter_context(ctx.handle)  # type: ignore[arg-type]
-                    wait_set = (_rclpy.WaitSet(len(subs), 0, len(timers), 0, 0, 0, ctx.handle)
-                                if subs or timers else None)
-                    key = cur
-            timeout = max(0.0, next_other - time.monotonic())
-            if wait_set is not None:
-                wait_set.clear_entities()
-                for sub_entry in subs:
-                    wait_set.add_subscription(sub_entry[0])
-                for timer_entry in timers:
-                    wait_set.add_timer(timer_entry[0])
-                wait_set.wait(0 if busy_poll else int(timeout * 1e9))
-                if not ctx.ok():
-                    break
-                woke = time.perf_counter()
-                ready_timers = set(wait_set.get_ready_entities("timer"))
-                if ready_timers:
-                    for handle, pointer, callback, node in timers:
-                        if pointer in ready_timers:
-                            handle.call_timer()
-                            a = time.perf_counter()
-                            _run(node, "a timer", callback)
-                            if trace is not None:
-                                trace.add(woke, a, time.perf_counter(), "timer")
-                ready_subs = set(wait_set.get_ready_entities("subscription"))
-                for handle, pointer, callback, msg_type, raw, with_info, node, topic in subs:
-                    if pointer in ready_subs:
-                        while (taken := _take(handle, msg_type, raw, ctx)) is not None:
-                            a = time.perf_counter()
-                            if with_info:
-                                _run(node, topic, callback, taken[0], taken[1])
-                            else:
-                                _run(node, topic, callback, taken[0])
-                            if trace is not None:
-                                trace.add(woke, a, time.perf_counter(), topic)
-            else:
-                time.sleep(timeout)
-            if time.monotonic() >= next_other:
-                fallback.spin_once(timeout_sec=0.0)
-                next_other = time.monotonic() + other_period
+        while spinner.context.ok():
+            if not spinner.spin_once():
+                break
     finally:
-        if trace is not None:
-            trace.dump(group[0].get_name() if len(group) == 1 else "container")
-        stack.close()
-        for node in group:
-            fallback.remove_node(node)
-        fallback.shutdown()
+        spinner.close()
+
+
+class LeanSpinner:
+    """The loop of :func:`spin_lean`, one wake-up at a time (for a caller with a loop of its own, such as the
+    launcher's ``/clock`` watch): ``spin_once(timeout)`` waits at most ``timeout`` s (default: until the
+    fallback executor is due), serves the ready timers, drains the ready subscriptions, and runs the fallback
+    executor when due. ``close()`` releases the handles and writes the trace (``MSV_TRACE``)."""
+
+    def __init__(self, nodes: Node | Sequence[Node], other_period: float = 0.05, busy_poll: bool = False) -> None:
+        import contextlib
+
+        self.group: list[Node] = [nodes] if isinstance(nodes, Node) else list(nodes)
+        if not self.group:
+            raise ValueError("spin_lean: no node to spin")
+        self.other_period = float(other_period)
+        self.busy_poll = bool(busy_poll)
+        self.trace = Trace.from_env()
+        if self.trace is not None:
+            self.trace.trace_publishes()
+        self.context = self.group[0].context
+        self._fallback = SingleThreadedExecutor(context=self.context)
+        for node in self.group:
+            self._fallback.add_node(node)
+        self._stack = contextlib.ExitStack()
+        self._key: tuple[tuple[int, ...], tuple[int, ...]] | None = None
+        # (handle, its pointer, callback, message type, raw, with_info, node, topic) per subscription; a handle
+        # stays valid while entered in the stack (rclpy defers its destruction): stable pointers between rebuilds
+        self._subs: list[tuple[Any, int, Callable[..., Any], Any, bool, bool, Node, str]] = []
+        self._timers: list[tuple[Any, int, Callable[..., Any], Node]] = []
+        self._wait_set: Any = None
+        self._next_other = time.monotonic()
+
+    def _refresh(self) -> None:
+        """Rebuild the entity table and the wait set if the nodes' subscriptions or timers changed."""
+        import contextlib
+
+        group = self.group
+        cur = (tuple(id(s) for n in group for s in n.subscriptions), tuple(id(t) for n in group for t in n.timers))
+        if cur == self._key:
+            return
+        self._stack.close()
+        self._stack = contextlib.ExitStack()
+        self._subs, self._timers = [], []
+        for n in group:
+            for sub in n.subscriptions:
+                self._stack.enter_context(sub.handle)
+                self._subs.append((sub.handle, sub.handle.pointer, sub.callback, sub.msg_type, sub.raw,
+                                   sub._callback_type is not sub.CallbackType.MessageOnly, n, sub.topic_name))
+            for tm in n.timers:
+                self._stack.enter_context(tm.handle)
+                self._timers.append((tm.handle, tm.handle.pointer, tm.callback, n))
+        self._stack.enter_context(self.context.handle)  # type: ignore[arg-type]
+        self._wait_set = (_rclpy.WaitSet(len(self._subs), 0, len(self._timers), 0, 0, 0, self.context.handle)
+                          if self._subs or self._timers else None)
+        self._key = cur
+
+    def spin_once(self, timeout: float | None = None) -> bool:
+        """One wake-up (see the class docstring); False if the context was shut down meanwhile."""
+        ctx, trace = self.context, self.trace
+        if self._key is None or time.monotonic() >= self._next_other:  # entities change rarely
+            self._refresh()
+        due = max(0.0, self._next_other - time.monotonic())
+        wait = due if timeout is None else min(due, max(0.0, timeout))
+        wait_set = self._wait_set
+        if wait_set is not None:
+            wait_set.clear_entities()
+            for sub_entry in self._subs:
+                wait_set.add_subscription(sub_entry[0])
+            for timer_entry in self._timers:
+                wait_set.add_timer(timer_entry[0])
+            wait_set.wait(0 if self.busy_poll else int(wait * 1e9))
+            if not ctx.ok():
+                return False
+            woke = time.perf_counter()
+            ready_timers = set(wait_set.get_ready_entities("timer"))
+            if ready_timers:
+                for handle, pointer, callback, node in self._timers:
+                    if pointer in ready_timers:
+                        handle.call_timer()
+                        a = time.perf_counter()
+                        _run(node, "a timer", callback)
+                        if trace is not None:
+                            trace.add(woke, a, time.perf_counter(), "timer")
+            ready_subs = set(wait_set.get_ready_entities("subscription"))
+            for handle, pointer, callback, msg_type, raw, with_info, node, topic in self._subs:
+                if pointer in ready_subs:
+                    while (taken := _take(handle, msg_type, raw, ctx)) is not None:
+                        a = time.perf_counter()
+                        if with_info:
+                            _run(node, topic, callback, taken[0], taken[1])
+                        else:
+                            _run(node, topic, callback, taken[0])
+                        if trace is not None:
+                            trace.add(woke, a, time.perf_counter(), topic)
+        else:
+            time.sleep(wait)
+        if time.monotonic() >= self._next_other:
+            if not ctx.ok():
+                return False
+            try:
+                self._fallback.spin_once(timeout_sec=0.0)
+            except ExternalShutdownException:  # the context went down between the check and the wait
+                return False
+            self._next_other = time.monotonic() + self.other_period
+        return ctx.ok()
+
+    def close(self) -> None:
+        if self.trace is not None:
+            self.trace.dump(self.group[0].get_name() if len(self.group) == 1 else "container")
+            self.trace = None
+        self._stack.close()
+        for node in self.group:
+            self._fallback.remove_node(node)
+        self._fallback.shutdown()
 
 
 def _run(node: Node, what: str, callback: Callable[..., Any], *args: Any) -> None:
@@ -585,6 +622,7 @@ __all__ = [
     "MatchReporter",
     "require_finite",
     "run_node",
+    "LeanSpinner",
     "spin_lean",
     "spin_until_shutdown",
 ]

@@ -380,12 +380,15 @@ def stop_processes(
 
 
 class _ClockWatch:
-    """Follows /clock from the launcher's own rclpy context (domain of the run)."""
+    """Follows /clock from the launcher's own rclpy context (domain of the run).
+
+    Light, because every reader of ``/clock`` costs the graph a delivery per step and this process shares the
+    cores with it: the subscription is raw (only the newest tick of a wake-up is deserialized) and it is spun
+    by :class:`msv_ros.node_utils.LeanSpinner`, which drains all queued ticks per wake-up."""
 
     def __init__(self, domain_id: int, namespace: str = "/msv"):
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.signals import SignalHandlerOptions
         from rosgraph_msgs.msg import Clock
@@ -395,13 +398,13 @@ class _ClockWatch:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node("launcher", context=self.context, start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
         self.sim_time: float | None = None
         self.last_advance = time.monotonic()
         self.first: tuple[float, float] | None = None  # (sim, wall) of the first tick
         self.last: tuple[float, float] | None = None
-        self.node.create_subscription(Clock, "/clock", self._on_clock, qos.CLOCK)
+        self._clock_type = Clock
+        self._newest: tuple[bytes, float] | None = None  # raw tick and its receive time, not yet read
+        self.node.create_subscription(Clock, "/clock", self._on_clock, qos.CLOCK, raw=True)
         from std_msgs.msg import Empty
 
         self.namespace = namespace.rstrip("/") or "/"
@@ -417,6 +420,9 @@ class _ClockWatch:
         # one latched writer per node: qos.LATCHED_MANY keeps every node's report when they arrive together
         self.node.create_subscription(DiagnosticStatus, f"{namespace.rstrip('/')}/{MATCH_TOPIC}", self._on_matched,
                                       qos.LATCHED_MANY)
+        from msv_ros.node_utils import LeanSpinner
+
+        self._spinner = LeanSpinner(self.node)
 
     def release_start(self) -> None:
         """Publish the (latched) start signal the sim waits for with ``wait_for_start``."""
@@ -464,9 +470,22 @@ class _ClockWatch:
                     return f"{name} has matched {n}/{seen} publishers of {topic}"
         return ""
 
-    def _on_clock(self, msg: Any) -> None:
-        t = msg.clock.sec + 1e-9 * msg.clock.nanosec
+    def _on_clock(self, raw: bytes) -> None:
         now = time.monotonic()
+        if self.first is None:  # the first tick itself, for the real-time factor
+            self._newest = (raw, now)
+            self._read_newest()
+        self._newest = (raw, now)
+
+    def _read_newest(self) -> None:
+        from rclpy.serialization import deserialize_message
+
+        if self._newest is None:
+            return
+        raw, now = self._newest
+        self._newest = None
+        msg = deserialize_message(raw, self._clock_type)
+        t = msg.clock.sec + 1e-9 * msg.clock.nanosec
         if self.sim_time is None or t > self.sim_time:
             self.last_advance = now
         self.sim_time = t
@@ -475,7 +494,8 @@ class _ClockWatch:
         self.last = (t, now)
 
     def spin(self, timeout: float) -> None:
-        self.executor.spin_once(timeout_sec=timeout)
+        self._spinner.spin_once(timeout)
+        self._read_newest()
 
     @property
     def real_time_factor(self) -> float | None:
@@ -486,7 +506,7 @@ class _ClockWatch:
     def close(self) -> None:
         import rclpy
 
-        self.executor.shutdown()
+        self._spinner.close()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
