@@ -128,7 +128,8 @@ def test_culling_removes_half_of_the_duals(run) -> None:
 
 
 def test_lockstep_run_repeats(run, tmp_path: Path) -> None:
-    """Same scenario and seeds, 30 s: bit-identical (the MPC's CPU budget is raised so that solves end on their
+    """Same scenario and seeds, 30 s, the nodes composed in one process this time (``--compose``):
+    bit-identical to the process run (the MPC's CPU budget is raised so that solves end on their
     iterations; ``obstacle_delay`` makes the obstacle set independent of when the AIS snapshots arrive; the
     launcher starts time only when every node has matched every publisher it subscribes to: a late match once
     lost the estimator's first odometry, and the MPC answered t = 0 without it)."""
@@ -140,7 +141,7 @@ def test_lockstep_run_repeats(run, tmp_path: Path) -> None:
     domain, fd = acquire_domain_id()
     try:
         res = launch_scenario(SCENARIO, mode=Mode.LOCKSTEP, domain_id=domain, bag_path=tmp_path / "again.mcap",
-                              duration=30.0, quiet=True, timeout=600.0)
+                              duration=30.0, quiet=True, timeout=600.0, compose=True)
     finally:
         os.close(fd)
     assert res.returncode == 0, f"{res.reason}, logs in {res.log_dir}"
