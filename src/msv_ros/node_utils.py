@@ -75,7 +75,7 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05, busy_pol
 
     With ``busy_poll=True`` the wait never blocks: the thread polls its wait set and keeps one core busy all the
     time. On this VM a thread that sleeps between steps comes back slowly (in real time the same chain took
-    ~1.6x as long per step as in lockstep, where it never sleeps); polling removes that at the price of a core,
+    ~1.6x as long per step as in lockstep, where it never sleeps); polling cuts most of that at the price of a core,
     the classic trade of low-latency control loops. Use it for one process (a container), not for every node.
 
     With ``MSV_TRACE=<dir>`` every callback and
