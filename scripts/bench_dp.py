@@ -426,11 +426,13 @@ def main(argv: list[str] | None = None) -> int:
             bag_dir = Path(tmp)
             in_process()
             plan = [*[("lockstep", False, a.duration)] * a.repeats, ("lockstep", True, a.duration),
-                    ("realtime", True, a.rt_duration)]
+                    ("realtime", True, a.rt_duration), ("realtime", False, a.rt_duration)]
             for mode_name, record, dur in plan:
                 for spin in spins:  # interleaved: the layouts see the same machine load
                     if mode_name == "lockstep" and spin not in LOCKSTEP_LAYOUTS:
                         continue
+                    if mode_name == "realtime" and not record and spin == "executor":
+                        continue  # the slowest layout, recorded above
                     f = run_graph(spin, mode_name, record, dur, a.domain_id, bag_dir)
                     runs.append(f)
                     print(f"{f.label:<26} {spin:<8}: exit {f.returncode}, wall {f.wall:5.1f} s, "
@@ -530,7 +532,8 @@ def main(argv: list[str] | None = None) -> int:
                "| layout | " + " | ".join(keys) + " |", "|---|" + "---:|" * len(keys)]
         for f in hop_runs:
             md.append(f"| {f.spin} | " + " | ".join(_fmt(f.hops_ms.get(k), '.2f') for k in keys) + " |")
-    md += ["", "Closed-loop latency in real-time mode (`mode=Mode.REALTIME`, recorded, with the scenario's "
+    md += ["", "Closed-loop latency in real-time mode (`mode=Mode.REALTIME`, recorded and `--no-record`, with the "
+           "scenario's "
            "`realtime_parameters`: the allocation fallback's 4 ms `nlp_deadline` and per-solve CPU limit; "
            "before them the fallback's up-to-70 ms solves in the first 5 s made the p99 ~107 ms): `sim` = the sim's "
            "own measurement, wall time from publishing step k to receiving `allocation/actuators` stamped t_k "
@@ -538,12 +541,13 @@ def main(argv: list[str] | None = None) -> int:
            "`bag` = `log_time` of that command minus `log_time` of `/clock` t_k at the recorder; "
            f"`bag, t ≥ {LATE_S:g} s` = the same without the first {LATE_S:g} s of the run. Commands matched = "
            "steps whose command the recorder saw.", "",
-           "| layout | exit | sim: median ms | sim: p99 ms | bag: median ms | bag: p99 ms | "
+           "| layout | recorded | exit | sim: median ms | sim: p99 ms | bag: median ms | bag: p99 ms | "
            f"bag, t ≥ {LATE_S:g} s: median / p99 ms | commands matched (bag) | RTF (bag) |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+           "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for f in runs:
         if f.mode == "realtime":
-            md.append(f"| {f.spin} | {f.returncode} | {_fmt(f.lat_median_ms, '.3f')} | {_fmt(f.lat_p99_ms, '.3f')}"
+            md.append(f"| {f.spin} | {'yes' if f.record else 'no'} | {f.returncode} | "
+                      f"{_fmt(f.lat_median_ms, '.3f')} | {_fmt(f.lat_p99_ms, '.3f')}"
                       f" | {_fmt(f.bag_lat_median_ms, '.3f')} | {_fmt(f.bag_lat_p99_ms, '.3f')} | "
                       + (f"{f.bag_lat_late[0]:.3f} / {f.bag_lat_late[1]:.3f}" if f.bag_lat_late else "–")
                       + f" | {f.lat_n} | {_fmt(f.rtf)} |")
@@ -558,11 +562,13 @@ def main(argv: list[str] | None = None) -> int:
         rt = [f for f in runs if f.mode == "realtime" and f.spin == layout]
         if not rt:
             return f"{layout}: not run"
-        f = rt[0]
-        ok = (f.lat_median_ms is not None and f.lat_median_ms <= 2.0 and f.lat_p99_ms is not None
-              and f.lat_p99_ms <= 10.0)
-        return (f"{layout}: {'met' if ok else 'NOT met'} (median {_fmt(f.lat_median_ms, '.2f')} ms, "
-                f"p99 {_fmt(f.lat_p99_ms, '.2f')} ms)")
+        parts = []
+        for f in rt:
+            ok = (f.lat_median_ms is not None and f.lat_median_ms <= 2.0 and f.lat_p99_ms is not None
+                  and f.lat_p99_ms <= 10.0)
+            parts.append(f"{'recorded' if f.record else '--no-record'} {'met' if ok else 'NOT met'} (median "
+                         f"{_fmt(f.lat_median_ms, '.2f')} ms, p99 {_fmt(f.lat_p99_ms, '.2f')} ms)")
+        return f"{layout}: " + ", ".join(parts)
 
     md += ["", "Targets (issue 2), per layout: lockstep graph ≥ 5× real time (best of the lockstep runs): "
            + "; ".join(f"{lay}: {'met' if lock_best(lay) >= 5 else 'NOT met'} ({_fmt(lock_best(lay))}×; "
