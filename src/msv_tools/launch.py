@@ -471,11 +471,9 @@ class _ClockWatch:
         return ""
 
     def _on_clock(self, raw: bytes) -> None:
-        now = time.monotonic()
+        self._newest = (raw, time.monotonic())
         if self.first is None:  # the first tick itself, for the real-time factor
-            self._newest = (raw, now)
             self._read_newest()
-        self._newest = (raw, now)
 
     def _read_newest(self) -> None:
         from rclpy.serialization import deserialize_message
@@ -596,6 +594,8 @@ def launch_scenario(
     if busy_poll and not composed:
         raise ScenarioError("busy polling needs the nodes composed (--compose): one polling process per node "
                             "would keep every core busy")
+    if composed:
+        container_command(sc, [], busy_poll=busy_poll)  # every node has a component: checked before anything starts
     do_record = sc.record if record is None else record
     domain = default_domain_id() if domain_id is None else int(domain_id)
     stem = f"{sc.name}-{utc_stamp()}"
