@@ -11,6 +11,7 @@ scenario:
     - {name: msv_controller, executable: msv-controller}
     - {name: msv_allocation, executable: msv-allocation}
   record: true
+  summary: msv_tools.summary:summarize_dp   # KPIs of Sec. 9.2 (final pose error, convergence times, RTF)
 parameters:
   msv_sim:
     ros__parameters:

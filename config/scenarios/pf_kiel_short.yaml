@@ -20,6 +20,7 @@ scenario:
     - {name: msv_ais_bridge, executable: msv-ais-bridge}
     - {name: msv_mpc, executable: msv-mpc}
   record: true
+  summary: msv_tools.summary:summarize_pf   # KPIs of Sec. 10.2 (RMS cross-track error, clearance, culling)
 parameters:
   msv_sim:
     ros__parameters:

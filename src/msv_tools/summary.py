@@ -76,4 +76,25 @@ def summarize(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["real_time_factor", "sim_time_span", "summarize", "topic_rates", "topic_table"]
+def summarize_dp(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
+    """DP runs (``scenario: summary: msv_tools.summary:summarize_dp``): the KPIs of Sec. 9.2 (final pose error,
+    convergence times, estimation error, actuator use, real-time factor; :func:`msv_tools.report.dp_run_kpis`,
+    the same figures ``msv-report`` prints) above the generic summary."""
+    from msv_tools.dp_analysis import load_dp_run
+    from msv_tools.report import dp_run_kpis
+
+    kpis, _ = dp_run_kpis(load_dp_run(bag_path))
+    return "\n".join([*kpis.lines(), summarize(bag_path, scenario_cfg)])
+
+
+def summarize_pf(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
+    """PF runs (``scenario: summary: msv_tools.summary:summarize_pf``): the KPIs of Sec. 10.2 (RMS cross-track
+    error, clearance to the targets, theta, rudder use, culling; :func:`msv_tools.pf_analysis.compute_kpis`)
+    above the generic summary."""
+    from msv_tools.pf_analysis import compute_kpis, load_pf_run
+
+    return "\n".join([*compute_kpis(load_pf_run(bag_path)).lines(), summarize(bag_path, scenario_cfg)])
+
+
+__all__ = ["real_time_factor", "sim_time_span", "summarize", "summarize_dp", "summarize_pf", "topic_rates",
+           "topic_table"]

@@ -199,3 +199,15 @@ def test_graph_equals_the_cores_in_one_process(runs: dict) -> None:
     np.testing.assert_allclose(run.truth.v[:n], ref.x[:n], atol=1e-3)
     rms = np.sqrt(np.mean((run.u_cmd.v[: n - 1] - ref.u[: n - 1]) ** 2, axis=0))
     assert np.all(rms < 0.02 * (MODEL.u_max - MODEL.u_min)), rms
+
+
+@pytest.mark.parametrize("key", ["lumped", "wind"])
+def test_launcher_prints_the_dp_kpis(runs: dict, key: str) -> None:
+    """Item 8: the launcher's summary of a DP run has the final pose error, the convergence times and the RTF."""
+    res, run = runs[key]
+    if res is None:
+        pytest.skip("MSV_DP_BAGS: re-checking earlier bags, no launcher output")
+    kpis = compute_kpis(run)
+    assert f"final pose error: position {kpis.final_position_error:.4f} m" in res.summary
+    assert "convergence: heading within" in res.summary and "position within" in res.summary
+    assert "real-time factor" in res.summary and "/msv/sim/ground_truth" in res.summary

@@ -87,6 +87,15 @@ def test_topics_complete_and_at_rate(run) -> None:
     assert ais["targets"] == 7 and ais["dropped_total"] == 0
 
 
+def test_launcher_prints_the_pf_kpis(run) -> None:
+    """The launcher's summary of a PF run has the KPIs of Sec. 10.2 (msv_tools.summary.summarize_pf)."""
+    res, _, k = run
+    if res is None:
+        pytest.skip("MSV_PF_BAG: re-checking an earlier bag, no launcher output")
+    assert f"RMS cross-track error (10.13): {k.rms_cross_track:.2f} m" in res.summary
+    assert "min signed distance own hull - targets" in res.summary and "culling (Tab. 10.3)" in res.summary
+
+
 def test_rms_cross_track_error(run) -> None:
     """<= 25 m over the 400 s (measured 18.0 m; over 16 seeds 18.9 m on average, 20.7 m the worst: section
     pf_seeds of docs/BENCHMARKS.md). The first 100 s alone (the S-bend, ``pf_kiel_short``) give 28.1 m."""
