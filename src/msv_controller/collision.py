@@ -593,10 +593,10 @@ class CollisionConstraintSet:
         self._w_slices = [slice(int(a), int(b)) for a, b in zip(self._w_off[:-1], self._w_off[1:], strict=True)]
         self._g_slices = [slice(int(a), int(b)) for a, b in zip(self._g_off[:-1], self._g_off[1:], strict=True)]
         # positions of every mu and every lambda in w (for counting the free ones per solve)
-        self._mu_idx = np.array([j for blk, o in zip(flat, self._w_off, strict=False)
-                                 for j in range(int(o), int(o) + blk.n_mu)], dtype=int)
-        self._lam_idx = np.array([j for blk, o in zip(flat, self._w_off, strict=False)
-                                  for j in range(int(o) + blk.n_mu, int(o) + blk.n_mu + blk.n_lam)], dtype=int)
+        pairs = list(zip(flat, self._w_slices, strict=True))
+        self._mu_idx = np.array([j for blk, sl in pairs for j in range(sl.start, sl.start + blk.n_mu)], dtype=int)
+        self._lam_idx = np.array([j for blk, sl in pairs
+                                  for j in range(sl.start + blk.n_mu, sl.start + blk.n_mu + blk.n_lam)], dtype=int)
         self.slacks = ca.vertcat(*[blk.slack for blk in flat]) if flat else sym(0, 1)
 
     @property

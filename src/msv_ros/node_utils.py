@@ -31,6 +31,7 @@ Typical node::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import math
@@ -98,8 +99,6 @@ class LeanSpinner:
     executor when due. ``close()`` releases the handles and writes the trace (``MSV_TRACE``)."""
 
     def __init__(self, nodes: Node | Sequence[Node], other_period: float = 0.05, busy_poll: bool = False) -> None:
-        import contextlib
-
         self.group: list[Node] = [nodes] if isinstance(nodes, Node) else list(nodes)
         if not self.group:
             raise ValueError("spin_lean: no node to spin")
@@ -123,8 +122,6 @@ class LeanSpinner:
 
     def _refresh(self) -> None:
         """Rebuild the entity table and the wait set if the nodes' subscriptions or timers changed."""
-        import contextlib
-
         group = self.group
         cur = (tuple(id(s) for n in group for s in n.subscriptions), tuple(id(t) for n in group for t in n.timers))
         if cur == self._key:

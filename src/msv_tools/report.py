@@ -484,10 +484,11 @@ def _fig_adaptive_r(run: DPRun, cfg: ReportConfig, out: Path, report: Report) ->
     _save(fig, out / "adaptive_r.png", cfg.dpi, report)
 
 
-def dp_run_kpis(run: DPRun) -> tuple[DPKpis, convert.ReferenceSamples | None]:
+def dp_run_kpis(run: DPRun, vessel: CyberShip2 | None = None) -> tuple[DPKpis, convert.ReferenceSamples | None]:
     """The KPIs of a DP run against its recorded set-point (the guidance reference at the end of the run,
-    eta* = 0 without one) and the vessel's bounds; and the reference (None if not recorded)."""
-    vessel = CyberShip2()
+    eta* = 0 without one) and the bounds of ``vessel`` (default Tab. 9.1); and the reference (None if not
+    recorded)."""
+    vessel = vessel or CyberShip2()
     ref = _reference(run)
     target = _reference_at(ref, run.truth.t[-1:])[0] if ref is not None else None
     kpis = compute_kpis(run, target=target, u_min=vessel.u_min, u_max=vessel.u_max, u_rate_max=vessel.u_rate_max)
@@ -509,7 +510,8 @@ def dp_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
     report = Report(Family.DP, out)
     if run.truth.t.size == 0:
         raise ReportError(f"{path.name}: no sim/ground_truth messages")
-    kpis, ref = dp_run_kpis(run)
+    vessel = CyberShip2()
+    kpis, ref = dp_run_kpis(run, vessel)
     if ref is None:
         report.notes.append("no guidance/reference recorded: KPIs against eta* = 0, no target drawn")
     report.kpis = kpis
@@ -533,7 +535,7 @@ def dp_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
     _fig_estimation_error(run, sm, cfg, out, report)
     _fig_disturbances(run, sm, cfg, out, report)
     _fig_tau(run, cfg, out, report)
-    _fig_actuators(run, CyberShip2(), cfg, out, report)
+    _fig_actuators(run, vessel, cfg, out, report)
     _fig_adaptive_r(run, cfg, out, report)
     return report
 
