@@ -141,8 +141,9 @@ def main() -> None:
             r = res[c]
             red = 100.0 * (1.0 - r["dual_after"] / r["dual_before"]) if r["dual_before"] else 0.0
             ratio = res[True]["cull_sum"] / res[False]["solve_sum"] if c else float("nan")
+            nlp = res[True]["solve_sum"] / res[False]["solve_sum"] if c else float("nan")
             whole = (res[True]["cull_sum"] + res[True]["solve_sum"]) / res[False]["solve_sum"] if c else float("nan")
-            rows.append((form.value, "on" if c else "off", r, red, ratio, whole))
+            rows.append((form.value, "on" if c else "off", r, red, ratio, nlp, whole))
             print(f"{form.value:26s} culling {'on ' if c else 'off'}: solve median {r['solve_med']:.1f} ms, p95 "
                   f"{r['solve_p95']:.1f}, max {r['solve_max']:.1f}; iteration median {r['it_med']:.1f} ms, p95 "
                   f"{r['it_p95']:.1f}; culling {r['cull_med']:.1f} ms median; fallbacks {int(r['fallbacks'])}; "
@@ -164,22 +165,23 @@ def main() -> None:
         "the same situations in order (warm-started from its own previous solution). Times in ms; "
         "*iteration* = NLP solve + culling. Duals: mean over iterations with obstacles of the dual variables "
         "(mu and lambda) before / after culling (Tab. 10.3). *cull/solve(off)*: total culling time over "
-        "total NLP time of the same form without culling; *iteration(on)/solve(off)*: total iteration time "
-        "with culling over that NLP time (the two readings of the target). *IPOPT it.*: iterations per solve "
+        "total NLP time of the same form without culling; *solve(on)/solve(off)*: total NLP time with culling "
+        "over that without; *iteration(on)/solve(off)*: total iteration time with culling over the NLP time "
+        "without (the three readings of the target). *IPOPT it.*: iterations per solve "
         f"(median / max; less load-dependent than times). Best of {args.repeats} replays per row.",
         "",
         "| form | culling | solve median | solve p95 | solve max | iteration median | iteration p95 | "
         "culling median | IPOPT it. | fallbacks | decision vars (free median) | duals before -> after | reduction | "
-        "cull/solve(off) | iteration(on)/solve(off) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "cull/solve(off) | solve(on)/solve(off) | iteration(on)/solve(off) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, c, r, red, ratio, whole in rows:
+    for name, c, r, red, ratio, nlp, whole in rows:
         md.append(f"| {name} | {c} | {r['solve_med']:.1f} | {r['solve_p95']:.1f} | {r['solve_max']:.1f} | "
                   f"{r['it_med']:.1f} | {r['it_p95']:.1f} | {r['cull_med']:.1f} | {int(r['iters_med'])} / "
                   f"{int(r['iters_max'])} | {int(r['fallbacks'])} | "
                   f"{int(r['n_w'])} ({int(r['free_med'])}) | {r['dual_before']:.1f} -> {r['dual_after']:.1f} | "
                   f"{red:.1f} % | {'' if math.isnan(ratio) else f'{ratio:.2f}'} | "
-                  f"{'' if math.isnan(whole) else f'{whole:.2f}'} |")
+                  f"{'' if math.isnan(nlp) else f'{nlp:.2f}'} | {'' if math.isnan(whole) else f'{whole:.2f}'} |")
     md += ["", "The same situations with fewer obstacle slots (form signed_distance, culling on; the obstacles beyond "
            "the slots are ignored, so these rows are not safe controllers, only the cost floor of the NLP):", "",
            "| obstacle slots k_max | decision vars | solve median | solve total | iteration total |",
@@ -196,9 +198,14 @@ def main() -> None:
            f"{min(r[2]['it_med'] for r in on):.1f}-{max(r[2]['it_med'] for r in on):.1f} ms, p95 "
            f"{min(r[2]['it_p95'] for r in on):.1f}-{max(r[2]['it_p95'] for r in on):.1f} ms); culling at most half "
            "the solve time without: read as the culling's own cost (cull/solve(off) <= 0.5) met by "
-           f"{sum(r[4] <= 0.5 for r in on)} of {len(on)} forms; read as the whole iteration with culling "
-           f"(iteration(on)/solve(off) <= 0.5) met by {sum(r[5] <= 0.5 for r in on)} of {len(on)} forms. "
-           "The second reading asks for a total iteration time of at most "
+           f"{sum(r[4] <= 0.5 for r in on)} of {len(on)} forms; read as the NLP with culling (solve(on)/solve(off) "
+           f"<= 0.5) met by {sum(r[5] <= 0.5 for r in on)} of {len(on)} forms "
+           f"({min(r[5] for r in on):.2f}-{max(r[5] for r in on):.2f}); read as the whole iteration with culling "
+           f"(iteration(on)/solve(off) <= 0.5) met by {sum(r[6] <= 0.5 for r in on)} of {len(on)} forms. "
+           "Culling fixes the culled duals, which IPOPT then removes (`fixed_variable_treatment = make_parameter`), "
+           "but the NLP's functions are evaluated at full size and each solve and IPOPT iteration has a fixed "
+           "cost, so the NLP time falls far less than the free variables do. The strictest reading asks for "
+           "a total iteration time of at most "
            f"{0.5 * min(off_sum.values()) * 1e3:.0f}-{0.5 * max(off_sum.values()) * 1e3:.0f} ms over these "
            f"{len(situations)} iterations. The NLP with no obstacle slot at all already needs "
            f"{floor[0]['solve_sum'] * 1e3:.0f} ms, which leaves "
@@ -210,7 +217,11 @@ def main() -> None:
            f"{floor[1]['solve_sum'] * 1e3:.0f} ms, more than the whole budget, and obstacle preparation with "
            "culling costs "
            f"{min(r[2]['cull_med'] for r in on):.1f}-{max(r[2]['cull_med'] for r in on):.1f} ms per iteration "
-           "(median). With this transcription (Sec. 10.1) and IPOPT the second reading is out of reach."]
+           "(median). The NLP-only reading is bounded by the same floor: even the NLP without obstacles costs "
+           f"{floor[0]['solve_sum'] / max(off_sum.values()):.2f}-{floor[0]['solve_sum'] / min(off_sum.values()):.2f} "
+           "of the NLP time without culling, and one slot "
+           f"{floor[1]['solve_sum'] / max(off_sum.values()):.2f}-{floor[1]['solve_sum'] / min(off_sum.values()):.2f}. "
+           "With this transcription (Sec. 10.1) and IPOPT the last two readings are out of reach."]
     text = "\n".join(md)
     print(text)
     if not args.no_write:
