@@ -18,8 +18,13 @@ from msv_tools.bag import Bag, read_bag
 
 
 def topic_rates(bag: Bag) -> dict[str, tuple[int, float]]:
-    """Topic -> (count, rate [Hz]); the rate is over the header stamps (sim time) where the type has them
-    (publish_time differs from log_time), else over the receive times (wall clock)."""
+    """Topic -> (count, rate [Hz]) in simulated time: over the header stamps where the type has them
+    (publish_time differs from log_time), else over the receive times mapped to simulated time through the
+    recorded ``/clock`` (a lockstep run is faster than real time: a 1 Hz topic without a header, e.g. the AIS
+    ``MarkerArray``, would otherwise show RTF Hz). Without a ``/clock`` the receive times are used as they are."""
+    clock = bag.raw.get("/clock", [])
+    c_log = np.array([r.log_time for r in clock], dtype=float)  # receive time -> simulated time, both in ns
+    c_sim = np.array([r.publish_time for r in clock], dtype=float)
     out = {}
     for name in sorted(bag.topics):
         raws = bag.raw[name]
@@ -29,6 +34,8 @@ def topic_rates(bag: Bag) -> dict[str, tuple[int, float]]:
             continue
         stamped = any(r.publish_time != r.log_time for r in raws)
         times = np.array([r.publish_time if stamped else r.log_time for r in raws], dtype=np.int64)
+        if not stamped and c_log.size >= 2:
+            times = np.interp(times.astype(float), c_log, c_sim)
         span = (times.max() - times.min()) * 1e-9
         out[name] = (n, (n - 1) / span if span > 0 else float("inf"))
     return out

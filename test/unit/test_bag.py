@@ -171,3 +171,26 @@ def test_content_digest_ignores_receive_times_only(tmp_path):
     assert list(da) == ["/msv/controller/tau"]  # diagnostics excluded by default
     assert da == db  # other receive times, same content
     assert da != dc  # a 1e-12 difference in one value is a different content
+
+
+def test_topic_rates_are_in_simulated_time(tmp_path):
+    """msv_tools.summary.topic_rates: a stamped topic's rate is over its stamps; a topic without a header (the
+    AIS MarkerArray) is timed through the recorded /clock, so a 1 Hz topic of a run 4x faster than real time
+    shows 1 Hz, not 4 Hz."""
+    from msv_tools.summary import topic_rates
+
+    path = tmp_path / "rates.mcap"
+    t0 = 1_700_000_000_000_000_000
+    with BagWriter(path) as w:
+        for k in range(401):  # 20 s of simulated time at 20 Hz, 4x faster than real time
+            t = 0.05 * k
+            wall = t0 + int(round(t / 4.0 * 1e9))
+            w.write("/clock", cv.clock_msg(t), wall)
+            w.write("/msv/estimator/odometry", cv.odometry_msg(t, np.zeros(3), np.zeros(3)), wall + 1000)
+            if k % 20 == 0:  # 1 Hz of simulated time
+                w.write("/msv/ais/obstacles", MarkerArray(), wall + 2000)
+    rates = topic_rates(read_bag(path))
+    assert rates["/clock"] == (401, pytest.approx(20.0))
+    assert rates["/msv/estimator/odometry"] == (401, pytest.approx(20.0))
+    n, hz = rates["/msv/ais/obstacles"]
+    assert n == 21 and hz == pytest.approx(1.0, rel=1e-3)
