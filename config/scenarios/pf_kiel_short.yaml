@@ -85,8 +85,10 @@ parameters:
       mpc.solid_angle_min: 15.0
       mpc.max_cpu_time: 5.0                # lockstep: a solve ends on max_iter / tolerance, not on the load
 # Real-time runs (msv-launch --realtime): the MPC's CPU budget back to its default (0.5 s, a fifth of the 2.46 s
-# MPC step); the 5 s above only makes lockstep solves independent of the machine's load.
+# MPC step; the 5 s above only makes lockstep solves independent of the machine's load), and the OCP solved in
+# a worker thread so that every step is answered at once from the current plan (a solve never blocks the loop).
 realtime_parameters:
   msv_mpc:
     ros__parameters:
       mpc.max_cpu_time: 0.5
+      solve_in_background: true

@@ -17,6 +17,12 @@ Thin: converts each message once (msv_ros.convert; ENU/FLU -> NED/FRD), calls
   uses, per target, its newest report stamped <= t - obstacle_delay (a short history per target is kept): the
   bridge's snapshots arrive asynchronously to the lockstep loop, so without the delay a solve may or may not
   see a report of the last second (not reproducible); 2 s (two 1 Hz snapshots) makes lockstep runs repeatable.
+- ``solve_in_background`` (real time): the OCP of an MPC time t_i is solved in a worker thread (CasADi releases
+  the GIL while IPOPT runs) and every odometry, that of t_i included, is answered at once from the current plan;
+  the new plan replaces it when the solve ends. Its first input is fixed to the current plan's value at t_i
+  (6.73), so the switch is continuous. So a solve never blocks the loop: without it a real-time answer waits
+  for the solve (tens of ms, up to the CPU budget). Lockstep runs keep it off: the answer of t_i then uses the
+  plan of t_i, which makes runs repeatable (the simulator waits anyway).
 - pub ``allocation/actuators`` (JointState, joint ``rudder``, position = delta in rad, sign of Tab. 10.1).
 - pub ``controller/prediction`` (nav_msgs/Path): predicted poses x_k with the stage times as stamps.
 - pub ``msv_mpc/diagnostics``: status, solver status, solve / culling time, iterations, obstacles and dual
@@ -29,6 +35,7 @@ vessel keeps the previous feasible plan (shifted) or rudder hold.
 from __future__ import annotations
 
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -64,6 +71,8 @@ class MPCNodeParams:
         ``guidance/path`` message arrives
     obstacle_delay : s; a solve at t uses per target its newest report stamped <= t - obstacle_delay (0: the
         newest received; > 0 for reproducible lockstep runs, see the module docstring)
+    solve_in_background : solve in a worker thread and answer every odometry at once from the current plan
+        (for real time; see the module docstring)
     """
 
     obstacle_timeout: float = 120.0
@@ -71,6 +80,7 @@ class MPCNodeParams:
     diagnostics_period: float = 0.0
     waypoints: list[float] = field(default_factory=list)
     obstacle_delay: float = 0.0
+    solve_in_background: bool = False
 
 
 
@@ -108,6 +118,11 @@ class MPCNode(Node):
         self._x_hat: np.ndarray | None = None
         self._last_msg: JointState | None = None  # the last answer (re-sent for a re-sent step)
         self._pending: tuple[Any, float, float] | None = None  # (stamp, t, wall time) of an unanswered tick
+        # background solves (solve_in_background): one worker; the solve in flight and its MPC time
+        self._worker = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="mpc_solve")
+                        if np_.solve_in_background else None)
+        self._inflight: tuple[float, Future] | None = None
+        self._path_pending: WaypointPath | None = None  # a path that came during a background solve
         if np_.waypoints:
             try:
                 self.mpc.set_path(WaypointPath.from_waypoints(np.reshape(np_.waypoints, (-1, 2))))
@@ -125,15 +140,31 @@ class MPCNode(Node):
         self.get_logger().info(
             f"NMPC ready: N={c.N}, t_hor={c.t_hor} s, form {c.constraint_form.value} "
             f"({'full body' if c.full_body else 'singleton'}), culling {'on' if c.culling else 'off'}, "
-            f"{self.mpc.n_w} decision variables, CPU budget {c.max_cpu_time} s")
+            f"{self.mpc.n_w} decision variables, CPU budget {c.max_cpu_time} s"
+            + (", solves in the background" if np_.solve_in_background else ""))
+
+    def destroy_node(self) -> None:
+        if self._worker is not None:  # a solve in flight ends within its CPU budget
+            self._worker.shutdown(wait=True, cancel_futures=True)
+        super().destroy_node()
 
     # ------------------------------------------------------------------------------------ callbacks
     def on_path(self, msg: Path) -> None:
         try:
             _, eta, _ = convert.from_path(msg)
             path = WaypointPath.from_waypoints(eta[:, :2])
-            self.mpc.set_path(path)
         except (MessageError, ValueError) as e:
+            self.diag.problem("rejected_path", f"{e}; keeping the previous path")
+            return
+        if self._inflight is not None:  # the worker is using the path: set it once the solve is collected
+            self._path_pending = path
+            return
+        self._set_path(path)
+
+    def _set_path(self, path: WaypointPath) -> None:
+        try:
+            self.mpc.set_path(path)
+        except ValueError as e:  # e.g. more segments than the NLP has (n_seg_max)
             self.diag.problem("rejected_path", f"{e}; keeping the previous path")
             return
         self.diag.set("path_waypoints", len(path.waypoints))
@@ -163,8 +194,16 @@ class MPCNode(Node):
             self._answer(stamp, t, resend=True)
             return
         self._last_odom_t = t
+        self._collect()
         if self._next_solve is None or t >= self._next_solve - 1e-6 or t < self._next_solve - 2 * self.dt_mpc:
-            self._solve(t, self._x_hat)
+            if self._worker is None:
+                self._solve(t, self._x_hat)
+            elif self._inflight is None:
+                self._submit(t, self._x_hat)
+            else:  # cannot happen within the CPU budget (a fifth of the MPC step); reported if it does
+                self.diag.problem("solve_overrun", f"the solve of t={self._inflight[0]:.2f} s still runs at the "
+                                  f"MPC time t={t:.2f} s: this one is skipped")
+                self._next_solve = next_mpc_time(t, self.dt_mpc)
         self._answer(stamp, t, resend=True)
 
     def on_clock(self, msg: Clock) -> None:
@@ -174,7 +213,8 @@ class MPCNode(Node):
         self._pending = (msg.clock, t, time.monotonic())
 
     def on_tick_timer(self) -> None:
-        """Answer a tick whose odometry did not come in time (wall clock)."""
+        """Answer a tick whose odometry did not come in time (wall clock); collect a finished background solve."""
+        self._collect()
         if self._pending is None:
             return
         stamp, t, wall = self._pending
@@ -190,19 +230,46 @@ class MPCNode(Node):
         self._answer(stamp, t)
 
     # -------------------------------------------------------------------------------------- helpers
-    def _solve(self, t: float, x_hat: np.ndarray) -> None:
+    def _obstacles_for(self, t: float) -> list[Any]:
         cfg = self.node_params.config
         timed_out = self.obstacles.expire(t, cfg.obstacle_timeout)
         if timed_out:
             self.diag.count("targets_timed_out", timed_out)
-        obstacles = self.obstacles.select(t, cfg.obstacle_delay)
+        return self.obstacles.select(t, cfg.obstacle_delay)
+
+    def _step(self, t: float, x_hat: np.ndarray, obstacles: list[Any]) -> MPCResult | Exception:
+        """The core's iteration (in the node's thread, or in the worker); an exception is returned, not raised."""
         try:
-            res = self.mpc.step(t, x_hat, obstacles)
+            return self.mpc.step(t, x_hat, obstacles)
         except Exception as e:  # noqa: BLE001 - the core should not raise; never let it stop the loop
-            self.diag.error("mpc_exception", f"{type(e).__name__}: {e}; keeping the previous plan")
-            self._next_solve = next_mpc_time(t, self.dt_mpc)
-            return
+            return e
+
+    def _solve(self, t: float, x_hat: np.ndarray) -> None:
+        res = self._step(t, x_hat, self._obstacles_for(t))
         self._next_solve = next_mpc_time(t, self.dt_mpc)
+        self._finish(t, res)
+
+    def _submit(self, t: float, x_hat: np.ndarray) -> None:
+        """Start the solve of MPC time t in the worker; the answers go on from the current plan meanwhile."""
+        assert self._worker is not None
+        self._inflight = (t, self._worker.submit(self._step, t, x_hat.copy(), self._obstacles_for(t)))
+        self._next_solve = next_mpc_time(t, self.dt_mpc)
+
+    def _collect(self) -> None:
+        """Report a finished background solve (its plan is already the core's current one)."""
+        if self._inflight is None or not self._inflight[1].done():
+            return
+        t, fut = self._inflight
+        self._inflight = None
+        self._finish(t, fut.result())
+        if self._path_pending is not None:
+            path, self._path_pending = self._path_pending, None
+            self._set_path(path)
+
+    def _finish(self, t: float, res: MPCResult | Exception) -> None:
+        if isinstance(res, Exception):
+            self.diag.error("mpc_exception", f"{type(res).__name__}: {res}; keeping the previous plan")
+            return
         self._report(t, res)
         if np.all(np.isfinite(res.x_pred)):
             try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -164,3 +165,47 @@ def test_resent_step_is_answered_again(harness) -> None:
     again = harness.send_odom(0.0, x)  # times out without a second answer
     assert convert.from_stamp(again.header.stamp) == 0.0 and list(again.position) == list(first.position)
     assert len(harness.u) == 2
+
+
+def test_background_solve_does_not_block_the_answers(rclpy_context) -> None:
+    """solve_in_background (real time): the odometry of an MPC time is answered while its OCP is still being
+    solved (from the current plan), the new plan takes over once the solve ends, continuously (its first input
+    is the old plan's value at t_i), and a path that comes during the solve is set after it."""
+    h = Harness(rclpy_context, [Parameter("solve_in_background", value=True)])
+    gate, started = threading.Event(), threading.Event()
+    try:
+        h.send_path([[0.0, 0.0], [5000.0, 0.0]])
+        real_step = h.node.mpc.step
+
+        def held_step(*args, **kwargs):  # the solve waits until the test lets it go
+            started.set()
+            gate.wait(30.0)
+            return real_step(*args, **kwargs)
+
+        h.node.mpc.step = held_step
+        x = np.array([0.0, 40.0, 0.0, U0, 0.0, 0.0])  # 40 m east of a northbound path
+        m = h.send_odom(0.0, x)  # an MPC time: the solve starts in the worker ...
+        h.spin_until(started.is_set)
+        assert convert.from_stamp(m.header.stamp) == 0.0  # ... and the step is answered meanwhile
+        assert convert.from_actuators(m, MARINER_ACTUATORS)[1][0] == 0.0  # no plan yet: rudder amidships
+        m = h.send_odom(0.05, x)
+        assert convert.from_stamp(m.header.stamp) == pytest.approx(0.05)
+        h.pub_path.publish(convert.path_msg(0.0, np.array([[0.0, 0.0], [4000.0, 0.0], [4000.0, 3000.0]])))
+        h.spin_until(lambda: h.node._path_pending is not None)
+        assert len(h.node.mpc.path.waypoints) == 2  # not while the worker uses the path
+        assert "solves" not in h.node.diag.counters
+        gate.set()
+        h.spin_until(lambda: h.node.mpc.last_result is not None)
+        r = h.node.mpc.last_result
+        assert r.command(0.0)[0] == 0.0  # (6.73): the new plan starts from the input that was applied
+        m = h.send_odom(0.1, x)  # collects the solve: reported, prediction published, the new path set
+        assert h.node.diag.counters["solves"] == 1
+        assert convert.from_actuators(m, MARINER_ACTUATORS)[1][0] == pytest.approx(r.command(0.1)[0])
+        assert r.command(0.1)[0] > 0.0  # turning to port, towards the path
+        h.spin_until(lambda: len(h.pred) >= 1)
+        assert len(h.node.mpc.path.waypoints) == 3
+        h.send_odom(0.15, x)  # a new path: solved again at once
+        h.spin_until(lambda: h.node._inflight is None and h.node.mpc.last_result is not r)
+    finally:
+        gate.set()
+        h.close()
