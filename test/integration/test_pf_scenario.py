@@ -178,3 +178,30 @@ def test_inprocess_loop_reproduces_the_graph(run) -> None:
     assert r.path is not None
     assert r.path.rms_cross_track_error(ip.x[idx, :2]) == pytest.approx(k.rms_cross_track, abs=1e-6)
     assert len(ip.statuses) >= k.solves
+
+
+def test_realtime_run_solves_in_the_background(tmp_path: Path) -> None:
+    """``pf_kiel_short --realtime`` for 12 s: the scenario's ``realtime_parameters`` put the MPC's solves in a
+    worker thread, every simulator step gets its command from the current plan, and every MPC time is solved
+    (no overrun, no fallback). The latency this buys is a benchmark figure (docs/MPC.md), not asserted here."""
+    from conftest import acquire_domain_id
+
+    domain, fd = acquire_domain_id()
+    try:
+        res = launch_scenario("pf_kiel_short", mode=Mode.REALTIME, domain_id=domain, bag_path=tmp_path / "rt.mcap",
+                              duration=12.0, quiet=True, timeout=300.0)
+    finally:
+        os.close(fd)
+    assert res.returncode == 0, f"{res.reason}, logs in {res.log_dir}"
+    assert "solves in the background" in (Path(res.log_dir) / "msv_mpc.log").read_text()
+    r = load_pf_run(tmp_path / "rt.mcap")
+    assert not r.bag.truncated
+    t_x, t_u = _stamps(r, "sim/ground_truth"), _stamps(r, "allocation/actuators")
+    assert t_x.size >= 0.99 * 20.0 * 12.0
+    assert np.isin(t_x[:-2], t_u).all()  # every step answered with its own stamp (the last may miss the bag)
+    solves = r.mpc_values("solve_time_ms")
+    assert solves.t.size >= 4  # t_i = 0, 2.46, 4.92, 7.38 (9.85 too unless the run stopped first)
+    statuses = {s for _, s in r.mpc_strings("status")}
+    assert statuses <= {"optimal", "suboptimal"}, statuses
+    assert not any("solve_overrun" in d.values or "mpc_exception" in d.values
+                   for d in r.diagnostics.get("msv_mpc", [])), "a background solve overran or raised"
