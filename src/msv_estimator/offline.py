@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> None:
     except KeyError:
         return
     x_true = np.c_[eta, nu]
-    idx = np.searchsorted(res.t, np.asarray(t_true))
+    idx = np.searchsorted(res.t, np.asarray(t_true) - 1e-7)  # stamps are ns-rounded: match within 1e-7 s
     ok = (idx < res.t.size) & (np.abs(res.t[np.clip(idx, 0, res.t.size - 1)] - t_true) < 1e-6)
     e_f = res.x_filtered[idx[ok], :6] - x_true[ok]
     e_s = res.x[idx[ok], :6] - x_true[ok]

@@ -23,10 +23,3 @@ def rk4_step(f: ca.Function, dt: float, n_sub: int = 1) -> ca.Function:
         xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return ca.Function("rk4_step", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
 
-
-def euler_step(f: ca.Function, dt: float) -> ca.Function:
-    """Forward Euler step ``x + dt f(x, u, p)`` (the EKF's discrete propagation, Tab. 9.2)."""
-    x = ca.SX.sym("x", f.size1_in(0))
-    u = ca.SX.sym("u", f.size1_in(1))
-    p = ca.SX.sym("p", f.size1_in(2))
-    return ca.Function("euler_step", [x, u, p], [x + dt * f(x, u, p)], ["x", "u", "p"], ["x_next"])

@@ -10,16 +10,16 @@ import pytest
 from msv_estimator.config import combined_config, config_from_parameters, lumped_config
 from msv_estimator.estimator import Estimator
 from msv_estimator.models import Channel
-from msv_estimator.offline import smooth_bag
+from msv_estimator.offline import main, scenario_config, smooth_bag
 from msv_estimator.synthetic import simulate
 from msv_model.cybership2 import CyberShip2
 from msv_model.wind import apparent_wind_vector_body
 from msv_ros import convert
 from msv_ros.convert import Frame
-from msv_tools.bag import BagWriter
+from msv_tools.bag import BagWriter, read_bag
 
 
-def test_smooth_bag_reproduces_recorded_odometry(tmp_path):
+def test_smooth_bag_reproduces_recorded_odometry(tmp_path, capsys):
     cs = CyberShip2()
     cfg = combined_config(seed=9)
     run = simulate(cs, cfg.x0, cfg.u0, 4.0, seed=90, d_ned=np.array([0.1, 0.0, 0.0]), true_wind=(2.0, -math.pi / 2))
@@ -54,6 +54,34 @@ def test_smooth_bag_reproduces_recorded_odometry(tmp_path):
     err_f = np.sqrt(np.mean((res.x_filtered[100:, :6] - run.x[100:]) ** 2, axis=0))
     err_s = np.sqrt(np.mean((res.x[100:, :6] - run.x[100:]) ** 2, axis=0))
     assert np.all(err_s < err_f)
+    # the command line: the bag names no scenario, so the default (lumped) configuration; filtered and smoothed
+    # RMS errors against the recorded ground truth, per state
+    res_d, _, _ = smooth_bag(path)
+    main([str(path)])
+    out = capsys.readouterr().out
+    assert f"{run.t.size} steps, {run.t_pose.size} updates" in out
+    lines = [ln for ln in out.splitlines() if "RMS error" in ln]
+    assert [ln.split()[2].rstrip(":") for ln in lines] == ["x", "y", "psi", "u", "v", "r"]
+    f_y, s_y = (float(v) for v in lines[1].split("filtered ")[1].split(", smoothed "))
+    # over every step: each ground-truth stamp matched to its filter step (ns-rounded stamps; a plain
+    # searchsorted dropped some of them)
+    assert f_y == pytest.approx(float(np.sqrt(np.mean((res_d.x_filtered[:, 1] - run.x[:, 1]) ** 2))), rel=1e-3)
+    assert s_y == pytest.approx(float(np.sqrt(np.mean((res_d.x[:, 1] - run.x[:, 1]) ** 2))), rel=1e-3)
+
+
+def test_scenario_config_from_the_bag_metadata(tmp_path):
+    """The estimator configuration of the scenario the recorder named in the bag (dp_wind: combined model)."""
+    path = tmp_path / "meta.mcap"
+    with BagWriter(path) as w:
+        w.write("/clock", convert.clock_msg(0.0), 1)
+        w.add_metadata("msv_record", {"scenario": "dp_wind", "mode": "lockstep"})
+    cfg = scenario_config(read_bag(path))
+    assert cfg is not None and cfg.model.name == "COMBINED"
+    other = tmp_path / "other.mcap"
+    with BagWriter(other) as w:
+        w.write("/clock", convert.clock_msg(0.0), 1)
+        w.add_metadata("msv_record", {"scenario": "no_such_scenario"})
+    assert scenario_config(read_bag(other)) is None
 
 
 def test_config_from_scenario_parameters():
