@@ -21,6 +21,7 @@ import argparse
 import math
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -87,19 +88,22 @@ def reference_run(duration: float) -> tuple[list[tuple[float, np.ndarray, list[O
     return situations, figs
 
 
-def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = None) -> dict[str, float]:
+def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = None,
+           slot_variants: bool = True) -> dict[str, float]:
     path, _ = pf_kiel_path()
-    cfg = NMPCConfig(constraint_form=form, culling=culling)
+    cfg = NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants)
     if k_max is not None:  # fewer obstacle slots than the default (k_max = 0: the NLP without collision avoidance)
-        cfg = NMPCConfig(constraint_form=form, culling=culling, k_max=k_max)
+        cfg = replace(cfg, k_max=k_max)
     mpc = PathFollowingNMPC(cfg)
     mpc.set_path(path)
+    mpc.prebuild()  # the slot-sized NLPs: their one-off build is not part of any iteration
     n = len(situations)
-    solve, cull, fb, free, dual_b, dual_a, present, iters = (np.zeros(n) for _ in range(8))
+    solve, cull, fb, free, dual_b, dual_a, present, iters, nlp = (np.zeros(n) for _ in range(9))
     for i, (t, x, obs) in enumerate(situations):
         r = mpc.step(t, x, obs)
         solve[i], cull[i], fb[i], free[i], iters[i] = r.solve_time, r.cull_time, r.fallback_used, r.n_free_vars, \
             r.iterations
+        nlp[i] = r.n_nlp_vars
         dual_b[i], dual_a[i], present[i] = r.n_dual_before, r.n_dual_after, r.n_obstacles_before > 0
     it = solve + cull
     with_obs = present > 0
@@ -108,6 +112,7 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
         "solve_max": 1e3 * solve.max(), "cull_med": 1e3 * np.median(cull), "cull_p95": 1e3 * np.percentile(cull, 95),
         "it_med": 1e3 * np.median(it), "it_p95": 1e3 * np.percentile(it, 95), "it_max": 1e3 * it.max(),
         "fallbacks": float(fb.sum()), "n_w": float(mpc.n_w), "free_med": float(np.median(free)),
+        "nlp_med": float(np.median(nlp)), "nlp_mean": float(np.mean(nlp)),
         "dual_before": float(dual_b[with_obs].mean()) if with_obs.any() else 0.0,
         "dual_after": float(dual_a[with_obs].mean()) if with_obs.any() else 0.0,
         "cull_sum": float(cull.sum()), "solve_sum": float(solve.sum()), "iters_med": float(np.median(iters)),
@@ -116,9 +121,9 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
 
 
 def best_replay(form: ConstraintForm, culling: bool, situations, repeats: int,
-                k_max: int | None = None) -> dict[str, float]:
+                k_max: int | None = None, slot_variants: bool = True) -> dict[str, float]:
     """The replay with the lowest median iteration time of ``repeats`` (other engineers share the cores)."""
-    runs = [replay(form, culling, situations, k_max) for _ in range(repeats)]
+    runs = [replay(form, culling, situations, k_max, slot_variants) for _ in range(repeats)]
     return min(runs, key=lambda r: r["it_med"])
 
 
@@ -148,8 +153,12 @@ def main() -> None:
                   f"{r['solve_p95']:.1f}, max {r['solve_max']:.1f}; iteration median {r['it_med']:.1f} ms, p95 "
                   f"{r['it_p95']:.1f}; culling {r['cull_med']:.1f} ms median; fallbacks {int(r['fallbacks'])}; "
                   f"duals {r['dual_before']:.1f} -> {r['dual_after']:.1f} ({red:.1f} %)")
-    # the floor of the strict reading: the same NLP with 0 or 1 obstacle slot (culling on), default form
-    floor = {k: best_replay(ConstraintForm.SIGNED_DISTANCE, True, situations, args.repeats, k_max=k) for k in (0, 1)}
+    # the same NLP with all slots always (slot_variants off), and the floors: 0 or 1 obstacle slot; default form
+    single = best_replay(ConstraintForm.SIGNED_DISTANCE, True, situations, args.repeats, slot_variants=False)
+    print(f"signed_distance culling on, slot_variants off: solve median {single['solve_med']:.1f} ms, total "
+          f"{single['solve_sum'] * 1e3:.0f} ms")
+    floor = {k: best_replay(ConstraintForm.SIGNED_DISTANCE, True, situations, args.repeats, k_max=k,
+                            slot_variants=False) for k in (0, 1)}
     for k, r in floor.items():
         print(f"k_max={k}: solve median {r['solve_med']:.1f} ms, total {r['solve_sum'] * 1e3:.0f} ms; iteration "
               f"total {(r['solve_sum'] + r['cull_sum']) * 1e3:.0f} ms")
@@ -163,27 +172,40 @@ def main() -> None:
         f"distance (7.56), culling on) had RMS cross-track error {figs['rms_cte_m']:.2f} m, minimum true signed "
         f"distance {figs['min_signed_distance_m']:.2f} m and {int(figs['fallbacks'])} fallbacks. Each row re-solves "
         "the same situations in order (warm-started from its own previous solution). Times in ms; "
-        "*iteration* = NLP solve + culling. Duals: mean over iterations with obstacles of the dual variables "
-        "(mu and lambda) before / after culling (Tab. 10.3). *cull/solve(off)*: total culling time over "
-        "total NLP time of the same form without culling; *solve(on)/solve(off)*: total NLP time with culling "
-        "over that without; *iteration(on)/solve(off)*: total iteration time with culling over the NLP time "
-        "without (the three readings of the target). *IPOPT it.*: iterations per solve "
-        f"(median / max; less load-dependent than times). Best of {args.repeats} replays per row.",
+        "*iteration* = NLP solve + obstacle preparation and culling. Duals: mean over iterations with obstacles of "
+        "the dual variables (mu and lambda) before / after culling (Tab. 10.3). *NLP vars*: median / mean size of "
+        "the NLP solved (slot-sized NLPs, `slot_variants`: an iteration whose culling or empty slots leave k < "
+        "k_max slots with a free dual solves the NLP built with k slots; same solutions). *cull/solve(off)*: total "
+        "culling time over total NLP time of the same form without culling; *solve(on)/solve(off)*: total NLP "
+        "time with culling over that without; *iteration(on)/solve(off)*: total iteration time with culling over "
+        "the NLP time without (the three readings of the target). *IPOPT it.*: iterations per solve (median / "
+        f"max; less load-dependent than times). Best of {args.repeats} replays per row.",
         "",
         "| form | culling | solve median | solve p95 | solve max | iteration median | iteration p95 | "
-        "culling median | IPOPT it. | fallbacks | decision vars (free median) | duals before -> after | reduction | "
-        "cull/solve(off) | solve(on)/solve(off) | iteration(on)/solve(off) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "culling median | IPOPT it. | fallbacks | decision vars (free median) | NLP vars | duals before -> after | "
+        "reduction | cull/solve(off) | solve(on)/solve(off) | iteration(on)/solve(off) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+
+    def row(name: str, c: str, r: dict, red: float, ratio: float, nlp: float, whole: float) -> str:
+        return (f"| {name} | {c} | {r['solve_med']:.1f} | {r['solve_p95']:.1f} | {r['solve_max']:.1f} | "
+                f"{r['it_med']:.1f} | {r['it_p95']:.1f} | {r['cull_med']:.1f} | {int(r['iters_med'])} / "
+                f"{int(r['iters_max'])} | {int(r['fallbacks'])} | {int(r['n_w'])} ({int(r['free_med'])}) | "
+                f"{int(r['nlp_med'])} / {r['nlp_mean']:.0f} | {r['dual_before']:.1f} -> {r['dual_after']:.1f} | "
+                f"{red:.1f} % | {'' if math.isnan(ratio) else f'{ratio:.2f}'} | "
+                f"{'' if math.isnan(nlp) else f'{nlp:.2f}'} | {'' if math.isnan(whole) else f'{whole:.2f}'} |")
+
     for name, c, r, red, ratio, nlp, whole in rows:
-        md.append(f"| {name} | {c} | {r['solve_med']:.1f} | {r['solve_p95']:.1f} | {r['solve_max']:.1f} | "
-                  f"{r['it_med']:.1f} | {r['it_p95']:.1f} | {r['cull_med']:.1f} | {int(r['iters_med'])} / "
-                  f"{int(r['iters_max'])} | {int(r['fallbacks'])} | "
-                  f"{int(r['n_w'])} ({int(r['free_med'])}) | {r['dual_before']:.1f} -> {r['dual_after']:.1f} | "
-                  f"{red:.1f} % | {'' if math.isnan(ratio) else f'{ratio:.2f}'} | "
-                  f"{'' if math.isnan(nlp) else f'{nlp:.2f}'} | {'' if math.isnan(whole) else f'{whole:.2f}'} |")
-    md += ["", "The same situations with fewer obstacle slots (form signed_distance, culling on; the obstacles beyond "
-           "the slots are ignored, so these rows are not safe controllers, only the cost floor of the NLP):", "",
+        md.append(row(name, c, r, red, ratio, nlp, whole))
+    off_sd = next(r for name, c, r, *_ in rows if name == ConstraintForm.SIGNED_DISTANCE.value and c == "off")
+    s_red = 100.0 * (1.0 - single["dual_after"] / single["dual_before"]) if single["dual_before"] else 0.0
+    s_nlp = single["solve_sum"] / off_sd["solve_sum"]
+    md.append(row("signed_distance, one NLP with all slots (`slot_variants` off)", "on", single, s_red,
+                  single["cull_sum"] / off_sd["solve_sum"], s_nlp,
+                  (single["cull_sum"] + single["solve_sum"]) / off_sd["solve_sum"]))
+    md += ["", "The same situations with fewer obstacle slots (form signed_distance, culling on, one NLP; the "
+           "obstacles beyond the slots are ignored, so these rows are not safe controllers, only the cost floor of "
+           "the NLP):", "",
            "| obstacle slots k_max | decision vars | solve median | solve total | iteration total |",
            "|---|---|---|---|---|"]
     for k, r in floor.items():
@@ -191,6 +213,9 @@ def main() -> None:
                   f"{(r['solve_sum'] + r['cull_sum']) * 1e3:.0f} |")
     on = [r for r in rows if r[1] == "on"]
     off_sum = {name: r["solve_sum"] for name, c, r, *_ in rows if c == "off"}
+    lo_off, hi_off = min(off_sum.values()), max(off_sum.values())
+    f0 = floor[0]["solve_sum"]
+    cull_tot = [r[2]["cull_sum"] for r in on]
     med_ok = all(r[2]["it_med"] <= 20.0 for r in on)
     p95_ok = all(r[2]["it_p95"] <= 100.0 for r in on)
     md += ["", "Targets (issue 3): iteration median <= 20 ms and p95 <= 100 ms with culling "
@@ -200,28 +225,20 @@ def main() -> None:
            "the solve time without: read as the culling's own cost (cull/solve(off) <= 0.5) met by "
            f"{sum(r[4] <= 0.5 for r in on)} of {len(on)} forms; read as the NLP with culling (solve(on)/solve(off) "
            f"<= 0.5) met by {sum(r[5] <= 0.5 for r in on)} of {len(on)} forms "
-           f"({min(r[5] for r in on):.2f}-{max(r[5] for r in on):.2f}); read as the whole iteration with culling "
-           f"(iteration(on)/solve(off) <= 0.5) met by {sum(r[6] <= 0.5 for r in on)} of {len(on)} forms. "
-           "Culling fixes the culled duals, which IPOPT then removes (`fixed_variable_treatment = make_parameter`), "
-           "but the NLP's functions are evaluated at full size and each solve and IPOPT iteration has a fixed "
-           "cost, so the NLP time falls far less than the free variables do. The strictest reading asks for "
-           "a total iteration time of at most "
-           f"{0.5 * min(off_sum.values()) * 1e3:.0f}-{0.5 * max(off_sum.values()) * 1e3:.0f} ms over these "
-           f"{len(situations)} iterations. The NLP with no obstacle slot at all already needs "
-           f"{floor[0]['solve_sum'] * 1e3:.0f} ms, which leaves "
-           f"{(0.5 * min(off_sum.values()) - floor[0]['solve_sum']) * 1e3:.0f}-"
-           f"{(0.5 * max(off_sum.values()) - floor[0]['solve_sum']) * 1e3:.0f} ms "
-           f"({(0.5 * min(off_sum.values()) - floor[0]['solve_sum']) / len(situations) * 1e3:.1f}-"
-           f"{(0.5 * max(off_sum.values()) - floor[0]['solve_sum']) / len(situations) * 1e3:.1f} ms per iteration) "
-           "for the culling and every collision constraint it keeps; one slot on every stage costs "
-           f"{floor[1]['solve_sum'] * 1e3:.0f} ms, more than the whole budget, and obstacle preparation with "
-           "culling costs "
-           f"{min(r[2]['cull_med'] for r in on):.1f}-{max(r[2]['cull_med'] for r in on):.1f} ms per iteration "
-           "(median). The NLP-only reading is bounded by the same floor: even the NLP without obstacles costs "
-           f"{floor[0]['solve_sum'] / max(off_sum.values()):.2f}-{floor[0]['solve_sum'] / min(off_sum.values()):.2f} "
-           "of the NLP time without culling, and one slot "
-           f"{floor[1]['solve_sum'] / max(off_sum.values()):.2f}-{floor[1]['solve_sum'] / min(off_sum.values()):.2f}. "
-           "With this transcription (Sec. 10.1) and IPOPT the last two readings are out of reach."]
+           f"({min(r[5] for r in on):.2f}-{max(r[5] for r in on):.2f}; {s_nlp:.2f} with one NLP of all slots); read "
+           "as the whole iteration with culling (iteration(on)/solve(off) <= 0.5) met by "
+           f"{sum(r[6] <= 0.5 for r in on)} of {len(on)} forms ({min(r[6] for r in on):.2f}-"
+           f"{max(r[6] for r in on):.2f}).",
+           "",
+           "What bounds the last two readings: IPOPT removes fixed variables but keeps the rows of a slot that is "
+           "switched off, and CasADi evaluates every slot, so with one NLP of all slots culling shortens the solve "
+           "far less than it removes duals; the slot-sized NLPs drop such slots. Below that, the NLP with no "
+           f"obstacle slot at all needs {f0 * 1e3:.0f} ms over these {len(situations)} iterations, "
+           f"{f0 / hi_off:.2f}-{f0 / lo_off:.2f} of the NLP time without culling (IPOPT's fixed cost per solve and "
+           "per iteration on a 112-variable NLP), and obstacle preparation with culling costs "
+           f"{min(cull_tot) * 1e3:.0f}-{max(cull_tot) * 1e3:.0f} ms in total, so the whole-iteration reading "
+           f"(at most {0.5 * lo_off * 1e3:.0f}-{0.5 * hi_off * 1e3:.0f} ms) would need "
+           f"{(f0 + min(cull_tot)) * 1e3:.0f} ms before any collision constraint is solved."]
     text = "\n".join(md)
     print(text)
     if not args.no_write:

@@ -26,7 +26,8 @@ Thin: converts each message once (msv_ros.convert; ENU/FLU -> NED/FRD), calls
 - pub ``allocation/actuators`` (JointState, joint ``rudder``, position = delta in rad, sign of Tab. 10.1).
 - pub ``controller/prediction`` (nav_msgs/Path): predicted poses x_k with the stage times as stamps.
 - pub ``msv_mpc/diagnostics``: status, solver status, solve / culling time, iterations, obstacles and dual
-  variables before / after culling, faces culled per rule, slack, fallback used and why.
+  variables before / after culling, faces culled per rule, variables (all / free / of the NLP solved), slack,
+  fallback used and why.
 
 Bad input (NaN odometry, malformed path or markers, solver failure) is reported and never stops the node; the
 vessel keeps the previous feasible plan (shifted) or rudder hold.
@@ -320,6 +321,7 @@ class MPCNode(Node):
             d.set(f"culled_{k}", r.culled_by.get(k, 0))
         d.set("decision_vars", r.n_decision_vars)
         d.set("free_vars", r.n_free_vars)
+        d.set("nlp_vars", r.n_nlp_vars)  # of the NLP solved (the slot-sized one, see nmpc.slot_variants)
         if np.isfinite(r.theta_pred[0]):
             d.set("theta", float(r.theta_pred[0]))
         d.set("rudder_deg", float(np.rad2deg(r.u_plan[0, 0])))

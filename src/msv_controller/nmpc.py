@@ -20,6 +20,13 @@ state, path, obstacle polygons) or a bound (fixed initial node, culled dual vari
 obstacle slots switched off), so culling never rebuilds the problem and IPOPT removes the fixed variables
 (``fixed_variable_treatment = make_parameter``).
 
+Slot-sized NLPs (``slot_variants``, on by default): IPOPT removes fixed variables but not the rows of an
+obstacle slot that is switched off everywhere (they stay in the KKT system as free rows), and CasADi evaluates
+every slot. So the same NLP is also built with k = 0 .. k_max - 1 slots (each once, on first use), and an
+iteration whose culling (or empty slots) leaves only k slots with any free dual solves the k-slot NLP on those
+slots. Every variable of a dropped slot is fixed and its rows are unbounded, so both NLPs have the same
+solutions; the result is written back into the full layout (warm start, diagnostics unchanged).
+
 Each iteration is warm-started from the previous solution shifted by one step. A CPU-time budget
 (``max_cpu_time``) bounds a solve. If IPOPT fails, the result is infeasible, or the collision slack exceeds
 its tolerance, the controller falls back to the previous feasible plan shifted in time or, when that has run
@@ -139,6 +146,9 @@ class NMPCConfig:
     side_offset: float = 50.0
     solid_angle_min: float = 15.0
     cull_guard_margin: float = 40.0  # m, see nmpc_collision.CollisionBlock._cull (guard radius L_oa/2 + d_safe + this)
+    # solve an NLP with only the slots that have a free dual variable this iteration (see the module docstring);
+    # False: always the NLP with all k_max slots
+    slot_variants: bool = True
 
     def __post_init__(self) -> None:
         if self.N < 1 or self.t_hor <= 0.0:
@@ -200,6 +210,7 @@ class MPCResult:
     culled_by: dict[str, int] = field(default_factory=dict)
     n_decision_vars: int = 0
     n_free_vars: int = 0
+    n_nlp_vars: int = 0  # variables of the NLP that was solved (fewer than n_decision_vars with slot_variants)
 
     @property
     def fallback_used(self) -> bool:
@@ -209,6 +220,36 @@ class MPCResult:
     def command(self, t: float) -> np.ndarray:
         """Planned input at time ``t`` by piece-wise linear interpolation (6.69), held beyond the ends."""
         return np.array([np.interp(t, self.t_plan, self.u_plan[:, j]) for j in range(self.u_plan.shape[1])])
+
+
+@dataclass(frozen=True)
+class SlotSelection:
+    """A k-slot NLP inside the full one: indices of its decision variables ``iw``, rows ``ig`` and parameters
+    ``ip`` in those of the full NLP (the core's first, then the kept slots' blocks stage by stage)."""
+
+    n_slots: int
+    iw: np.ndarray
+    ig: np.ndarray
+    ip: np.ndarray
+
+    def restrict(self, args: dict[str, Any]) -> dict[str, Any]:
+        """The full NLP's solver arguments for the k-slot NLP."""
+        idx = {"x0": self.iw, "lbx": self.iw, "ubx": self.iw, "lam_x0": self.iw, "p": self.ip, "lbg": self.ig,
+               "ubg": self.ig, "lam_g0": self.ig}
+        return {key: np.asarray(v, dtype=float).ravel()[idx[key]] for key, v in args.items()}
+
+    def expand(self, sol: dict[str, Any], w0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, n_w: int,
+               n_g: int) -> dict[str, Any]:
+        """The k-slot solution in the full layout: the dropped slots' variables at their fixed values (all of
+        them are fixed), their rows' values and multipliers 0 (their bounds are infinite)."""
+        x = np.where(lbx == ubx, lbx, w0)
+        x[self.iw] = np.asarray(sol["x"], dtype=float).ravel()
+        out: dict[str, Any] = {"x": x, "f": float(sol["f"])}
+        for key, n, idx in (("g", n_g, self.ig), ("lam_g", n_g, self.ig), ("lam_x", n_w, self.iw)):
+            v = np.zeros(n)
+            v[idx] = np.asarray(sol[key], dtype=float).ravel()
+            out[key] = v
+        return out
 
 
 def next_mpc_time(t: float, dt: float) -> float:
@@ -304,6 +345,8 @@ class PathFollowingNMPC:
         cost += self._terminal_cost(X[N], fe[N], p_first, p_seg)
         self._n_core_w = int(sum(v.numel() for v in w))
         self._n_core_g = int(sum(v.numel() for v in g))
+        self._n_core_p = int(sum(v.numel() for v in params))
+        self._core = (list(w), list(g), list(params), cost, X)  # for the slot-sized NLPs (_variant)
         # collision avoidance (Ch. 7) adds variables, parameters, constraints and the slack cost
         self._collision = CollisionBlock(cfg, m, X, dt, w_offset=self._n_core_w, g_offset=self._n_core_g)
         w += self._collision.w
@@ -341,6 +384,8 @@ class PathFollowingNMPC:
                          "ipopt.warm_start_mult_bound_push": 1e-6})
         nlp = {"x": self._w, "p": self._p, "f": cost, "g": self._g}
         self._solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
+        self._nlp_opts = opts
+        self._variants: dict[int, ca.Function] = {cfg.k_max: self._solver}
         # index helpers into w
         stride = N_XE + nu
         self._ix = np.array([[k * stride + i for i in range(N_XE)] for k in range(N + 1)])
@@ -474,10 +519,17 @@ class PathFollowingNMPC:
         args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
         if cfg.warm_start_duals and self._prev_lam is not None:
             args["lam_x0"], args["lam_g0"] = self._prev_lam
+        sel = self._slot_selection(lbx, ubx)
+        solver = self._solver
+        if sel is not None:  # the NLP with only the slots that have a free variable (same solutions)
+            solver = self._variant(sel.n_slots)  # built on first use (not counted in the solve time)
+            args = sel.restrict(args)
         t_s = time.perf_counter()
         try:
-            sol = self._solver(**args)
-            st = self._solver.stats()
+            sol = solver(**args)
+            st = solver.stats()
+            if sel is not None:
+                sol = sel.expand(sol, w0, lbx, ubx, self.n_w, lbg.size)
         except Exception as exc:  # noqa: BLE001 - casadi raises RuntimeError on evaluation errors
             st = {"return_status": f"exception: {exc}", "success": False}
             sol = None
@@ -500,7 +552,8 @@ class PathFollowingNMPC:
         safe = max_slack <= self._collision.slack_accept + 1e-6
         common = dict(solver_status=status_str, solve_time=solve_time, cull_time=cull_time,
                       iterations=int(st.get("iter_count", 0)), max_slack=max_slack, **stats,
-                      n_decision_vars=self.n_w, n_free_vars=int(np.sum(lbx < ubx)))
+                      n_decision_vars=self.n_w, n_free_vars=int(np.sum(lbx < ubx)),
+                      n_nlp_vars=self.n_w if sel is None else sel.iw.size)
         usable = feasible and (converged or early)
         if usable and not safe:
             # no collision-free plan: keep the previous feasible plan (shifted) if it still keeps clear of the
@@ -531,6 +584,44 @@ class PathFollowingNMPC:
         for k, v in common.items():
             setattr(res, k, v)
         return res
+
+    def _variant(self, k: int) -> Any:
+        """The NLP with k obstacle slots (k = k_max: the full one), built once on first use."""
+        solver = self._variants.get(k)
+        if solver is None:
+            w, g, params, cost, X = self._core
+            blk = CollisionBlock(self.cfg, self.model, X, self.cfg.dt, self._n_core_w, self._n_core_g, n_slots=k)
+            nlp = {"x": ca.vertcat(*w, *blk.w), "p": ca.vertcat(*params, *blk.params), "f": cost + blk.cost,
+                   "g": ca.vertcat(*g, *blk.g)}
+            solver = self._variants[k] = ca.nlpsol(f"nmpc_k{k}", "ipopt", nlp, self._nlp_opts)
+        return solver
+
+    def prebuild(self) -> None:
+        """Build every slot-sized NLP now (a real-time node does this at start, so no solve waits for a build)."""
+        if self.cfg.slot_variants:
+            for k in range(self.cfg.k_max):
+                self._variant(k)
+
+    def _slot_selection(self, lbx: np.ndarray, ubx: np.ndarray) -> SlotSelection | None:
+        """The slots with a free variable at any stage, as a :class:`SlotSelection` into the full NLP; None when
+        every slot has one (or ``slot_variants`` is off): then the full NLP is solved."""
+        K = self.cfg.k_max
+        bw, bg, bp = self._collision.block_sizes
+        if not self.cfg.slot_variants or K == 0 or bw == 0:
+            return None
+        n_st = self._collision.n_stages
+        lo = lbx[self._n_core_w:].reshape(n_st, K, bw)
+        hi = ubx[self._n_core_w:].reshape(n_st, K, bw)
+        kept = np.flatnonzero((hi > lo).any(axis=(0, 2)))
+        if kept.size == K:
+            return None
+        blocks = (np.arange(n_st)[:, None] * K + kept[None, :]).ravel()  # (stage, kept slot), stage-major
+
+        def index(n_core: int, size: int) -> np.ndarray:
+            return np.concatenate([np.arange(n_core), n_core + (blocks[:, None] * size + np.arange(size)).ravel()])
+
+        return SlotSelection(int(kept.size), index(self._n_core_w, bw), index(self._n_core_g, bg),
+                             index(self._n_core_p, bp))
 
     def _accept(self, t: float, wopt: np.ndarray, status: MPCStatus, cost: float, theta0: float, sol: Any,
                 common: dict[str, Any]) -> MPCResult:

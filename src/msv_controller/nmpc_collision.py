@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from functools import cached_property
 from typing import Any
 
 import casadi as ca
@@ -63,10 +64,14 @@ class CollisionBlock:
     X : the multiple-shooting state symbols X_0..X_N (augmented, 7 each)
     dt : MPC step (s)
     w_offset : index of the first collision variable in the NLP's decision vector
+    n_slots : obstacle slots (default ``cfg.k_max``); a block with fewer slots only provides the NLP's terms (the
+        slot-sized NLPs of :class:`~msv_controller.nmpc.PathFollowingNMPC`), the per-solve work is the full one's
     """
 
-    def __init__(self, cfg: Any, model: Any, X: Sequence[ca.SX], dt: float, w_offset: int, g_offset: int) -> None:
+    def __init__(self, cfg: Any, model: Any, X: Sequence[ca.SX], dt: float, w_offset: int, g_offset: int,
+                 n_slots: int | None = None) -> None:
         self.cfg = cfg
+        n_slots = cfg.k_max if n_slots is None else n_slots
         self.dt = dt
         self.form = ConstraintForm(cfg.constraint_form)
         self.vessel = (VesselShape.from_vertices(model.geometry.footprint) if cfg.full_body
@@ -88,7 +93,7 @@ class CollisionBlock:
         for T in self.t_term:
             etas.append(ca.vertcat(xN[0] + T * (cN * xN[3] - sN * xN[4]), xN[1] + T * (sN * xN[3] + cN * xN[4]),
                                    xN[2]))
-        self.cs = CollisionConstraintSet(self.form, self.vessel, etas, n_slots=cfg.k_max,
+        self.cs = CollisionConstraintSet(self.form, self.vessel, etas, n_slots=n_slots,
                                          n_faces=cfg.n_faces_max, d_safe=cfg.d_safe, config=self.ccfg)
         self.w = [self.cs.w] if self.cs.n_w else []
         self.g = [self.cs.g] if self.cs.n_g else []
@@ -102,7 +107,7 @@ class CollisionBlock:
         self.n_w = self.cs.n_w
         self.n_g = self.cs.n_g
         self._slack_idx = np.array(
-            [w_offset + self.cs.w_slice(k, i).stop - 1 for k in range(cfg.N) for i in range(cfg.k_max)],
+            [w_offset + self.cs.w_slice(k, i).stop - 1 for k in range(cfg.N) for i in range(n_slots)],
             dtype=int)
         self._slots: dict[int, int] = {}  # mmsi -> slot
         self._polys: list[list[ConvexPolygon | None]] = []
@@ -113,9 +118,19 @@ class CollisionBlock:
         self.cull_cfg = CullingConfig(view_angle=float(np.deg2rad(cfg.view_angle_deg)), far_plane=cfg.far_plane,
                                       side_offset=cfg.side_offset, solid_angle_min=cfg.solid_angle_min)
         self._model = model
-        self.rollout = rk4_rollout(model, cfg.N, dt)  # also the NMPC's fallback prediction
         # culling guard radius: no obstacle closer than this to a sampled vessel position is left out entirely
         self.cull_guard = 0.5 * model.geometry.L_oa + cfg.d_safe + cfg.cull_guard_margin
+
+    @cached_property
+    def rollout(self) -> ca.Function:
+        """RK4 prediction of an input sequence (7.57); also the NMPC's fallback prediction (built on first use)."""
+        return rk4_rollout(self._model, self.cfg.N, self.dt)
+
+    @property
+    def block_sizes(self) -> tuple[int, int, int]:
+        """Variables, rows and parameters of one (stage, slot) block (the same for every block)."""
+        blk = self.cs.blocks[0][0] if self.cs.blocks and self.cs.blocks[0] else None
+        return (0, 0, 0) if blk is None else (blk.n_w, blk.n_g, 3 * self.cs.n_faces)
 
     def _terminal_poses_np(self, xN: np.ndarray) -> np.ndarray:
         """The terminal stages' states (..., n_term, 6) from states x_N (..., 6), as in the NLP."""

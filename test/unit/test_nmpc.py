@@ -342,3 +342,36 @@ def test_mpc_times_follow_the_grid_without_drift() -> None:
     grid = np.arange(len(solves)) * dt
     assert len(solves) == 163  # t_i <= 399.95 s
     assert np.all(np.asarray(solves) >= grid - 1e-6) and np.all(np.asarray(solves) < grid + 0.05)
+
+
+def test_slot_sized_nlp_has_the_full_nlps_solution() -> None:
+    """slot_variants: a ship on the path ahead keeps its slot, one 250 m astern (the closer one: slot 0) is
+    culled at every stage and the third slot is empty, so the 1-slot NLP is solved on the kept slot; its
+    solution, written back into the full layout, is the full NLP's (every variable of a dropped slot is fixed,
+    its rows unbounded)."""
+    ahead = Obstacle(mmsi=1, t_report=0.0, position=np.array([330.0, 18.0]), heading=0.0, sog=0.0, course=0.0,
+                     polygon=BOX)
+    astern = Obstacle(mmsi=2, t_report=0.0, position=np.array([-250.0, 0.0]), heading=0.0, sog=0.0, course=0.0,
+                      polygon=BOX)
+    runs = {}
+    for variants in (True, False):
+        mpc = PathFollowingNMPC(NMPCConfig(k_max=3, max_cpu_time=TEST_BUDGET, slot_variants=variants))
+        mpc.set_path(STRAIGHT)
+        x = mpc.model.initial_state()
+        results = [mpc.step(0.0, x, [ahead, astern])]
+        x = simulate(mpc, x, 0.0, mpc.cfg.dt)
+        results.append(mpc.step(mpc.cfg.dt, x, [ahead, astern]))  # warm-started from the expanded solution
+        runs[variants] = (mpc, results)
+    (mv, rv), (mf, rf) = runs[True], runs[False]
+    assert mv.obstacle_slots == {2: 0, 1: 1}  # the kept slot is not the first: the index maps are exercised
+    per_slot = (mv.n_w - mv._n_core_w) // (3 * mv._collision.n_stages)
+    for a, b in zip(rv, rf, strict=True):
+        assert a.status is b.status is MPCStatus.OPTIMAL
+        assert a.n_obstacles_before == 2 and a.n_obstacles_after == 1
+        assert b.n_nlp_vars == b.n_decision_vars == mf.n_w
+        assert a.n_nlp_vars == mv._n_core_w + mv._collision.n_stages * per_slot  # one slot of three
+        assert a.n_dual_after == b.n_dual_after and a.n_free_vars == b.n_free_vars
+        np.testing.assert_allclose(a.u_plan, b.u_plan, atol=1e-6)
+        np.testing.assert_allclose(a.x_pred, b.x_pred, atol=1e-3)
+        assert a.cost == pytest.approx(b.cost, rel=1e-6)
+    np.testing.assert_allclose(mv._prev_w, mf._prev_w, atol=1e-4)  # the same full decision vector, duals included
