@@ -216,6 +216,9 @@ def main() -> None:
     lo_off, hi_off = min(off_sum.values()), max(off_sum.values())
     f0 = floor[0]["solve_sum"]
     cull_tot = [r[2]["cull_sum"] for r in on]
+    off_med = {name: r["solve_med"] for name, c, r, *_ in rows if c == "off"}
+    med_nlp = [r[2]["solve_med"] / off_med[r[0]] for r in on]
+    med_it = [r[2]["it_med"] / off_med[r[0]] for r in on]
     med_ok = all(r[2]["it_med"] <= 20.0 for r in on)
     p95_ok = all(r[2]["it_p95"] <= 100.0 for r in on)
     md += ["", "Targets (issue 3): iteration median <= 20 ms and p95 <= 100 ms with culling "
@@ -228,7 +231,11 @@ def main() -> None:
            f"({min(r[5] for r in on):.2f}-{max(r[5] for r in on):.2f}; {s_nlp:.2f} with one NLP of all slots); read "
            "as the whole iteration with culling (iteration(on)/solve(off) <= 0.5) met by "
            f"{sum(r[6] <= 0.5 for r in on)} of {len(on)} forms ({min(r[6] for r in on):.2f}-"
-           f"{max(r[6] for r in on):.2f}).",
+           f"{max(r[6] for r in on):.2f}). The same two readings on the medians instead of the totals (the "
+           "iteration target above is stated on medians): solve median with culling over solve median without "
+           f"{min(med_nlp):.2f}-{max(med_nlp):.2f} (<= 0.5 for {sum(v <= 0.5 for v in med_nlp)} of {len(on)} "
+           f"forms), iteration median with culling over solve median without {min(med_it):.2f}-{max(med_it):.2f} "
+           f"(<= 0.5 for {sum(v <= 0.5 for v in med_it)} of {len(on)}).",
            "",
            "What bounds the last two readings: IPOPT removes fixed variables but keeps the rows of a slot that is "
            "switched off, and CasADi evaluates every slot, so with one NLP of all slots culling shortens the solve "
