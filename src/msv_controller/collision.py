@@ -525,6 +525,14 @@ def pad_halfspaces(A: np.ndarray, b: np.ndarray, n_faces: int) -> tuple[np.ndarr
     return np.vstack([A, np.repeat(A[-1:], n_faces - m, axis=0)]), np.concatenate([b, np.repeat(b[-1], n_faces - m)])
 
 
+@functools.lru_cache(maxsize=64)
+def _pad_index(m: int, n_faces: int) -> np.ndarray:
+    """Rows of an m-face polygon padded to ``n_faces`` as :func:`pad_halfspaces` does (read only)."""
+    idx = np.minimum(np.arange(n_faces), m - 1)
+    idx.flags.writeable = False
+    return idx
+
+
 @functools.lru_cache(maxsize=8)
 def _dummy_obstacle(n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     """A unit square 1e6 m away (values of an empty slot; its rows are relaxed anyway). Cached, read-only."""
@@ -580,6 +588,8 @@ class CollisionConstraintSet:
             self.b.append(rowb)
             self.blocks.append(rowblk)
         flat = [blk for row in self.blocks for blk in row]
+        if len({(blk.n_w, blk.n_g, blk.n_mu, blk.n_lam) for blk in flat}) > 1:  # bounds() relies on it
+            raise AssertionError("dual blocks of one constraint set differ in size")
         self.p = ca.vertcat(*params) if params else sym(0, 1)
         self.w = ca.vertcat(*[blk.w for blk in flat]) if flat else sym(0, 1)
         self.g = ca.vertcat(*[blk.g for blk in flat]) if flat else sym(0, 1)
@@ -628,13 +638,21 @@ class CollisionConstraintSet:
         out = np.empty((self.n_stages * self.n_slots, 3 * n))
         A0, b0 = _dummy_obstacle(n)
         out[:] = np.concatenate([A0[:, 0], A0[:, 1], b0])
+        padded: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # id(A) -> (padded A's columns, row index)
         for k in range(self.n_stages):
             for i in range(self.n_slots):
                 poly = self._obstacle(obstacles, k, i)
-                if poly is not None:
-                    A, b = pad_halfspaces(poly.A, poly.b, n)
-                    row = out[k * self.n_slots + i]
-                    row[:n], row[n:2 * n], row[2 * n:] = A[:, 0], A[:, 1], b
+                if poly is None:
+                    continue
+                # the stages of a slot are translations of one polygon (the same A): pad it once
+                key = id(poly.A)
+                if key not in padded:
+                    A, _ = pad_halfspaces(poly.A, poly.b, n)
+                    padded[key] = (np.concatenate([A[:, 0], A[:, 1]]), _pad_index(poly.A.shape[0], n))
+                cols, idx = padded[key]
+                row = out[k * self.n_slots + i]
+                row[:2 * n] = cols
+                row[2 * n:] = np.asarray(poly.b, dtype=float)[idx]  # (pad_halfspaces repeats the last row)
         return out.reshape(-1)
 
     def bounds(self, culling: Any = None, obstacles: Sequence[Sequence[ConvexPolygon | None]] | None = None
@@ -651,22 +669,48 @@ class CollisionConstraintSet:
         """
         lbw, ubw = self.lbw.copy(), self.ubw.copy()
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        nb = self.n_stages * self.n_slots
+        if nb == 0:
+            return lbw, ubw, lbg, ubg
+        # every block has the layout of DualBlock.bounds: mu (n_mu), lambda (n_lam), then the rest; the blocks are
+        # equal in size and contiguous in (k, i) order, so the decisions are made per block and applied at once
+        blk0 = self.blocks[0][0]
+        n_mu, n_lam = blk0.n_mu, blk0.n_lam
+        keep_mu = np.zeros((nb, n_mu), dtype=bool)
+        keep_lam = np.ones((nb, n_lam), dtype=bool)
+        enabled = np.zeros(nb, dtype=bool)
         for k in range(self.n_stages):
             for i in range(self.n_slots):
-                blk = self.blocks[k][i]
+                b = k * self.n_slots + i
                 poly = self._obstacle(obstacles, k, i)
                 present = poly is not None or (obstacles is None and culling is not None)
                 if culling is not None and i < len(culling.keep_mu):
-                    keep_mu = culling.keep_mu[i][k]
-                    keep_lam = culling.keep_lam[i][k] if blk.n_lam else None
-                    enabled = present and bool(culling.pair_enabled[i, k])
+                    km = np.asarray(culling.keep_mu[i][k], dtype=bool).reshape(-1)
+                    if n_lam:
+                        kl = np.asarray(culling.keep_lam[i][k], dtype=bool).reshape(-1)
+                        if kl.size != n_lam:
+                            raise ValueError(f"keep_lam has {kl.size} faces, the vessel has {n_lam}")
+                        if kl.any():  # if no vessel face is kept, all are kept (conservative)
+                            keep_lam[b] = kl
+                    enabled[b] = present and bool(culling.pair_enabled[i, k])
                 else:
-                    keep_mu = None if poly is None else np.ones(poly.n_faces, dtype=bool)
-                    keep_lam = None
-                    enabled = present and culling is None
-                lo, hi, glo, ghi = blk.bounds(keep_mu, keep_lam, enabled)
-                ws, gs = self.w_slice(k, i), self.g_slice(k, i)
-                lbw[ws], ubw[ws], lbg[gs], ubg[gs] = lo, hi, glo, ghi
+                    km = np.ones(0 if poly is None else poly.n_faces, dtype=bool)
+                    enabled[b] = present and culling is None
+                if km.size > n_mu:
+                    raise ValueError(f"keep_mu has {km.size} faces, the block has {n_mu}")
+                keep_mu[b, :km.size] = km  # faces beyond (padding) are dropped
+        enabled &= keep_mu.any(axis=1)
+        LW, UW = lbw.reshape(nb, -1), ubw.reshape(nb, -1)
+        LG, UG = lbg.reshape(nb, -1), ubg.reshape(nb, -1)
+        # a disabled pair: variables fixed at 0, rows relaxed to (-inf, inf)
+        LW[~enabled], UW[~enabled], LG[~enabled], UG[~enabled] = 0.0, 0.0, -INF, INF
+        # an enabled one: the culled faces' duals fixed at 0
+        fix = np.zeros(LW.shape, dtype=bool)
+        fix[:, :n_mu] = ~keep_mu
+        fix[:, n_mu:n_mu + n_lam] = ~keep_lam
+        fix[~enabled] = False
+        LW[fix] = 0.0
+        UW[fix] = 0.0
         return lbw, ubw, lbg, ubg
 
     def warm_start(self, etas: np.ndarray, obstacles: Sequence[Sequence[ConvexPolygon | None]] | None,

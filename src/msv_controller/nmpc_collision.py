@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from functools import cached_property
+from functools import cached_property, lru_cache
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from msv_ais_bridge.obstacles import Obstacle, predict_polygons
+from msv_ais_bridge.obstacles import Obstacle, predict
 from msv_controller.collision import (
     CollisionConfig,
     CollisionConstraintSet,
@@ -34,6 +34,7 @@ from msv_controller.collision import (
 )
 from msv_controller.culling import CullingConfig, CullingResult, cull, input_sequences
 from msv_controller.geometry import ConvexPolygon
+from msv_model.fastcall import BufferedFunction
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +53,24 @@ def obstacle_polygon(vertices: np.ndarray, n_faces_max: int, heading: float = 0.
     lo, hi = body.min(axis=0), body.max(axis=0)
     rect = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
     return ConvexPolygon.from_points(rect @ R.T)
+
+
+@lru_cache(maxsize=1024)
+def _body_polygon(vertices: bytes, n: int, n_faces_max: int) -> ConvexPolygon:
+    """:func:`obstacle_polygon` of a footprint in its body frame (cached per footprint; read only)."""
+    return obstacle_polygon(np.frombuffer(vertices, dtype=float).reshape(n, 2), n_faces_max)
+
+
+def obstacle_footprint(obstacle: Obstacle, position: np.ndarray, n_faces_max: int) -> ConvexPolygon:
+    """The obstacle's convex footprint (:func:`obstacle_polygon`) at ``position`` (NED) with its heading.
+
+    The hull is taken in the body frame, once per footprint, and then posed: the same polygon as the hull of the
+    posed vertices, without a hull per solve, and with the faces in the same order from one solve to the next
+    (the warm start shifts the duals face by face).
+    """
+    body = np.ascontiguousarray(obstacle.polygon, dtype=float)
+    poly = _body_polygon(body.tobytes(), body.shape[0], n_faces_max)
+    return poly.transformed(np.array([position[0], position[1], obstacle.heading]))
 
 
 class CollisionBlock:
@@ -125,6 +144,11 @@ class CollisionBlock:
     def rollout(self) -> ca.Function:
         """RK4 prediction of an input sequence (7.57); also the NMPC's fallback prediction (built on first use)."""
         return rk4_rollout(self._model, self.cfg.N, self.dt)
+
+    @cached_property
+    def _rollout_buffered(self) -> BufferedFunction:
+        """The rollout evaluated on preallocated buffers (the culling's three predictions per solve)."""
+        return BufferedFunction(self.rollout, copy=True, keep_shape=True)
 
     @property
     def block_sizes(self) -> tuple[int, int, int]:
@@ -202,9 +226,9 @@ class CollisionBlock:
         for i, o in enumerate(slots):
             if o is None:
                 continue
-            world = predict_polygons(o, times)  # (N, n, 2) NED, heading held (Sec. 10.2)
-            base = obstacle_polygon(world[0], cfg.n_faces_max, o.heading)
-            shift = world[:, 0, :] - world[0, 0, :]
+            pos, _ = predict(o, times)  # (N, 2) NED, heading held (Sec. 10.2)
+            base = obstacle_footprint(o, pos[0], cfg.n_faces_max)
+            shift = pos - pos[0]
             for k in range(N):
                 polys[k][i] = ConvexPolygon(base.vertices + shift[k], base.A, base.b + base.A @ shift[k])
         self._polys = polys
@@ -226,12 +250,10 @@ class CollisionBlock:
         sl = slice(self.w_off, self.w_off + self.n_w)
         lbx[sl], ubx[sl] = lbw, ubw
         counts = self.cs.active_counts(lbw, ubw)
-        n_after_obs = 0
-        for i in range(cfg.k_max):
-            if slots[i] is None:
-                continue
-            if any(ubw[self.cs.w_slice(k, i)][: self.cs.blocks[k][i].n_mu].max() > 0 for k in range(N)):
-                n_after_obs += 1
+        bw, _, _ = self.block_sizes
+        n_mu = self.cs.blocks[0][0].n_mu if bw else 0
+        mu_free = ubw.reshape(N, cfg.k_max, bw)[:, :, :n_mu].max(axis=(0, 2), initial=0.0) > 0 if bw else []
+        n_after_obs = sum(1 for i in range(cfg.k_max) if slots[i] is not None and mu_free[i])
         stats = {
             "n_obstacles_before": n_present,
             "n_obstacles_after": n_after_obs,
@@ -255,7 +277,7 @@ class CollisionBlock:
         seqs = input_sequences(float(u_applied[0]), float(m.u_min[0]), float(m.u_max[0]),
                                float(m.u_rate_max[0]), self.dt, self.cfg.N)
         tau = np.zeros(3) if tau_ext is None else tau_ext
-        xs = np.stack([np.asarray(self.rollout(x_hat, sq, tau), dtype=float).T for sq in seqs])
+        xs = np.stack([self._rollout_buffered(x_hat, sq, tau)[0].T for sq in seqs])
         if self.t_term.size:  # the terminal stages, as in the NLP
             xs = np.concatenate([xs, self._terminal_poses_np(xs[:, -1, :])], axis=1)
         return xs

@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from msv_controller.collision import CollisionConstraintSet, ConstraintForm, VesselShape
-from msv_controller.culling import CullingConfig, cull, input_sequences, solid_angle, translate_over_horizon
+from msv_controller.culling import (
+    CullingConfig,
+    CullingResult,
+    cull,
+    input_sequences,
+    solid_angle,
+    translate_over_horizon,
+)
 from msv_controller.geometry import ConvexPolygon
 
 N_ST = 5
@@ -179,6 +186,41 @@ def test_counts_are_consistent_and_match_the_nlp_bounds() -> None:
     assert cs.active_counts(lbw, ubw) == {"n_mu": c["n_mu_after"], "n_lambda": c["n_lambda_after"]}
     lbw0, ubw0, _, _ = cs.bounds(None, polys)
     assert cs.active_counts(lbw0, ubw0) == {"n_mu": c["n_mu_before"], "n_lambda": c["n_lambda_before"]}
+
+
+@pytest.mark.parametrize("form", list(ConstraintForm))
+def test_set_bounds_are_the_blocks_bounds(form) -> None:
+    """CollisionConstraintSet.bounds (decided per block, applied at once) equals DualBlock.bounds of every
+    block, for random culling decisions, an empty slot, a pair that loses every face and one that loses every
+    vessel face."""
+    rng = np.random.default_rng(11)
+    n_st, n_slots, L = 4, 3, SHIP.n_faces
+    etas = [ca.SX.sym(f"eta{k}", 3) for k in range(n_st)]
+    cs = CollisionConstraintSet(form, SHIP, etas, n_slots=n_slots, n_faces=8, d_safe=3.0)
+    faces = [5, 8]  # slots 0 and 1 hold a pentagon and an octagon, slot 2 is empty
+    polys = [[ConvexPolygon.from_points(rng.normal(0, 20, (40, 2)) if m == 8 else
+                                        np.array([[np.cos(a), np.sin(a)] for a in 2 * np.pi * np.arange(5) / 5]))
+              for m in faces] + [None] for _ in range(n_st)]
+    faces = [polys[0][0].n_faces, polys[0][1].n_faces]
+    keep_mu = [rng.random((n_st, m)) < 0.5 for m in faces]
+    keep_lam = [rng.random((n_st, L)) < 0.5 for _ in faces]
+    keep_mu[0][1] = False  # slot 0, stage 1: every face culled
+    keep_lam[1][2] = False  # slot 1, stage 2: every vessel face culled (all are kept then)
+    enabled = rng.random((2, n_st)) < 0.8
+    r = CullingResult(keep_mu, keep_lam, enabled, [np.zeros((n_st, m), dtype=np.int8) for m in faces])
+    for culling in (r, None):
+        lbw, ubw, lbg, ubg = cs.bounds(culling, polys)
+        for k in range(n_st):
+            for i in range(n_slots):
+                blk, poly = cs.blocks[k][i], polys[k][i]
+                if culling is not None and i < 2:
+                    want = blk.bounds(keep_mu[i][k], keep_lam[i][k], bool(enabled[i, k]))
+                else:
+                    want = blk.bounds(None if poly is None else np.ones(poly.n_faces, bool), None,
+                                      poly is not None and culling is None)
+                ws, gs = cs.w_slice(k, i), cs.g_slice(k, i)
+                for got, exp in zip((lbw[ws], ubw[ws], lbg[gs], ubg[gs]), want, strict=True):
+                    np.testing.assert_array_equal(got, exp)
 
 
 def test_input_sequences_757() -> None:
