@@ -139,6 +139,9 @@ class NMPCConfig:
     mu_strategy: str = "adaptive"  # IPOPT barrier update ("adaptive" or "monotone")
     linear_solver: str = "mumps"  # IPOPT linear solver bundled with casadi: "mumps" or "spral"
     certificate_guess: bool = True  # dual guess of a new obstacle from the geometry (LPs, ~12 ms per obstacle)
+    # and of a known one whose shifted dual guess has more than this fraction on faces culled in this solve
+    # (nmpc_collision.CollisionBlock._recertify_culled); 1: never
+    recertify_fraction: float = 0.05
     radar_range: float = 1500.0  # m, obstacles farther than this from the vessel are ignored
     # culling (Tab. 10.2)
     view_angle_deg: float = 45.0
@@ -155,6 +158,8 @@ class NMPCConfig:
             raise ValueError(f"need N >= 1 and t_hor > 0, got N={self.N}, t_hor={self.t_hor}")
         if not 0.0 <= self.sigma <= 1.0:
             raise ValueError(f"sigma must lie in [0, 1] (10.9), got {self.sigma}")
+        if not 0.0 <= self.recertify_fraction <= 1.0:
+            raise ValueError(f"recertify_fraction must lie in [0, 1], got {self.recertify_fraction}")
         if self.max_cpu_time <= 0.0:
             raise ValueError("max_cpu_time must be positive")
         self.constraint_form = ConstraintForm(self.constraint_form)  # accepts the value string too

@@ -365,7 +365,42 @@ class CollisionBlock:
                     break
                 kk = min(certs, key=lambda a, k=k: abs(a - k))  # type: ignore[misc]
                 guess[self.cs.w_slice(k, i)] = certs[kk]
+        if shifted is not None and cfg.certificate_guess:
+            self._recertify_culled(guess, etas)
         w0[sl] = np.clip(guess, self._lbw, self._ubw)
+
+    def _recertify_culled(self, guess: np.ndarray, etas: np.ndarray) -> None:
+        """A pair whose shifted dual guess sits largely on faces culled in this solve (their duals are now fixed
+        at 0) gets a geometric certificate on its kept faces instead: clipping would leave a guess far from
+        dual feasibility, which cost IPOPT several times its usual iterations (barrier and dual infeasibility
+        first blowing up) on the recorded pf_kiel situations."""
+        cfg = self.cfg
+        frac = cfg.recertify_fraction
+        if frac >= 1.0:
+            return
+        for k in range(self.n_stages):
+            for i in range(cfg.k_max):
+                poly = self._polys[k][i] if self._polys else None
+                if poly is None or i in self._new_slots or k + 1 >= len(etas):
+                    continue
+                ws = self.cs.w_slice(k, i)
+                blk = self.cs.blocks[k][i]
+                nd = blk.n_mu + blk.n_lam
+                free = self._ubw[ws][:nd] > 0.0
+                if not free[: blk.n_mu].any():
+                    continue  # the pair is off in this solve
+                g = np.maximum(guess[ws][:nd], 0.0)
+                total = g.sum()
+                if total <= 0.0 or g[~free].sum() <= frac * total:
+                    continue
+                A, b = pad_halfspaces(poly.A, poly.b, cfg.n_faces_max)
+                km = free[: blk.n_mu].copy()
+                kl = free[blk.n_mu:nd].copy() if blk.n_lam else None
+                try:
+                    guess[ws] = dual_certificate(self.form, self.vessel, etas[k + 1], A, b, cfg.d_safe, self.ccfg,
+                                                 keep_mu=km, keep_lam=kl)
+                except Exception as exc:  # noqa: BLE001 - a guess only
+                    log.debug("dual certificate failed: %s", exc)
 
     def shifted_duals(self, prev_w: np.ndarray, shift: int) -> np.ndarray:
         """Previous duals moved ``shift`` stages earlier (last stage repeated)."""

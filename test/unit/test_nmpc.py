@@ -371,7 +371,46 @@ def test_slot_sized_nlp_has_the_full_nlps_solution() -> None:
         assert b.n_nlp_vars == b.n_decision_vars == mf.n_w
         assert a.n_nlp_vars == mv._n_core_w + mv._collision.n_stages * per_slot  # one slot of three
         assert a.n_dual_after == b.n_dual_after and a.n_free_vars == b.n_free_vars
-        np.testing.assert_allclose(a.u_plan, b.u_plan, atol=1e-6)
+        np.testing.assert_allclose(a.u_plan, b.u_plan, atol=1e-5)  # IPOPT's tol is 1e-6: a few 1e-6 rad apart
         np.testing.assert_allclose(a.x_pred, b.x_pred, atol=1e-3)
         assert a.cost == pytest.approx(b.cost, rel=1e-6)
     np.testing.assert_allclose(mv._prev_w, mf._prev_w, atol=1e-4)  # the same full decision vector, duals included
+
+
+def test_guess_on_culled_faces_is_recertified() -> None:
+    """A known pair whose shifted dual guess sits on faces culled in this solve gets the geometric certificate of
+    its kept faces (nmpc_collision.CollisionBlock._recertify_culled); a guess on kept faces stays as it is."""
+    from msv_controller.collision import dual_certificate, pad_halfspaces
+
+    mpc = PathFollowingNMPC(NMPCConfig(k_max=1, max_cpu_time=TEST_BUDGET))
+    mpc.set_path(STRAIGHT)
+    obs = Obstacle(mmsi=1, t_report=0.0, position=np.array([330.0, 18.0]), heading=0.0, sog=0.0, course=0.0,
+                   polygon=BOX)
+    res = mpc.step(0.0, mpc.model.initial_state(), [obs])
+    assert res.status is MPCStatus.OPTIMAL
+    cb = mpc._collision
+    cb._new_slots = set()  # as in the next solve: slot 0 is known
+    etas = res.x_pred[:, :3]
+    cases = []
+    for k in range(cb.n_stages):
+        ws, blk = cb.cs.w_slice(k, 0), cb.cs.blocks[k][0]
+        free = cb._ubw[ws][: blk.n_mu] > 0
+        if free.any() and not free[: cb._polys[k][0].n_faces].all():
+            cases.append((k, ws, blk, free))
+    assert len(cases) >= 2, "the obstacle's backfaces are culled at some stages"
+    (k1, ws1, blk1, free1), (_, ws2, _, free2) = cases[0], cases[1]
+    guess = np.zeros(cb.n_w)
+    guess[ws1][np.flatnonzero(~free1[: cb._polys[k1][0].n_faces])[0]] = 1.0  # all of it on a culled face
+    on_kept = np.zeros(cb.n_w)
+    on_kept[ws2.start + int(np.flatnonzero(free2)[0])] = 1.0
+    guess[ws2] = on_kept[ws2]
+    cb._recertify_culled(guess, etas)
+    poly = cb._polys[k1][0]
+    A, b = pad_halfspaces(poly.A, poly.b, mpc.cfg.n_faces_max)
+    km = free1.copy()
+    kl = cb._ubw[ws1][blk1.n_mu:blk1.n_mu + blk1.n_lam] > 0
+    want = dual_certificate(cb.form, cb.vessel, etas[k1 + 1], A, b, mpc.cfg.d_safe, cb.ccfg, keep_mu=km,
+                            keep_lam=kl)
+    np.testing.assert_allclose(guess[ws1], want)
+    assert np.all(guess[ws1][: blk1.n_mu][~free1] == 0.0) and guess[ws1][: blk1.n_mu].sum() > 0
+    np.testing.assert_array_equal(guess[ws2], on_kept[ws2])  # a guess on kept faces is left alone
