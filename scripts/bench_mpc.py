@@ -90,6 +90,7 @@ def reference_run(duration: float) -> tuple[list[tuple[float, np.ndarray, list[O
 
 def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = None,
            slot_variants: bool = True) -> dict[str, float]:
+    """Re-solve the recorded situations in order with a fresh controller; the row's figures."""
     path, _ = pf_kiel_path()
     cfg = NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants)
     if k_max is not None:  # fewer obstacle slots than the default (k_max = 0: the NLP without collision avoidance)
@@ -120,11 +121,15 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
     }
 
 
-def best_replay(form: ConstraintForm, culling: bool, situations, repeats: int,
-                k_max: int | None = None, slot_variants: bool = True) -> dict[str, float]:
-    """The replay with the lowest median iteration time of ``repeats`` (other engineers share the cores)."""
-    runs = [replay(form, culling, situations, k_max, slot_variants) for _ in range(repeats)]
-    return min(runs, key=lambda r: r["it_med"])
+def best_replays(variants: dict[str, dict], situations, repeats: int) -> dict[str, dict[str, float]]:
+    """Per variant (keyword arguments of :func:`replay`), the replay with the lowest median iteration time of
+    ``repeats``; the variants' replays interleaved, so that a change of the host's speed (other machines share
+    its cores) hits them alike and the ratios between them stay fair."""
+    runs: dict[str, list[dict[str, float]]] = {name: [] for name in variants}
+    for _ in range(repeats):
+        for name, kw in variants.items():
+            runs[name].append(replay(situations=situations, **kw))
+    return {name: min(rs, key=lambda r: r["it_med"]) for name, rs in runs.items()}
 
 
 def main() -> None:
@@ -141,7 +146,17 @@ def main() -> None:
           f"fallbacks {int(figs['fallbacks'])}")
     rows = []
     for form in ConstraintForm:
-        res = {c: best_replay(form, c, situations, args.repeats) for c in (True, False)}
+        variants = {"on": dict(form=form, culling=True), "off": dict(form=form, culling=False)}
+        if form is ConstraintForm.SIGNED_DISTANCE:
+            # the same with one NLP of all slots (slot_variants off), and its floors: 0 or 1 obstacle slot
+            variants["single"] = dict(form=form, culling=True, slot_variants=False)
+            for k in (0, 1):
+                variants[f"floor{k}"] = dict(form=form, culling=True, k_max=k, slot_variants=False)
+        best = best_replays(variants, situations, args.repeats)
+        if form is ConstraintForm.SIGNED_DISTANCE:
+            single = best["single"]
+            floor = {k: best[f"floor{k}"] for k in (0, 1)}
+        res = {True: best["on"], False: best["off"]}
         for c in (True, False):
             r = res[c]
             red = 100.0 * (1.0 - r["dual_after"] / r["dual_before"]) if r["dual_before"] else 0.0
@@ -153,12 +168,8 @@ def main() -> None:
                   f"{r['solve_p95']:.1f}, max {r['solve_max']:.1f}; iteration median {r['it_med']:.1f} ms, p95 "
                   f"{r['it_p95']:.1f}; culling {r['cull_med']:.1f} ms median; fallbacks {int(r['fallbacks'])}; "
                   f"duals {r['dual_before']:.1f} -> {r['dual_after']:.1f} ({red:.1f} %)")
-    # the same NLP with all slots always (slot_variants off), and the floors: 0 or 1 obstacle slot; default form
-    single = best_replay(ConstraintForm.SIGNED_DISTANCE, True, situations, args.repeats, slot_variants=False)
     print(f"signed_distance culling on, slot_variants off: solve median {single['solve_med']:.1f} ms, total "
           f"{single['solve_sum'] * 1e3:.0f} ms")
-    floor = {k: best_replay(ConstraintForm.SIGNED_DISTANCE, True, situations, args.repeats, k_max=k,
-                            slot_variants=False) for k in (0, 1)}
     for k, r in floor.items():
         print(f"k_max={k}: solve median {r['solve_med']:.1f} ms, total {r['solve_sum'] * 1e3:.0f} ms; iteration "
               f"total {(r['solve_sum'] + r['cull_sum']) * 1e3:.0f} ms")
@@ -179,7 +190,8 @@ def main() -> None:
         "culling time over total NLP time of the same form without culling; *solve(on)/solve(off)*: total NLP "
         "time with culling over that without; *iteration(on)/solve(off)*: total iteration time with culling over "
         "the NLP time without (the three readings of the target). *IPOPT it.*: iterations per solve (median / "
-        f"max; less load-dependent than times). Best of {args.repeats} replays per row.",
+        f"max; less load-dependent than times). Best of {args.repeats} replays per row; the replays of one form's "
+        "rows (and, with signed_distance, of the rows with one NLP and of the floor) interleaved.",
         "",
         "| form | culling | solve median | solve p95 | solve max | iteration median | iteration p95 | "
         "culling median | IPOPT it. | fallbacks | decision vars (free median) | NLP vars | duals before -> after | "
@@ -195,8 +207,8 @@ def main() -> None:
                 f"{red:.1f} % | {'' if math.isnan(ratio) else f'{ratio:.2f}'} | "
                 f"{'' if math.isnan(nlp) else f'{nlp:.2f}'} | {'' if math.isnan(whole) else f'{whole:.2f}'} |")
 
-    for name, c, r, red, ratio, nlp, whole in rows:
-        md.append(row(name, c, r, red, ratio, nlp, whole))
+    for name, on_off, r, red, ratio, nlp, whole in rows:
+        md.append(row(name, on_off, r, red, ratio, nlp, whole))
     off_sd = next(r for name, c, r, *_ in rows if name == ConstraintForm.SIGNED_DISTANCE.value and c == "off")
     s_red = 100.0 * (1.0 - single["dual_after"] / single["dual_before"]) if single["dual_before"] else 0.0
     s_nlp = single["solve_sum"] / off_sd["solve_sum"]
