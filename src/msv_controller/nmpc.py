@@ -602,7 +602,8 @@ class PathFollowingNMPC:
         return solver
 
     def prebuild(self) -> None:
-        """Build every slot-sized NLP now (a real-time node does this at start, so no solve waits for a build)."""
+        """Build every slot-sized NLP now (~0.5 s each) instead of on first use: for a real-time loop that solves
+        in line (a first use would hold that solve up; a background solve does not block), and for benchmarks."""
         if self.cfg.slot_variants:
             for k in range(self.cfg.k_max):
                 self._variant(k)
