@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from msv_ros import convert
 from msv_tools.benchmarks import BENCHMARKS_MD, machine_line, write_section
 
 SCENARIO = "dp_lumped"
@@ -92,8 +93,7 @@ class GraphListener:
         from rclpy.serialization import deserialize_message
         from rosgraph_msgs.msg import Clock
 
-        m = deserialize_message(raw, Clock)
-        return int(m.clock.sec * 1_000_000_000 + m.clock.nanosec)
+        return convert.stamp_ns(deserialize_message(raw, Clock).clock)
 
     def latest_stamp(self) -> int:
         return self._stamp(self._raw[-1][0]) if self._raw else -1
@@ -228,7 +228,7 @@ def bag_figures(path: Path) -> BagFigures:
 
     bag = read_bag(path)
     clock = bag.messages("/clock")
-    stamps = np.array([m.clock.sec * 1_000_000_000 + m.clock.nanosec for _, m in clock], dtype=np.int64)
+    stamps = np.array([convert.stamp_ns(m.clock) for _, m in clock], dtype=np.int64)
     logs = np.array([lt for lt, _ in clock], dtype=np.int64)
     us = np.unique(stamps)
     dt = float(np.median(np.diff(us))) * 1e-9 if us.size > 1 else DT
@@ -295,7 +295,8 @@ def run_graph(spin: str, mode_name: str, record: bool, duration: float, domain: 
 
     # the launcher passes MSV_SPIN on to its nodes (its own default is lean); "executor" opts out; "composed"
     # runs every node in one msv-container process (which always spins spin_lean)
-    os.environ["MSV_SPIN"] = "executor" if spin == "executor" else "lean"
+    msv_spin = "executor" if spin == "executor" else "lean"
+    os.environ["MSV_SPIN"] = msv_spin
     composed = spin.startswith("composed")
     mode = Mode.LOCKSTEP if mode_name == "lockstep" else Mode.REALTIME
     listener = GraphListener(domain)
@@ -307,7 +308,7 @@ def run_graph(spin: str, mode_name: str, record: bool, duration: float, domain: 
         time.sleep(0.2)
         listener.close()
         os.environ.pop("MSV_SPIN", None)
-    if listener.cpu.spin_seen - {"executor" if spin == "executor" else "lean"}:
+    if listener.cpu.spin_seen - {msv_spin}:
         raise RuntimeError(f"asked for MSV_SPIN={spin}, the launched processes had {listener.cpu.spin_seen}")
     if res.reason is StopReason.INTERRUPTED:
         raise KeyboardInterrupt  # the launcher stopped its nodes; do not start the next run

@@ -588,8 +588,12 @@ class CollisionConstraintSet:
             self.b.append(rowb)
             self.blocks.append(rowblk)
         flat = [blk for row in self.blocks for blk in row]
-        if len({(blk.n_w, blk.n_g, blk.n_mu, blk.n_lam) for blk in flat}) > 1:  # bounds() relies on it
+        shapes = {(blk.n_w, blk.n_g, blk.n_mu, blk.n_lam) for blk in flat}
+        if len(shapes) > 1:  # bounds() and the NMPC's slot-sized NLPs rely on it
             raise AssertionError("dual blocks of one constraint set differ in size")
+        # variables, rows, mu and lambda of every block (all blocks are equal; 0 without blocks), parameters
+        self.block_w, self.block_g, self.block_mu, self.block_lam = next(iter(shapes), (0, 0, 0, 0))
+        self.block_p = 3 * n_faces
         self.p = ca.vertcat(*params) if params else sym(0, 1)
         self.w = ca.vertcat(*[blk.w for blk in flat]) if flat else sym(0, 1)
         self.g = ca.vertcat(*[blk.g for blk in flat]) if flat else sym(0, 1)
@@ -674,8 +678,7 @@ class CollisionConstraintSet:
             return lbw, ubw, lbg, ubg
         # every block has the layout of DualBlock.bounds: mu (n_mu), lambda (n_lam), then the rest; the blocks are
         # equal in size and contiguous in (k, i) order, so the decisions are made per block and applied at once
-        blk0 = self.blocks[0][0]
-        n_mu, n_lam = blk0.n_mu, blk0.n_lam
+        n_mu, n_lam = self.block_mu, self.block_lam
         keep_mu = np.zeros((nb, n_mu), dtype=bool)
         keep_lam = np.ones((nb, n_lam), dtype=bool)
         enabled = np.zeros(nb, dtype=bool)

@@ -524,7 +524,7 @@ class PathFollowingNMPC:
         args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
         if cfg.warm_start_duals and self._prev_lam is not None:
             args["lam_x0"], args["lam_g0"] = self._prev_lam
-        sel = self._slot_selection(lbx, ubx)
+        sel = self._slot_selection()
         solver = self._solver
         if sel is not None:  # the NLP with only the slots that have a free variable (same solutions)
             solver = self._variant(sel.n_slots)  # built on first use (not counted in the solve time)
@@ -608,19 +608,17 @@ class PathFollowingNMPC:
             for k in range(self.cfg.k_max):
                 self._variant(k)
 
-    def _slot_selection(self, lbx: np.ndarray, ubx: np.ndarray) -> SlotSelection | None:
-        """The slots with a free variable at any stage, as a :class:`SlotSelection` into the full NLP; None when
-        every slot has one (or ``slot_variants`` is off): then the full NLP is solved."""
+    def _slot_selection(self) -> SlotSelection | None:
+        """The slots with a free variable at any stage (``CollisionBlock.kept_slots`` of this solve), as a
+        :class:`SlotSelection` into the full NLP; None when every slot has one (or ``slot_variants`` is off):
+        then the full NLP is solved."""
         K = self.cfg.k_max
-        bw, bg, bp = self._collision.block_sizes
-        if not self.cfg.slot_variants or K == 0 or bw == 0:
+        cs = self._collision.cs
+        bw, bg, bp = cs.block_w, cs.block_g, cs.block_p
+        kept = self._collision.kept_slots
+        if not self.cfg.slot_variants or K == 0 or bw == 0 or kept.size == K:
             return None
         n_st = self._collision.n_stages
-        lo = lbx[self._n_core_w:].reshape(n_st, K, bw)
-        hi = ubx[self._n_core_w:].reshape(n_st, K, bw)
-        kept = np.flatnonzero((hi > lo).any(axis=(0, 2)))
-        if kept.size == K:
-            return None
         blocks = (np.arange(n_st)[:, None] * K + kept[None, :]).ravel()  # (stage, kept slot), stage-major
 
         def index(n_core: int, size: int) -> np.ndarray:

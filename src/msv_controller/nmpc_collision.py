@@ -133,6 +133,7 @@ class CollisionBlock:
         self._lbw = self.cs.lbw.copy()
         self._ubw = self.cs.ubw.copy()
         self._new_slots: set[int] = set()
+        self.kept_slots = np.zeros(0, dtype=int)  # of the last prepare: slots with a free dual variable
         self.last_culling: CullingResult | None = None
         self.cull_cfg = CullingConfig(view_angle=float(np.deg2rad(cfg.view_angle_deg)), far_plane=cfg.far_plane,
                                       side_offset=cfg.side_offset, solid_angle_min=cfg.solid_angle_min)
@@ -149,12 +150,6 @@ class CollisionBlock:
     def _rollout_buffered(self) -> BufferedFunction:
         """The rollout evaluated on preallocated buffers (the culling's three predictions per solve)."""
         return BufferedFunction(self.rollout, copy=True, keep_shape=True)
-
-    @property
-    def block_sizes(self) -> tuple[int, int, int]:
-        """Variables, rows and parameters of one (stage, slot) block (the same for every block)."""
-        blk = self.cs.blocks[0][0] if self.cs.blocks and self.cs.blocks[0] else None
-        return (0, 0, 0) if blk is None else (blk.n_w, blk.n_g, 3 * self.cs.n_faces)
 
     def _terminal_poses_np(self, xN: np.ndarray) -> np.ndarray:
         """The terminal stages' states (..., n_term, 6) from states x_N (..., 6), as in the NLP."""
@@ -250,10 +245,12 @@ class CollisionBlock:
         sl = slice(self.w_off, self.w_off + self.n_w)
         lbx[sl], ubx[sl] = lbw, ubw
         counts = self.cs.active_counts(lbw, ubw)
-        bw, _, _ = self.block_sizes
-        n_mu = self.cs.blocks[0][0].n_mu if bw else 0
-        mu_free = ubw.reshape(N, cfg.k_max, bw)[:, :, :n_mu].max(axis=(0, 2), initial=0.0) > 0 if bw else []
-        n_after_obs = sum(1 for i in range(cfg.k_max) if slots[i] is not None and mu_free[i])
+        # the slots with a free dual at some stage (an enabled pair always has a free mu; a disabled one, and an
+        # empty slot, has every variable fixed): the NLP's obstacles after culling, and the slot-sized NLP's slots
+        cs = self.cs
+        mu = ubw.reshape(N, cfg.k_max, cs.block_w)[:, :, :cs.block_mu] if cs.block_w else np.zeros((N, 0, 0))
+        self.kept_slots = np.flatnonzero(mu.max(axis=(0, 2), initial=0.0) > 0)
+        n_after_obs = int(self.kept_slots.size)
         stats = {
             "n_obstacles_before": n_present,
             "n_obstacles_after": n_after_obs,

@@ -478,12 +478,13 @@ class _ClockWatch:
     def _read_newest(self) -> None:
         from rclpy.serialization import deserialize_message
 
+        from msv_ros import convert
+
         if self._newest is None:
             return
         raw, now = self._newest
         self._newest = None
-        msg = deserialize_message(raw, self._clock_type)
-        t = msg.clock.sec + 1e-9 * msg.clock.nanosec
+        t = convert.from_clock(deserialize_message(raw, self._clock_type))
         if self.sim_time is None or t > self.sim_time:
             self.last_advance = now
         self.sim_time = t

@@ -69,7 +69,11 @@ def topic_table(bag: Bag) -> str:
 
 def summarize(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
     """Generic run summary: topics with counts and rates, simulated time span, real-time factor."""
-    bag = read_bag(bag_path)
+    return _bag_summary(read_bag(bag_path), scenario_cfg)
+
+
+def _bag_summary(bag: Bag, scenario_cfg: Mapping[str, Any]) -> str:
+    """:func:`summarize` of a bag already read (the DP and PF summaries read it once for both parts)."""
     name = scenario_cfg.get("name", "?")
     lines = [f"scenario {name}: {sum(i.count for i in bag.topics.values())} messages on "
              f"{len(bag.topics)} topics" + (" (bag truncated)" if bag.truncated else "")]
@@ -90,8 +94,9 @@ def summarize_dp(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
     from msv_tools.dp_analysis import load_dp_run
     from msv_tools.report import dp_run_kpis
 
-    kpis, _ = dp_run_kpis(load_dp_run(bag_path))
-    return "\n".join([*kpis.lines(), summarize(bag_path, scenario_cfg)])
+    run = load_dp_run(bag_path)
+    kpis, _ = dp_run_kpis(run)
+    return "\n".join([*kpis.lines(), _bag_summary(run.bag, scenario_cfg)])
 
 
 def summarize_pf(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
@@ -100,7 +105,8 @@ def summarize_pf(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
     above the generic summary."""
     from msv_tools.pf_analysis import compute_kpis, load_pf_run
 
-    return "\n".join([*compute_kpis(load_pf_run(bag_path)).lines(), summarize(bag_path, scenario_cfg)])
+    run = load_pf_run(bag_path)
+    return "\n".join([*compute_kpis(run).lines(), _bag_summary(run.bag, scenario_cfg)])
 
 
 __all__ = ["real_time_factor", "sim_time_span", "summarize", "summarize_dp", "summarize_pf", "topic_rates",
