@@ -97,8 +97,8 @@ def _validate_node(p: MPCNodeParams) -> None:
 
 def _validate_mpc(c: NMPCConfig) -> None:
     """NMPCConfig checks itself in ``__post_init__`` (raised while the parameters are rebuilt)."""
-    if c.k_max < 0 or c.n_faces_max < 3 or c.n_seg_max < 1:
-        raise ValueError("need k_max >= 0, n_faces_max >= 3, n_seg_max >= 1")
+    if c.k_max < 0 or c.n_faces_max < 3 or c.n_seg_window < 1 or not c.path_window_margin >= 0.0:
+        raise ValueError("need k_max >= 0, n_faces_max >= 3, n_seg_window >= 1, path_window_margin >= 0")
 
 
 class MPCNode(Node):
@@ -163,11 +163,7 @@ class MPCNode(Node):
         self._set_path(path)
 
     def _set_path(self, path: WaypointPath) -> None:
-        try:
-            self.mpc.set_path(path)
-        except ValueError as e:  # e.g. more segments than the NLP has (n_seg_max)
-            self.diag.problem("rejected_path", f"{e}; keeping the previous path")
-            return
+        self.mpc.set_path(path)
         self.diag.set("path_waypoints", len(path.waypoints))
         self.diag.set("path_length_m", path.length)
         self._next_solve = None  # solve at the next odometry
@@ -322,6 +318,10 @@ class MPCNode(Node):
         d.set("decision_vars", r.n_decision_vars)
         d.set("free_vars", r.n_free_vars)
         d.set("nlp_vars", r.n_nlp_vars)  # of the NLP solved (the slot-sized one, see nmpc.slot_variants)
+        d.set("path_segments", f"{r.path_segments[0]}-{r.path_segments[1]}")  # the NLP's window of the path
+        if not r.path_window_covers:
+            d.problem("path_window_short", f"the horizon reaches beyond path segments {r.path_segments[0]}-"
+                      f"{r.path_segments[1]} (n_seg_window too small for this path): the plan runs straight on")
         if np.isfinite(r.theta_pred[0]):
             d.set("theta", float(r.theta_pred[0]))
         d.set("rudder_deg", float(np.rad2deg(r.u_plan[0, 0])))

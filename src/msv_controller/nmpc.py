@@ -49,7 +49,7 @@ import scipy.linalg
 
 from msv_controller.collision import IPOPT_OPTIONS, ConstraintForm
 from msv_controller.nmpc_collision import CollisionBlock
-from msv_guidance.path import SEG_PARAMS, WaypointPath, path_error_ca, path_point_ca, timing_law
+from msv_guidance.path import SEG_PARAMS, PathWindow, WaypointPath, path_error_ca, path_point_ca, timing_law
 from msv_model.mariner import Mariner
 
 log = logging.getLogger(__name__)
@@ -102,7 +102,11 @@ class NMPCConfig:
     culling: bool = True  # Sec. 7.5 before each solve
     k_max: int = 4  # obstacle slots of the NLP
     n_faces_max: int = 8  # faces per obstacle polygon slot
-    n_seg_max: int = 16  # path segment slots
+    # path segment slots of the NLP: each solve passes the window of the path that the horizon can reach (theta_0
+    # - path_window_margin .. theta_0 + u0 t_hor [+ u0 terminal_lookahead if "extrapolated"] + the margin; theta
+    # advances at most u0 (10.9)), so a path of any length fits; fewer slots, a smaller NLP (docs/MPC.md)
+    n_seg_window: int = 4
+    path_window_margin: float = 50.0  # m (a corner this far outside the window moves p(theta) by < eps e^-10)
     path_eps: float = 5.0  # m, corner smoothing width of p(theta)
     theta_back: float = 50.0  # m, how far behind the previous theta the projection may search
     theta_ahead: float = 50.0  # m, and ahead of it (plus twice the distance sailed at u0 since)
@@ -216,6 +220,8 @@ class MPCResult:
     n_decision_vars: int = 0
     n_free_vars: int = 0
     n_nlp_vars: int = 0  # variables of the NLP that was solved (fewer than n_decision_vars with slot_variants)
+    path_segments: tuple[int, int] = (0, 0)  # first and last path segment in the NLP's window (path_window)
+    path_window_covers: bool = True  # False: the horizon could reach beyond the window (n_seg_window too small)
 
     @property
     def fallback_used(self) -> bool:
@@ -310,7 +316,7 @@ class PathFollowingNMPC:
         u0 = m.u0
         # parameters
         p_first = ca.SX.sym("p_first", 2)
-        p_seg = ca.SX.sym("p_seg", cfg.n_seg_max * SEG_PARAMS)
+        p_seg = ca.SX.sym("p_seg", cfg.n_seg_window * SEG_PARAMS)
         p_tau = ca.SX.sym("p_tau", 3)  # constant external force over the horizon (e.g. a wind estimate)
         params = [p_first, p_seg, p_tau]
         # decision variables, interleaved per node: X_k (7), U_k (n_u)
@@ -324,7 +330,7 @@ class PathFollowingNMPC:
         ubg: list[float] = []
 
         def f_ext(xe: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:
-            e = path_error_ca(xe[0:2], xe[6], p_first, p_seg, cfg.n_seg_max, cfg.path_eps)  # (10.6)
+            e = path_error_ca(xe[0:2], xe[6], p_first, p_seg, cfg.n_seg_window, cfg.path_eps)  # (10.6)
             qd = timing_law(e, u0, cfg.sigma, L)  # (10.9)
             return ca.vertcat(f(xe[0:N_X], u, p_tau), qd), e
 
@@ -416,11 +422,11 @@ class PathFollowingNMPC:
             return ca.SX(0)
         if cfg.terminal_cost == "extrapolated":
             T = cfg.terminal_lookahead
-            e_T = path_error_ca(xN[0:2] + T * xdN[0:2], xN[6] + T * xdN[6], p_first, p_seg, cfg.n_seg_max,
+            e_T = path_error_ca(xN[0:2] + T * xdN[0:2], xN[6] + T * xdN[6], p_first, p_seg, cfg.n_seg_window,
                                 cfg.path_eps)
             return T * ca.sumsqr(e_T)
         th = xN[6]
-        p_th = path_point_ca(th, p_first, p_seg, cfg.n_seg_max, cfg.path_eps)
+        p_th = path_point_ca(th, p_first, p_seg, cfg.n_seg_window, cfg.path_eps)
         tan = ca.jacobian(p_th, th)
         tan = tan / ca.sqrt(ca.sumsqr(tan) + 1e-9)
         if cfg.terminal_cost == "tangent":
@@ -437,8 +443,8 @@ class PathFollowingNMPC:
 
     # -------------------------------------------------------------------------------------------- public
     def set_path(self, path: WaypointPath) -> None:
-        """Set a new reference path (resets theta's monotone memory)."""
-        path.parameters(self.cfg.n_seg_max)  # raises if it has too many segments
+        """Set a new reference path (resets theta's monotone memory); any number of segments (the NLP gets the
+        window of it that each horizon reaches, :meth:`path_window`)."""
         self.path = path
         self._theta_prev = None
 
@@ -499,7 +505,8 @@ class PathFollowingNMPC:
         if self._theta_prev is not None:
             theta0 = max(theta0, self._theta_prev)
         # parameters
-        p_core = [self.path.waypoints[0], self.path.parameters(cfg.n_seg_max), tau]
+        win = self.path_window(theta0)
+        p_core = [win.p_first, win.params, tau]
         lbx, ubx = self._lbx0.copy(), self._ubx0.copy()
         x0e = np.concatenate([x_hat, [theta0]])
         lbx[self._ix[0]] = x0e  # (6.73b) x_0 = x_hat_i (fixed: IPOPT treats it as a parameter)
@@ -558,7 +565,8 @@ class PathFollowingNMPC:
         common = dict(solver_status=status_str, solve_time=solve_time, cull_time=cull_time,
                       iterations=int(st.get("iter_count", 0)), max_slack=max_slack, **stats,
                       n_decision_vars=self.n_w, n_free_vars=int(np.sum(lbx < ubx)),
-                      n_nlp_vars=self.n_w if sel is None else sel.iw.size)
+                      n_nlp_vars=self.n_w if sel is None else sel.iw.size,
+                      path_segments=(win.first_segment, win.last_segment), path_window_covers=win.covers)
         usable = feasible and (converged or early)
         if usable and not safe:
             # no collision-free plan: keep the previous feasible plan (shifted) if it still keeps clear of the
@@ -589,6 +597,20 @@ class PathFollowingNMPC:
         for k, v in common.items():
             setattr(res, k, v)
         return res
+
+    def path_window(self, theta0: float) -> PathWindow:
+        """The segments of the path that a horizon from ``theta0`` can reach, as the NLP's path parameters.
+
+        theta advances at most u0 (10.9) with sigma in [0, 1], so the horizon's theta stays in [theta0,
+        theta0 + u0 t_hor] (and the "extrapolated" terminal cost looks u0 terminal_lookahead further); the window
+        adds ``path_window_margin`` on both sides. With more segments there than ``n_seg_window`` it ends early
+        (``covers`` False; the node reports it) and the path runs straight on along its last segment.
+        """
+        cfg = self.cfg
+        assert self.path is not None
+        reach = cfg.t_hor + (cfg.terminal_lookahead if cfg.terminal_cost == "extrapolated" else 0.0)
+        return self.path.window(theta0 - cfg.path_window_margin,
+                                theta0 + self.model.u0 * reach + cfg.path_window_margin, cfg.n_seg_window)
 
     def _variant(self, k: int) -> Any:
         """The NLP with k obstacle slots (k = k_max: the full one), built once on first use."""

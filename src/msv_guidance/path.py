@@ -11,8 +11,12 @@ with the unit direction ``t_j``, start arc length ``s_j`` and length ``l_j`` of 
 ``l_M-1 = +inf``). The clip is replaced by a soft-plus difference of width ``eps`` so that ``p(theta)`` is smooth
 over segment switches (the thesis switches the segment index ``i`` in (10.7)/(10.8) between iterations; a smooth
 map gives IPOPT exact, continuous derivatives and rounds each corner within ~eps of the waypoint).
-Segments are passed to the NLP as a fixed-size parameter vector (unused slots are zero and contribute nothing),
-so one NLP serves every path with up to ``n_seg_max`` segments.
+Segments are passed to the NLP as a fixed-size parameter vector (unused slots are zero and contribute nothing).
+The NLP need not carry the whole path: :meth:`WaypointPath.window` gives the few segments that an arc-length
+interval touches, written as the same map started at the window's first waypoint (its first segment extended
+backwards, its last one forwards). On that interval it is the path's map: the corners outside it are left out,
+and a corner d away from the interval moves p(theta) by at most eps e^(-d/eps). So one NLP with a few segment
+slots serves a path of any length (the MPC passes the window its horizon can reach).
 
 Also here: the path error (10.6), the timing law (10.9) and the cross-track error (10.13)-(10.14) used for
 evaluation.
@@ -20,6 +24,7 @@ evaluation.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -108,11 +113,7 @@ class WaypointPath:
 
     def point_smooth(self, theta: float | np.ndarray, eps: float) -> np.ndarray:
         """The smoothed map of the NLP (numpy evaluation of :func:`path_point_ca`), shape (..., 2)."""
-        th = np.asarray(theta, dtype=float)[..., None]
-        P = self.parameters(self.n_seg).reshape(self.n_seg, SEG_PARAMS)
-        z = th - P[:, 2]
-        sat = _softplus_np(z - P[:, 3], eps) + P[:, 3] - _softplus_np(z - P[:, 4], eps)
-        return self.waypoints[0] + sat @ P[:, 0:2]
+        return _smooth_map(np.asarray(theta, dtype=float), self.waypoints[0], self.parameters(self.n_seg), eps)
 
     def project(self, p: np.ndarray, theta_lo: float = -np.inf, theta_hi: float = np.inf) -> float:
         """Arc length of the point of the (extended) path closest to ``p``, searched in [theta_lo, theta_hi].
@@ -156,25 +157,77 @@ class WaypointPath:
 
     # -- parameters of the NLP --------------------------------------------------------------------------------
     def parameters(self, n_seg_max: int) -> np.ndarray:
-        """Flat parameter vector (n_seg_max * SEG_PARAMS,) of the smooth map; unused slots zero.
+        """Flat parameter vector (n_seg_max * SEG_PARAMS,) of the smooth map of the whole path; unused slots zero.
 
         Per segment: unit direction (2), start arc length s_j, lower clip lo_j, upper clip hi_j (m).
 
         Raises
         ------
         ValueError
-            If the path has more than ``n_seg_max`` segments.
+            If the path has more than ``n_seg_max`` segments (:meth:`window` takes a part of it).
         """
         if self.n_seg > n_seg_max:
             raise ValueError(f"path has {self.n_seg} segments, the NLP was built for at most {n_seg_max}")
-        P = np.zeros((n_seg_max, SEG_PARAMS))
-        P[: self.n_seg, 0:2] = self.seg_dir
-        P[: self.n_seg, 2] = self.seg_start
-        P[: self.n_seg, 3] = 0.0
-        P[: self.n_seg, 4] = self.seg_len
+        return self._segment_parameters(0, self.n_seg - 1, n_seg_max)
+
+    def window(self, theta_lo: float, theta_hi: float, n_slots: int) -> PathWindow:
+        """The segments that the arc lengths [theta_lo, theta_hi] touch, as the NLP's path parameters.
+
+        The map is started at the first of them (``p_first``), which is extended backwards, and the last one is
+        extended forwards: on [theta_lo, theta_hi] it equals the whole path's smooth map up to the corners
+        outside the interval (see the module docstring). At most ``n_slots`` segments: if the interval touches
+        more, the window keeps the first ``n_slots`` and ``covers`` is False (the map runs straight on along the
+        last of them beyond ``theta_end``).
+        """
+        if n_slots < 1:
+            raise ValueError(f"need n_slots >= 1, got {n_slots}")
+        if not (math.isfinite(theta_lo) and math.isfinite(theta_hi)) or theta_hi < theta_lo:
+            raise ValueError(f"need finite theta_lo <= theta_hi, got [{theta_lo}, {theta_hi}]")
+        i0, i1 = self.segment_of(theta_lo), self.segment_of(theta_hi)
+        covers = i1 - i0 < n_slots
+        if not covers:
+            i1 = i0 + n_slots - 1
+        end = math.inf if i1 == self.n_seg - 1 else float(self.seg_start[i1] + self.seg_len[i1])
+        return PathWindow(p_first=self.waypoints[i0].copy(), params=self._segment_parameters(i0, i1, n_slots),
+                          first_segment=i0, last_segment=i1, covers=covers, theta_end=end)
+
+    def _segment_parameters(self, i0: int, i1: int, n_slots: int) -> np.ndarray:
+        """Segments i0..i1 in the first slots of (n_slots * SEG_PARAMS,), the first one extended backwards and
+        the last one forwards; the map they give starts at waypoint i0."""
+        n = i1 - i0 + 1
+        P = np.zeros((n_slots, SEG_PARAMS))
+        P[:n, 0:2] = self.seg_dir[i0 : i1 + 1]
+        P[:n, 2] = self.seg_start[i0 : i1 + 1]
+        P[:n, 4] = self.seg_len[i0 : i1 + 1]
         P[0, 3] = -_BIG  # extend the first segment backwards
-        P[self.n_seg - 1, 4] = _BIG  # and the last one forwards
+        P[n - 1, 4] = _BIG  # and the last one forwards
         return P.reshape(-1)
+
+
+@dataclass(frozen=True)
+class PathWindow:
+    """A part of a path as the NLP's path parameters (:meth:`WaypointPath.window`): the map
+    ``p_first + sum_j t_j sat_j(theta - s_j)`` over ``params``, which holds segments ``first_segment`` ..
+    ``last_segment``; ``covers`` False if the requested interval reached beyond them (past ``theta_end``, the
+    arc length where the last segment ends, the window runs straight on)."""
+
+    p_first: np.ndarray  # (2,) NED, m
+    params: np.ndarray  # (n_slots * SEG_PARAMS,)
+    first_segment: int
+    last_segment: int
+    covers: bool
+    theta_end: float
+
+    def point(self, theta: float | np.ndarray, eps: float) -> np.ndarray:
+        """The window's smooth map (numpy evaluation of :func:`path_point_ca`), shape (..., 2)."""
+        return _smooth_map(np.asarray(theta, dtype=float), self.p_first, self.params, eps)
+
+
+def _smooth_map(theta: np.ndarray, p_first: np.ndarray, params: np.ndarray, eps: float) -> np.ndarray:
+    P = params.reshape(-1, SEG_PARAMS)
+    z = theta[..., None] - P[:, 2]
+    sat = _softplus_np(z - P[:, 3], eps) + P[:, 3] - _softplus_np(z - P[:, 4], eps)
+    return p_first + sat @ P[:, 0:2]
 
 
 def _softplus_np(z: np.ndarray, eps: float) -> np.ndarray:

@@ -231,9 +231,38 @@ def test_config_validation() -> None:
         NMPCConfig(sigma=2.0)
     with pytest.raises(ValueError, match="N >= 1"):
         NMPCConfig(N=0)
-    mpc = PathFollowingNMPC(NMPCConfig(k_max=0, n_seg_max=2, max_cpu_time=TEST_BUDGET))
-    with pytest.raises(ValueError, match="at most 2"):
-        mpc.set_path(WaypointPath.from_waypoints([[0, 0], [100, 0], [200, 50], [300, 0]]))
+
+
+def test_path_window_plans_like_the_whole_path() -> None:
+    """A 12-segment path in an NLP with 2 segment slots: each solve gets the window its horizon reaches, and the
+    plans are those of the NLP that carries the whole path; with 1 slot the window falls short and says so."""
+    turns = np.deg2rad([0, 25, -20, 30, -35, 15, -10, 40, -30, 20, -25, 10])
+    steps = 400.0 * np.column_stack([np.cos(np.cumsum(turns)), np.sin(np.cumsum(turns))])
+    path = WaypointPath.from_waypoints(np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)]))
+    runs = {}
+    for n_win, margin in ((2, 50.0), (12, 1e5)):  # 12 slots, margin 100 km: the whole path, as before windows
+        mpc = PathFollowingNMPC(NMPCConfig(k_max=0, n_seg_window=n_win, path_window_margin=margin,
+                                           max_cpu_time=TEST_BUDGET))
+        mpc.set_path(path)
+        x, t, out = mpc.model.initial_state(north=0.0, east=30.0, psi=0.0), 0.0, []
+        for _ in range(32):  # 32 x 2.46 s at ~7.7 m/s: past the corner at 400 m
+            res = mpc.step(t, x)
+            assert res.status in (MPCStatus.OPTIMAL, MPCStatus.SUBOPTIMAL), res.message
+            assert res.path_window_covers
+            out.append(res)
+            x = simulate(mpc, x, t, mpc.cfg.dt)
+            t += mpc.cfg.dt
+        runs[n_win] = out
+    windows = {r.path_segments for r in runs[2]}
+    assert {(0, 0), (0, 1), (1, 2)} <= windows  # the window moved along the path
+    assert {r.path_segments for r in runs[12]} == {(0, path.n_seg - 1)}
+    for a, b in zip(runs[2], runs[12], strict=True):
+        np.testing.assert_allclose(a.u_plan, b.u_plan, atol=1e-4)
+        np.testing.assert_allclose(a.theta_pred, b.theta_pred, atol=1e-3)
+    short = PathFollowingNMPC(NMPCConfig(k_max=0, n_seg_window=1, max_cpu_time=TEST_BUDGET))
+    short.set_path(path)
+    res = short.step(0.0, short.model.initial_state(north=300.0, east=0.0, psi=0.0))
+    assert not res.path_window_covers and res.path_segments == (0, 0)
 
 
 def test_thousands_of_targets_use_the_closest_slots() -> None:

@@ -65,6 +65,49 @@ def test_parameters_too_many_segments(path: WaypointPath) -> None:
         path.parameters(2)
 
 
+def _zigzag(n_seg: int, seed: int) -> WaypointPath:
+    """A long path with random turns (up to 60 deg) and segment lengths 80-400 m."""
+    rng = np.random.default_rng(seed)
+    heading = np.cumsum(rng.uniform(-np.pi / 3, np.pi / 3, n_seg))
+    steps = rng.uniform(80.0, 400.0, n_seg)[:, None] * np.column_stack([np.cos(heading), np.sin(heading)])
+    return WaypointPath.from_waypoints(np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)]))
+
+
+def test_window_is_the_paths_map_on_its_interval() -> None:
+    """The window's map (the NLP's, started at its first waypoint) equals the whole path's smooth map on the
+    requested interval shrunk by a margin d, to the bound of the corners left out: eps e^(-d/eps) each."""
+    path, eps, d = _zigzag(40, seed=5), 5.0, 50.0
+    rng = np.random.default_rng(6)
+    bound = path.n_seg * eps * np.exp(-d / eps)
+    for _ in range(30):
+        lo = float(rng.uniform(-100.0, path.length))
+        hi = lo + float(rng.uniform(2 * d, 900.0))
+        win = path.window(lo, hi, n_slots=40)
+        assert win.covers and win.first_segment == path.segment_of(lo) and win.last_segment == path.segment_of(hi)
+        k = win.last_segment - win.first_segment + 1  # segments touched: k slots suffice, k - 1 do not
+        assert path.window(lo, hi, k).covers and (k == 1 or not path.window(lo, hi, k - 1).covers)
+        theta = np.linspace(lo + d, hi - d, 200)
+        err = np.max(np.abs(win.point(theta, eps) - path.point_smooth(theta, eps)))
+        assert err <= bound + 1e-9, (lo, hi, err)
+        # the casadi map of the NLP on the window's parameters is the same map
+        n = win.params.size // SEG_PARAMS
+        th, p1, P = ca.SX.sym("th"), ca.SX.sym("p1", 2), ca.SX.sym("P", win.params.size)
+        f = ca.Function("p", [th, p1, P], [path_point_ca(th, p1, P, n, eps)])
+        np.testing.assert_allclose(np.asarray(f(theta[7], win.p_first, win.params)).ravel(),
+                                   win.point(theta[7], eps), atol=1e-9)
+    # a few slots: the window ends early, still exact up to where its last segment ends
+    lo = 300.0
+    win = path.window(lo, lo + 2000.0, n_slots=3)
+    assert not win.covers and win.last_segment == win.first_segment + 2
+    assert win.theta_end == pytest.approx(path.seg_start[win.last_segment] + path.seg_len[win.last_segment])
+    theta = np.linspace(lo + d, win.theta_end - d, 100)
+    assert np.max(np.abs(win.point(theta, eps) - path.point_smooth(theta, eps))) <= bound + 1e-9
+    with pytest.raises(ValueError):
+        path.window(10.0, 0.0, 3)
+    with pytest.raises(ValueError):
+        path.window(0.0, 10.0, 0)
+
+
 def test_cross_track_error_sign_and_value(path: WaypointPath) -> None:
     # segment index 1 runs due east (psi_wp = pi/2): starboard = south (x smaller), e_cte > 0
     assert path.seg_heading()[1] == pytest.approx(np.pi / 2)
