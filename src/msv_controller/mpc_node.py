@@ -97,8 +97,8 @@ def _validate_node(p: MPCNodeParams) -> None:
 
 def _validate_mpc(c: NMPCConfig) -> None:
     """NMPCConfig checks itself in ``__post_init__`` (raised while the parameters are rebuilt)."""
-    if c.k_max < 0 or c.n_faces_max < 3 or c.n_seg_window < 1 or not c.path_window_margin >= 0.0:
-        raise ValueError("need k_max >= 0, n_faces_max >= 3, n_seg_window >= 1, path_window_margin >= 0")
+    if c.k_max < 0 or c.n_faces_max < 3:
+        raise ValueError("need k_max >= 0, n_faces_max >= 3")
 
 
 class MPCNode(Node):

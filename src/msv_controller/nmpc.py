@@ -146,6 +146,10 @@ class NMPCConfig:
     # and of a known one whose shifted dual guess has more than this fraction on faces culled in this solve
     # (nmpc_collision.CollisionBlock._recertify_culled); 1: never
     recertify_fraction: float = 0.05
+    # a solve from the shifted duals that ends needing collision slack > slack_accept is solved once more from
+    # geometric dual certificates of every pair (the primal-dual NLP is nonconvex: a dual guess can hold IPOPT
+    # in a plan through the obstacle, docs/COLLISION.md); the better of the two is used
+    retry_fresh_duals: bool = True
     radar_range: float = 1500.0  # m, obstacles farther than this from the vessel are ignored
     # culling (Tab. 10.2)
     view_angle_deg: float = 45.0
@@ -166,6 +170,9 @@ class NMPCConfig:
             raise ValueError(f"recertify_fraction must lie in [0, 1], got {self.recertify_fraction}")
         if self.max_cpu_time <= 0.0:
             raise ValueError("max_cpu_time must be positive")
+        if self.n_seg_window < 1 or not self.path_window_margin >= 0.0:
+            raise ValueError(f"need n_seg_window >= 1 and path_window_margin >= 0, got {self.n_seg_window}, "
+                             f"{self.path_window_margin}")
         self.constraint_form = ConstraintForm(self.constraint_form)  # accepts the value string too
         if self.terminal_cost not in ("extrapolated", "tangent", "lyapunov", "none"):
             raise ValueError("terminal_cost must be extrapolated, tangent, lyapunov or none, "
@@ -222,6 +229,7 @@ class MPCResult:
     n_nlp_vars: int = 0  # variables of the NLP that was solved (fewer than n_decision_vars with slot_variants)
     path_segments: tuple[int, int] = (0, 0)  # first and last path segment in the NLP's window (path_window)
     path_window_covers: bool = True  # False: the horizon could reach beyond the window (n_seg_window too small)
+    retried: bool = False  # solved a second time from fresh dual certificates (retry_fresh_duals)
 
     @property
     def fallback_used(self) -> bool:
@@ -282,6 +290,22 @@ def terminal_lyapunov_weight(tau: float, order: int) -> np.ndarray:
     Q = np.zeros((order, order))
     Q[0, 0] = 1.0
     return np.asarray(scipy.linalg.solve_continuous_lyapunov(A.T, -Q))
+
+
+@dataclass
+class _Solve:
+    """One solve and how it is judged (:meth:`PathFollowingNMPC._solve`)."""
+
+    sol: Any
+    stats: dict[str, Any]
+    solve_time: float
+    status: str
+    w: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    viol: float = math.inf
+    max_slack: float = math.inf
+    feasible: bool = False
+    safe: bool = False
+    usable: bool = False
 
 
 class PathFollowingNMPC:
@@ -532,42 +556,35 @@ class PathFollowingNMPC:
         if cfg.warm_start_duals and self._prev_lam is not None:
             args["lam_x0"], args["lam_g0"] = self._prev_lam
         sel = self._slot_selection()
-        solver = self._solver
-        if sel is not None:  # the NLP with only the slots that have a free variable (same solutions)
-            solver = self._variant(sel.n_slots)  # built on first use (not counted in the solve time)
-            args = sel.restrict(args)
-        t_s = time.perf_counter()
-        try:
-            sol = solver(**args)
-            st = solver.stats()
-            if sel is not None:
-                sol = sel.expand(sol, w0, lbx, ubx, self.n_w, lbg.size)
-        except Exception as exc:  # noqa: BLE001 - casadi raises RuntimeError on evaluation errors
-            st = {"return_status": f"exception: {exc}", "success": False}
-            sol = None
-        solve_time = time.perf_counter() - t_s
-        status_str = str(st.get("return_status", "unknown"))
+        a = self._solve(args, sel, lbg, ubg)
+        retried = False
+        if a.usable and not a.safe and shifted_duals is not None and cfg.retry_fresh_duals:
+            # trapped in a plan that needs the collision slack: the shifted duals may be what holds it there (the
+            # primal-dual NLP is nonconvex), so solve once more from geometric certificates of every pair
+            w1 = w0.copy()
+            self._collision.initial_guess(w1, w1[self._ix][:, 0:3], None)
+            b = self._solve({**args, "x0": w1}, sel, lbg, ubg)
+            retried = True
+            log.info("MPC at t=%.2f: slack %.3g from the shifted duals, %.3g from fresh certificates", t,
+                     a.max_slack, b.max_slack)
+            b.solve_time += a.solve_time
+            if b.usable and (b.safe or b.max_slack < a.max_slack):
+                a = b
+            else:
+                a.solve_time = b.solve_time
+        sol, st, solve_time, status_str = a.sol, a.stats, a.solve_time, a.status
         if sol is None:
             res = self._fallback(t, x_hat, u_applied, MPCStatus.FALLBACK_HOLD, status_str, tau)
             res.solve_time, res.cull_time = solve_time, cull_time
             return res
-        wopt = np.asarray(sol["x"], dtype=float).ravel()
-        gval = np.asarray(sol["g"], dtype=float).ravel()
-        with np.errstate(invalid="ignore"):
-            viol = float(np.nanmax(np.concatenate([lbg - gval, gval - ubg, [0.0]])))
-        max_slack = self._collision.max_slack(wopt)
-        finite = bool(np.all(np.isfinite(wopt)))
-        converged = status_str in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-        early = status_str in ("Maximum_CpuTime_Exceeded", "Maximum_Iterations_Exceeded",
-                               "Maximum_WallTime_Exceeded", "Maximum_Wall_Time_Exceeded")
-        feasible = finite and viol <= cfg.constr_viol_tol
-        safe = max_slack <= self._collision.slack_accept + 1e-6
+        wopt, viol, max_slack, feasible, safe = a.w, a.viol, a.max_slack, a.feasible, a.safe
         common = dict(solver_status=status_str, solve_time=solve_time, cull_time=cull_time,
                       iterations=int(st.get("iter_count", 0)), max_slack=max_slack, **stats,
                       n_decision_vars=self.n_w, n_free_vars=int(np.sum(lbx < ubx)),
                       n_nlp_vars=self.n_w if sel is None else sel.iw.size,
-                      path_segments=(win.first_segment, win.last_segment), path_window_covers=win.covers)
-        usable = feasible and (converged or early)
+                      path_segments=(win.first_segment, win.last_segment), path_window_covers=win.covers,
+                      retried=retried)
+        usable = a.usable
         if usable and not safe:
             # no collision-free plan: keep the previous feasible plan (shifted) if it still keeps clear of the
             # obstacles as now predicted, else apply this best effort (least-penetration) plan
@@ -597,6 +614,41 @@ class PathFollowingNMPC:
         for k, v in common.items():
             setattr(res, k, v)
         return res
+
+    def _solve(self, args: dict[str, Any], sel: SlotSelection | None, lbg: np.ndarray, ubg: np.ndarray) -> _Solve:
+        """One IPOPT solve of the full NLP's ``args`` (the slot-sized NLP of ``sel`` if given), judged."""
+        cfg = self.cfg
+        solver = self._solver
+        if sel is not None:  # the NLP with only the slots that have a free variable (same solutions)
+            solver = self._variant(sel.n_slots)  # built on first use (not counted in the solve time)
+            run_args = sel.restrict(args)
+        else:
+            run_args = args
+        t_s = time.perf_counter()
+        try:
+            sol = solver(**run_args)
+            st = solver.stats()
+            if sel is not None:
+                sol = sel.expand(sol, args["x0"], args["lbx"], args["ubx"], self.n_w, lbg.size)
+        except Exception as exc:  # noqa: BLE001 - casadi raises RuntimeError on evaluation errors
+            st = {"return_status": f"exception: {exc}", "success": False}
+            sol = None
+        out = _Solve(sol=sol, stats=st, solve_time=time.perf_counter() - t_s,
+                     status=str(st.get("return_status", "unknown")))
+        if sol is None:
+            return out
+        out.w = np.asarray(sol["x"], dtype=float).ravel()
+        gval = np.asarray(sol["g"], dtype=float).ravel()
+        with np.errstate(invalid="ignore"):
+            out.viol = float(np.nanmax(np.concatenate([lbg - gval, gval - ubg, [0.0]])))
+        out.max_slack = self._collision.max_slack(out.w)
+        converged = out.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        early = out.status in ("Maximum_CpuTime_Exceeded", "Maximum_Iterations_Exceeded",
+                               "Maximum_WallTime_Exceeded", "Maximum_Wall_Time_Exceeded")
+        out.feasible = bool(np.all(np.isfinite(out.w))) and out.viol <= cfg.constr_viol_tol
+        out.safe = out.max_slack <= self._collision.slack_accept + 1e-6
+        out.usable = out.feasible and (converged or early)
+        return out
 
     def path_window(self, theta0: float) -> PathWindow:
         """The segments of the path that a horizon from ``theta0`` can reach, as the NLP's path parameters.

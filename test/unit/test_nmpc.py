@@ -231,6 +231,8 @@ def test_config_validation() -> None:
         NMPCConfig(sigma=2.0)
     with pytest.raises(ValueError, match="N >= 1"):
         NMPCConfig(N=0)
+    with pytest.raises(ValueError, match="n_seg_window"):
+        NMPCConfig(n_seg_window=0)
 
 
 def test_path_window_plans_like_the_whole_path() -> None:
@@ -443,3 +445,37 @@ def test_guess_on_culled_faces_is_recertified() -> None:
     np.testing.assert_allclose(guess[ws1], want)
     assert np.all(guess[ws1][: blk1.n_mu][~free1] == 0.0) and guess[ws1][: blk1.n_mu].sum() > 0
     np.testing.assert_array_equal(guess[ws2], on_kept[ws2])  # a guess on kept faces is left alone
+
+
+@pytest.mark.parametrize("retry", [True, False])
+def test_trapped_solve_is_retried_from_fresh_certificates(retry: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A warm-started solve that ends needing collision slack (here: judged so on purpose) is solved once more
+    from the same primal guess with geometric dual certificates; a safe second plan is applied. Without the
+    retry the same verdict is a fallback."""
+    cfg = NMPCConfig(k_max=1, retry_fresh_duals=retry, max_cpu_time=TEST_BUDGET)
+    mpc = PathFollowingNMPC(cfg)
+    mpc.set_path(STRAIGHT)
+    obs = Obstacle(mmsi=1, t_report=0.0, position=np.array([330.0, 18.0]), heading=0.0, sog=0.0, course=0.0,
+                   polygon=BOX)
+    x = mpc.model.initial_state()
+    assert mpc.step(0.0, x, [obs]).status is MPCStatus.OPTIMAL
+    x = simulate(mpc, x, 0.0, cfg.dt)
+    real, guesses = mpc._solve, []
+
+    def first_trapped(args, sel, lbg, ubg):
+        out = real(args, sel, lbg, ubg)
+        guesses.append(np.array(args["x0"]))
+        if len(guesses) == 1:
+            out.safe, out.max_slack = False, 99.0
+        return out
+
+    monkeypatch.setattr(mpc, "_solve", first_trapped)
+    res = mpc.step(cfg.dt, x, [obs])
+    if not retry:
+        assert len(guesses) == 1 and res.fallback_used and not res.retried
+        return
+    assert len(guesses) == 2 and res.retried
+    assert res.status is MPCStatus.OPTIMAL and res.max_slack <= cfg.slack_accept, res.message
+    core = mpc._n_core_w
+    np.testing.assert_array_equal(guesses[0][:core], guesses[1][:core])  # the same primal guess
+    assert not np.allclose(guesses[0][core:], guesses[1][core:])  # other duals
