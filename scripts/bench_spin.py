@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """Benchmark of the node spin: round trips per second between two rclpy processes (ping-pong of an Odometry),
-with rclpy's SingleThreadedExecutor and with ``msv_ros.node_utils.spin_lean`` (``run_node(..., lean=True)``).
+with rclpy's SingleThreadedExecutor, with ``msv_ros.node_utils.spin_lean`` (``run_node(..., lean=True)``) and
+with rclpy's experimental C++ ``EventsExecutor`` (Jazzy 7.1; spun by ``spin_once`` in a loop: its ``spin()``
+kept an idle process at ~80 % CPU here and outlived SIGTERM).
 
 Each round trip is two DDS hops and two callbacks, as a lockstep step is a chain of them. Writes the section
 ``spin`` of docs/BENCHMARKS.md. Uses ROS_DOMAIN_ID from the environment.
@@ -19,7 +21,27 @@ import time
 import numpy as np
 
 
-def node_main(role: str, lean: bool, duration: float) -> None:
+def spin_events(factory) -> None:
+    """``run_node`` with rclpy's experimental EventsExecutor (for this comparison only)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init()
+    node = factory()
+    ex = EventsExecutor()
+    ex.add_node(node)
+    try:
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def node_main(role: str, mode: str, duration: float) -> None:
     from nav_msgs.msg import Odometry
     from rclpy.node import Node
 
@@ -58,20 +80,27 @@ def node_main(role: str, lean: bool, duration: float) -> None:
             self.n += 1
             self.pub.publish(m)
 
-    run_node(Ping if role == "ping" else Pong, [], lean=lean)
+    cls = Ping if role == "ping" else Pong
+    if mode == "events":
+        spin_events(cls)
+    else:
+        run_node(cls, [], lean=mode == "lean")
 
 
-def measure(lean: bool, duration: float) -> tuple[float, float]:
+def measure(mode: str, duration: float) -> tuple[float, float]:
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    mode = "lean" if lean else "executor"
     pong = subprocess.Popen([sys.executable, __file__, "--node", "pong", mode, str(duration)], env=env)
     try:
         out = subprocess.run([sys.executable, __file__, "--node", "ping", mode, str(duration)], env=env,
                              capture_output=True, text=True, timeout=duration + 60, check=True).stdout
     finally:
         pong.send_signal(2)
-        pong.wait(20)
+        try:
+            pong.wait(20)
+        except subprocess.TimeoutExpired:
+            pong.kill()
+            pong.wait(5)
     rate, cpu = out.strip().splitlines()[-1].split()
     return float(rate), float(cpu)
 
@@ -84,14 +113,14 @@ def main() -> None:
     p.add_argument("--no-write", action="store_true")
     opts = p.parse_args()
     if opts.node:
-        node_main(opts.node[0], opts.node[1] == "lean", float(opts.node[2]))
+        node_main(opts.node[0], opts.node[1], float(opts.node[2]))
         return
     from msv_tools.benchmarks import machine_line, write_section
 
-    results: dict[str, list[tuple[float, float]]] = {"executor": [], "lean": []}
+    results: dict[str, list[tuple[float, float]]] = {"executor": [], "lean": [], "events": []}
     for _ in range(opts.repeat):  # interleaved: the machine is shared
         for mode in results:
-            results[mode].append(measure(mode == "lean", opts.duration))
+            results[mode].append(measure(mode, opts.duration))
             rate, cpu = results[mode][-1]
             print(f"{mode}: {rate:.0f} round trips/s, {cpu:.0f} us CPU of the ping process per round trip",
                   flush=True)
@@ -111,6 +140,8 @@ def main() -> None:
         f"| rclpy SingleThreadedExecutor | {best['executor']:.0f} | {cpu_best['executor']:.0f} |",
         f"| `msv_ros.node_utils.spin_lean` (`run_node(..., lean=True)`) | {best['lean']:.0f} | "
         f"{cpu_best['lean']:.0f} |",
+        f"| rclpy.experimental.EventsExecutor (C++, `spin_once` loop) | {best['events']:.0f} | "
+        f"{cpu_best['events']:.0f} |",
         "",
         "The CPU figure (one callback, one publish and the DDS threads of the process) is the one to trust on a "
         "loaded machine; the rate depends on the load.",
