@@ -371,44 +371,40 @@ class CollisionBlock:
         at 0) gets a geometric certificate on its kept faces instead: clipping would leave a guess far from
         dual feasibility, which cost IPOPT several times its usual iterations (barrier and dual infeasibility
         first blowing up) on the recorded pf_kiel situations."""
-        cfg = self.cfg
+        cfg, cs = self.cfg, self.cs
         frac = cfg.recertify_fraction
-        if frac >= 1.0:
+        if frac >= 1.0 or not self._polys or cs.block_w == 0:
             return
-        for k in range(self.n_stages):
-            for i in range(cfg.k_max):
-                poly = self._polys[k][i] if self._polys else None
-                if poly is None or i in self._new_slots or k + 1 >= len(etas):
-                    continue
-                ws = self.cs.w_slice(k, i)
-                blk = self.cs.blocks[k][i]
-                nd = blk.n_mu + blk.n_lam
-                free = self._ubw[ws][:nd] > 0.0
-                if not free[: blk.n_mu].any():
-                    continue  # the pair is off in this solve
-                g = np.maximum(guess[ws][:nd], 0.0)
-                total = g.sum()
-                if total <= 0.0 or g[~free].sum() <= frac * total:
-                    continue
-                A, b = pad_halfspaces(poly.A, poly.b, cfg.n_faces_max)
-                km = free[: blk.n_mu].copy()
-                kl = free[blk.n_mu:nd].copy() if blk.n_lam else None
-                try:
-                    guess[ws] = dual_certificate(self.form, self.vessel, etas[k + 1], A, b, cfg.d_safe, self.ccfg,
-                                                 keep_mu=km, keep_lam=kl)
-                except Exception as exc:  # noqa: BLE001 - a guess only
-                    log.debug("dual certificate failed: %s", exc)
+        # screen every (stage, slot) pair at once (blocks are uniform, stage-major): the guess's dual mass on
+        # faces fixed at 0 in this solve against its total, for pairs with a free mu
+        n_mu, nd = cs.block_mu, cs.block_mu + cs.block_lam
+        shape = (self.n_stages, cfg.k_max, cs.block_w)
+        free = self._ubw.reshape(shape)[:, :, :nd] > 0.0
+        g = np.maximum(guess.reshape(shape)[:, :, :nd], 0.0)
+        total = g.sum(axis=2)
+        fixed_mass = np.where(free, 0.0, g).sum(axis=2)
+        redo = free[:, :, :n_mu].any(axis=2) & (total > 0.0) & (fixed_mass > frac * total)
+        for k, i in zip(*np.nonzero(redo), strict=True):
+            poly = self._polys[k][i]
+            if poly is None or i in self._new_slots or k + 1 >= len(etas):
+                continue
+            A, b = pad_halfspaces(poly.A, poly.b, cfg.n_faces_max)
+            km = free[k, i, :n_mu].copy()
+            kl = free[k, i, n_mu:nd].copy() if cs.block_lam else None
+            try:
+                guess[cs.w_slice(k, i)] = dual_certificate(self.form, self.vessel, etas[k + 1], A, b, cfg.d_safe,
+                                                           self.ccfg, keep_mu=km, keep_lam=kl)
+            except Exception as exc:  # noqa: BLE001 - a guess only
+                log.debug("dual certificate failed: %s", exc)
 
     def shifted_duals(self, prev_w: np.ndarray, shift: int) -> np.ndarray:
         """Previous duals moved ``shift`` stages earlier (last stage repeated)."""
         N = self.n_stages
         prev = prev_w[self.w_off:self.w_off + self.n_w]
-        out = np.zeros(self.n_w)
-        for k in range(N):
-            src = min(k + shift, N - 1)
-            for i in range(self.cfg.k_max):
-                out[self.cs.w_slice(k, i)] = prev[self.cs.w_slice(src, i)]
-        return out
+        if self.n_w == 0:
+            return np.zeros(0)
+        src = np.minimum(np.arange(N) + shift, N - 1)  # blocks are uniform and stage-major
+        return prev.reshape(N, -1)[src].ravel()
 
     def max_slack(self, w: np.ndarray) -> float:
         if self._slack_idx.size == 0:

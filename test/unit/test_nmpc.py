@@ -479,3 +479,18 @@ def test_trapped_solve_is_retried_from_fresh_certificates(retry: bool, monkeypat
     core = mpc._n_core_w
     np.testing.assert_array_equal(guesses[0][:core], guesses[1][:core])  # the same primal guess
     assert not np.allclose(guesses[0][core:], guesses[1][core:])  # other duals
+
+
+def test_shifted_duals_move_each_pair_by_the_shift() -> None:
+    """The dual warm start moves every (stage, slot) block `shift` stages earlier, the last stage repeated."""
+    mpc = PathFollowingNMPC(NMPCConfig(k_max=2, max_cpu_time=TEST_BUDGET))
+    cb = mpc._collision
+    prev_w = np.zeros(mpc.n_w)
+    prev_w[cb.w_off:cb.w_off + cb.n_w] = np.arange(cb.n_w, dtype=float)
+    N = cb.n_stages
+    for shift in (0, 1, 3):
+        out = cb.shifted_duals(prev_w, shift)
+        for k in range(N):
+            for i in range(2):
+                src = cb.cs.w_slice(min(k + shift, N - 1), i)
+                np.testing.assert_array_equal(out[cb.cs.w_slice(k, i)], prev_w[cb.w_off:][src])
