@@ -567,11 +567,10 @@ class PathFollowingNMPC:
             retried = True
             log.info("MPC at t=%.2f: slack %.3g from the shifted duals, %.3g from fresh certificates", t,
                      a.max_slack, b.max_slack)
-            b.solve_time += a.solve_time
+            both = a.solve_time + b.solve_time
             if b.usable and (b.safe or b.max_slack < a.max_slack):
                 a = b
-            else:
-                a.solve_time = b.solve_time
+            a.solve_time = both
         sol, st, solve_time, status_str = a.sol, a.stats, a.solve_time, a.status
         if sol is None:
             res = self._fallback(t, x_hat, u_applied, MPCStatus.FALLBACK_HOLD, status_str, tau)
