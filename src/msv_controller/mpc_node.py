@@ -110,6 +110,11 @@ class MPCNode(Node):
         self.params = declare_dataclass_parameters(self, NMPCConfig(), validate=_validate_mpc, prefix="mpc.")
         np_ = self.node_params.config
         self.mpc = PathFollowingNMPC(self.params.config, Mariner())
+        if self.params.config.compiled_nlp_dir:  # every NLP now, so that no compile happens during the run
+            t0 = time.monotonic()
+            self.mpc.prebuild()
+            self.get_logger().info(f"{len(self.mpc.compiled_libraries)} compiled NLPs loaded from "
+                                   f"{self.params.config.compiled_nlp_dir} in {time.monotonic() - t0:.1f} s")
         self.dt_mpc = self.mpc.cfg.dt
         self.diag = Diagnostics(self, period=np_.diagnostics_period)
         self.obstacles = ObstacleMemory()

@@ -48,6 +48,7 @@ import numpy as np
 import scipy.linalg
 
 from msv_controller.collision import IPOPT_OPTIONS, ConstraintForm
+from msv_controller.nlp_compile import compiled_nlpsol
 from msv_controller.nmpc_collision import CollisionBlock
 from msv_guidance.path import SEG_PARAMS, PathWindow, WaypointPath, path_error_ca, path_point_ca, timing_law
 from msv_model.mariner import Mariner
@@ -160,6 +161,11 @@ class NMPCConfig:
     # solve an NLP with only the slots that have a free dual variable this iteration (see the module docstring);
     # False: always the NLP with all k_max slots
     slot_variants: bool = True
+    # directory of compiled NLPs (nlp_compile.py): "" = CasADi's SX virtual machine evaluates the functions; a
+    # directory = each NLP is compiled to C once (cached there; 16-50 s each at -O1) and solves take ~23 % less
+    # time, same iterations; no compiler or a failed compile -> the symbolic NLP, with a warning
+    compiled_nlp_dir: str = ""
+    compile_flags: str = "-O1"
 
     def __post_init__(self) -> None:
         if self.N < 1 or self.t_hor <= 0.0:
@@ -418,8 +424,9 @@ class PathFollowingNMPC:
             opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
                          "ipopt.warm_start_mult_bound_push": 1e-6})
         nlp = {"x": self._w, "p": self._p, "f": cost, "g": self._g}
-        self._solver = ca.nlpsol("nmpc", "ipopt", nlp, opts)
         self._nlp_opts = opts
+        self.compiled_libraries: list[Any] = []  # the compiled NLPs in use (compiled_nlp_dir)
+        self._solver = self._nlpsol("nmpc", nlp)
         self._variants: dict[int, ca.Function] = {cfg.k_max: self._solver}
         # index helpers into w
         stride = N_XE + nu
@@ -671,8 +678,20 @@ class PathFollowingNMPC:
             blk = CollisionBlock(self.cfg, self.model, X, self.cfg.dt, self._n_core_w, self._n_core_g, n_slots=k)
             nlp = {"x": ca.vertcat(*w, *blk.w), "p": ca.vertcat(*params, *blk.params), "f": cost + blk.cost,
                    "g": ca.vertcat(*g, *blk.g)}
-            solver = self._variants[k] = ca.nlpsol(f"nmpc_k{k}", "ipopt", nlp, self._nlp_opts)
+            solver = self._variants[k] = self._nlpsol(f"nmpc_k{k}", nlp)
         return solver
+
+    def _nlpsol(self, name: str, nlp: dict[str, Any]) -> Any:
+        """IPOPT on ``nlp``: its functions compiled (``compiled_nlp_dir``), else evaluated by CasADi's SX VM."""
+        cfg = self.cfg
+        if cfg.compiled_nlp_dir:
+            try:
+                solver, lib = compiled_nlpsol(name, nlp, self._nlp_opts, cfg.compiled_nlp_dir, cfg.compile_flags)
+                self.compiled_libraries.append(lib)
+                return solver
+            except Exception as exc:  # noqa: BLE001 - slower, not broken: the symbolic NLP solves the same
+                log.warning("compiled NLP %s unavailable (%s): CasADi evaluates it symbolically", name, exc)
+        return ca.nlpsol(name, "ipopt", nlp, self._nlp_opts)
 
     def prebuild(self) -> None:
         """Build every slot-sized NLP now (~0.5 s each) instead of on first use: for a real-time loop that solves

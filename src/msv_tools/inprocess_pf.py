@@ -80,6 +80,14 @@ def scenario_with(scenario: str | Path | dict[str, Any], seed: int | None = None
     return sc
 
 
+def mpc_configs(scenario: str | Path | dict[str, Any]) -> tuple[MPCNodeParams, NMPCConfig]:
+    """The ``msv_mpc`` node's own parameters and its ``mpc.*`` NMPCConfig, as the node reads them."""
+    sc = load_scenario(scenario) if not isinstance(scenario, dict) else scenario
+    mp = node_parameters(sc, "msv_mpc")
+    ncfg = config_from_parameters(MPCNodeParams(), {k: v for k, v in mp.items() if not k.startswith("mpc.")})
+    return ncfg, config_from_parameters(NMPCConfig(), {k[4:]: v for k, v in mp.items() if k.startswith("mpc.")})
+
+
 def run_pf_inprocess(scenario: str | Path | dict[str, Any], duration: float | None = None,
                      truth_csv: str | Path = TRUTH_CSV) -> PFInprocessResult:
     """Run a PF scenario's loop in this process; see the module docstring for the protocol."""
@@ -91,9 +99,7 @@ def run_pf_inprocess(scenario: str | Path | dict[str, Any], duration: float | No
     if not bcfg.source_path:
         bcfg = dataclasses.replace(bcfg, source_path=str(DEFAULT_LOG))
     bridge = AisBridge(bcfg.source(), bcfg.tracker())
-    mp = node_parameters(sc, "msv_mpc")
-    ncfg = config_from_parameters(MPCNodeParams(), {k: v for k, v in mp.items() if not k.startswith("mpc.")})
-    mcfg = config_from_parameters(NMPCConfig(), {k[4:]: v for k, v in mp.items() if k.startswith("mpc.")})
+    ncfg, mcfg = mpc_configs(sc)
     model = Mariner()
     mpc = PathFollowingNMPC(mcfg, model)
     wp = node_parameters(sc, "msv_guidance").get("waypoints") or ncfg.waypoints

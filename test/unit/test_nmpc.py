@@ -494,3 +494,31 @@ def test_shifted_duals_move_each_pair_by_the_shift() -> None:
             for i in range(2):
                 src = cb.cs.w_slice(min(k + shift, N - 1), i)
                 np.testing.assert_array_equal(out[cb.cs.w_slice(k, i)], prev_w[cb.w_off:][src])
+
+
+def test_compiled_nlp_plans_like_the_symbolic_one(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """compiled_nlp_dir: the NLP's functions compiled to C (nlp_compile.py) give the symbolic NLP's plans; the
+    library is cached (a second controller compiles nothing); without a compiler the symbolic NLP is used."""
+    import msv_controller.nlp_compile as nlp_compile
+
+    x0 = PathFollowingNMPC(NMPCConfig(k_max=0)).model.initial_state(east=40.0)
+    plans = {}
+    for d in ("", str(tmp_path)):
+        mpc = PathFollowingNMPC(NMPCConfig(k_max=0, compiled_nlp_dir=d, compile_flags="-O0",
+                                           max_cpu_time=TEST_BUDGET))
+        mpc.set_path(STRAIGHT)
+        plans[d] = mpc.step(0.0, x0)
+        assert plans[d].status is MPCStatus.OPTIMAL
+        assert len(mpc.compiled_libraries) == (1 if d else 0)
+    np.testing.assert_allclose(plans[str(tmp_path)].u_plan, plans[""].u_plan, atol=1e-8)
+    assert plans[str(tmp_path)].iterations == plans[""].iterations
+    lib = mpc.compiled_libraries[0]
+    mtime = lib.stat().st_mtime_ns
+    again = PathFollowingNMPC(NMPCConfig(k_max=0, compiled_nlp_dir=str(tmp_path), compile_flags="-O0"))
+    assert again.compiled_libraries == [lib] and lib.stat().st_mtime_ns == mtime
+    assert sorted(p.name for p in tmp_path.iterdir()) == [lib.name]  # no temporary files left
+    monkeypatch.setattr(nlp_compile.shutil, "which", lambda _: None)
+    other = PathFollowingNMPC(NMPCConfig(k_max=0, compiled_nlp_dir=str(tmp_path / "new"), compile_flags="-O0"))
+    assert other.compiled_libraries == []  # no compiler: the symbolic NLP, with a warning
+    other.set_path(STRAIGHT)
+    np.testing.assert_allclose(other.step(0.0, x0).u_plan, plans[""].u_plan, atol=1e-8)
