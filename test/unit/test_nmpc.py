@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -496,11 +498,10 @@ def test_shifted_duals_move_each_pair_by_the_shift() -> None:
                 np.testing.assert_array_equal(out[cb.cs.w_slice(k, i)], prev_w[cb.w_off:][src])
 
 
-def test_compiled_nlp_plans_like_the_symbolic_one(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler (cc)")
+def test_compiled_nlp_plans_like_the_symbolic_one(tmp_path) -> None:
     """compiled_nlp_dir: the NLP's functions compiled to C (nlp_compile.py) give the symbolic NLP's plans; the
-    library is cached (a second controller compiles nothing); without a compiler the symbolic NLP is used."""
-    import msv_controller.nlp_compile as nlp_compile
-
+    library is cached (a second controller compiles nothing)."""
     x0 = PathFollowingNMPC(NMPCConfig(k_max=0)).model.initial_state(east=40.0)
     plans = {}
     for d in ("", str(tmp_path)):
@@ -517,8 +518,18 @@ def test_compiled_nlp_plans_like_the_symbolic_one(tmp_path, monkeypatch: pytest.
     again = PathFollowingNMPC(NMPCConfig(k_max=0, compiled_nlp_dir=str(tmp_path), compile_flags="-O0"))
     assert again.compiled_libraries == [lib] and lib.stat().st_mtime_ns == mtime
     assert sorted(p.name for p in tmp_path.iterdir()) == [lib.name]  # no temporary files left
+
+
+def test_compiled_nlp_falls_back_without_a_compiler(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """No C compiler: the NMPC warns and solves the symbolic NLP, with the same plan."""
+    import msv_controller.nlp_compile as nlp_compile
+
+    ref = PathFollowingNMPC(NMPCConfig(k_max=0, max_cpu_time=TEST_BUDGET))
+    ref.set_path(STRAIGHT)
+    x0 = ref.model.initial_state(east=40.0)
     monkeypatch.setattr(nlp_compile.shutil, "which", lambda _: None)
-    other = PathFollowingNMPC(NMPCConfig(k_max=0, compiled_nlp_dir=str(tmp_path / "new"), compile_flags="-O0"))
-    assert other.compiled_libraries == []  # no compiler: the symbolic NLP, with a warning
+    other = PathFollowingNMPC(NMPCConfig(k_max=0, compiled_nlp_dir=str(tmp_path), compile_flags="-O0",
+                                         max_cpu_time=TEST_BUDGET))
+    assert other.compiled_libraries == []
     other.set_path(STRAIGHT)
-    np.testing.assert_allclose(other.step(0.0, x0).u_plan, plans[""].u_plan, atol=1e-8)
+    np.testing.assert_allclose(other.step(0.0, x0).u_plan, ref.step(0.0, x0).u_plan, atol=1e-8)
