@@ -621,6 +621,11 @@ class CollisionConstraintSet:
     def n_g(self) -> int:
         return int(self.g.numel())
 
+    def per_block(self, v: np.ndarray) -> np.ndarray:
+        """A vector over the set's variables (``n_w``) as a (n_stages, n_slots, block_w) view: the blocks are
+        equal in size and contiguous in stage-major (k, i) order."""
+        return v.reshape(self.n_stages, self.n_slots, self.block_w)
+
     def w_slice(self, k: int, i: int) -> slice:
         return self._w_slices[k * self.n_slots + i]
 

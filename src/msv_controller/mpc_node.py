@@ -113,7 +113,7 @@ class MPCNode(Node):
         if self.params.config.compiled_nlp_dir:  # every NLP now, so that no compile happens during the run
             t0 = time.monotonic()
             self.mpc.prebuild()
-            self.get_logger().info(f"{len(self.mpc.compiled_libraries)} compiled NLPs loaded from "
+            self.get_logger().info(f"{len(self.mpc.compiled_libraries)} of {self.mpc.n_nlps} NLPs compiled, from "
                                    f"{self.params.config.compiled_nlp_dir} in {time.monotonic() - t0:.1f} s")
         self.dt_mpc = self.mpc.cfg.dt
         self.diag = Diagnostics(self, period=np_.diagnostics_period)

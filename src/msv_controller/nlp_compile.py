@@ -5,10 +5,11 @@ Jacobian, the Lagrangian Hessian: ``Function.generate_dependencies``), a C compi
 library, and ``nlpsol`` loads it in place of the symbolic NLP (CasADi's documented code-generation workflow).
 IPOPT's iterations do not change, only the cost of each function evaluation: on the NMPC's NLP without obstacle
 slots the solves took ~23 % less time (docs/MPC.md). Compiling takes long (16 s for that NLP at ``-O1``, ~50 s
-for the one with 4 obstacle slots), so every library is cached under a hash of its C source and the flags: a
-second start with the same NLP loads it at once. ``python -m msv_tools.compile_nlp SCENARIO DIR`` fills the
-cache for a scenario's NMPC before a run (a node compiles nothing while it runs: ``msv_mpc`` builds all its
-NLPs at start when ``mpc.compiled_nlp_dir`` is set).
+for the one with 4 obstacle slots), so every library is cached under a hash of the NLP, the Hessian option, the
+flags and the CasADi version: a second start with the same NLP loads it at once, without building the symbolic
+solver. ``python -m msv_tools.compile_nlp SCENARIO DIR`` fills the cache for a scenario's NMPC before a run (a
+node compiles nothing while it runs: ``msv_mpc`` builds all its NLPs at start when ``mpc.compiled_nlp_dir`` is
+set).
 """
 
 from __future__ import annotations
@@ -42,8 +43,25 @@ def compiled_nlpsol(name: str, nlp: dict[str, Any], opts: dict[str, Any], cache_
     """
     cache = Path(cache_dir).expanduser()
     cache.mkdir(parents=True, exist_ok=True)
-    symbolic = ca.nlpsol(name, "ipopt", nlp, opts)
-    with tempfile.TemporaryDirectory(dir=cache) as tmp:
+    # the key: what fixes the generated code, i.e. the NLP itself (its serialization), whether IPOPT uses the exact
+    # Hessian (IPOPT's other options do not change the functions), the flags and the CasADi version; so a cache
+    # hit needs no symbolic solver (building its derivatives costs ~0.2 s per NLP)
+    problem = ca.Function(name, [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]])
+    hessian = str(opts.get("ipopt.hessian_approximation", "exact"))
+    key = b"\0".join([problem.serialize().encode(), hessian.encode(), flags.encode(),
+                      str(ca.CasadiMeta.version()).encode()])
+    lib = cache / f"{name}-{hashlib.sha256(key).hexdigest()[:16]}.so"
+    if not lib.exists():
+        _build(name, ca.nlpsol(name, "ipopt", nlp, opts), lib, flags, compiler)
+    return ca.nlpsol(name, "ipopt", str(lib), opts), lib
+
+
+def _build(name: str, symbolic: Any, lib: Path, flags: str, compiler: str) -> None:
+    """C of ``symbolic``'s functions (``generate_dependencies``) compiled into ``lib``."""
+    cc = shutil.which(compiler)
+    if cc is None:
+        raise RuntimeError(f"no C compiler '{compiler}' on PATH to compile the NLP")
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
         src = Path(tmp) / f"{name}.c"
         with _CWD_LOCK:
             cwd = os.getcwd()
@@ -52,19 +70,9 @@ def compiled_nlpsol(name: str, nlp: dict[str, Any], opts: dict[str, Any], cache_
                 symbolic.generate_dependencies(src.name)
             finally:
                 os.chdir(cwd)
-        code = src.read_bytes()
-        key = b"\0".join([code, flags.encode(), str(ca.CasadiMeta.version()).encode()])
-        digest = hashlib.sha256(key).hexdigest()[:16]
-        lib = cache / f"{name}-{digest}.so"
-        if not lib.exists():
-            cc = shutil.which(compiler)
-            if cc is None:
-                raise RuntimeError(f"no C compiler '{compiler}' on PATH to compile the NLP")
-            out = Path(tmp) / lib.name
-            run = subprocess.run([cc, "-fPIC", "-shared", *flags.split(), str(src), "-o", str(out)],
-                                 capture_output=True, text=True)
-            if run.returncode != 0:
-                raise RuntimeError(f"compiling the NLP failed: {run.stderr.strip()[-500:]}")
-            os.replace(out, lib)
-    return ca.nlpsol(name, "ipopt", str(lib), opts), lib
-
+        out = Path(tmp) / lib.name
+        run = subprocess.run([cc, "-fPIC", "-shared", *flags.split(), str(src), "-o", str(out)],
+                             capture_output=True, text=True)
+        if run.returncode != 0:
+            raise RuntimeError(f"compiling the NLP failed: {run.stderr.strip()[-500:]}")
+        os.replace(out, lib)

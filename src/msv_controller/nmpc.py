@@ -693,6 +693,11 @@ class PathFollowingNMPC:
                 log.warning("compiled NLP %s unavailable (%s): CasADi evaluates it symbolically", name, exc)
         return ca.nlpsol(name, "ipopt", nlp, self._nlp_opts)
 
+    @property
+    def n_nlps(self) -> int:
+        """How many NLPs this controller uses: the full one and, with ``slot_variants``, one per k < k_max."""
+        return 1 + (self.cfg.k_max if self.cfg.slot_variants else 0)
+
     def prebuild(self) -> None:
         """Build every slot-sized NLP now (~0.5 s each) instead of on first use: for a real-time loop that solves
         in line (a first use would hold that solve up; a background solve does not block), and for benchmarks."""

@@ -248,7 +248,7 @@ class CollisionBlock:
         # the slots with a free dual at some stage (an enabled pair always has a free mu; a disabled one, and an
         # empty slot, has every variable fixed): the NLP's obstacles after culling, and the slot-sized NLP's slots
         cs = self.cs
-        mu = ubw.reshape(N, cfg.k_max, cs.block_w)[:, :, :cs.block_mu] if cs.block_w else np.zeros((N, 0, 0))
+        mu = cs.per_block(ubw)[:, :, :cs.block_mu] if cs.block_w else np.zeros((N, 0, 0))
         self.kept_slots = np.flatnonzero(mu.max(axis=(0, 2), initial=0.0) > 0)
         n_after_obs = int(self.kept_slots.size)
         stats = {
@@ -375,12 +375,11 @@ class CollisionBlock:
         frac = cfg.recertify_fraction
         if frac >= 1.0 or not self._polys or cs.block_w == 0:
             return
-        # screen every (stage, slot) pair at once (blocks are uniform, stage-major): the guess's dual mass on
-        # faces fixed at 0 in this solve against its total, for pairs with a free mu
+        # screen every (stage, slot) pair at once: the guess's dual mass on faces fixed at 0 in this solve against
+        # its total, for pairs with a free mu
         n_mu, nd = cs.block_mu, cs.block_mu + cs.block_lam
-        shape = (self.n_stages, cfg.k_max, cs.block_w)
-        free = self._ubw.reshape(shape)[:, :, :nd] > 0.0
-        g = np.maximum(guess.reshape(shape)[:, :, :nd], 0.0)
+        free = cs.per_block(self._ubw)[:, :, :nd] > 0.0
+        g = np.maximum(cs.per_block(guess)[:, :, :nd], 0.0)
         total = g.sum(axis=2)
         fixed_mass = np.where(free, 0.0, g).sum(axis=2)
         redo = free[:, :, :n_mu].any(axis=2) & (total > 0.0) & (fixed_mass > frac * total)
@@ -399,12 +398,11 @@ class CollisionBlock:
 
     def shifted_duals(self, prev_w: np.ndarray, shift: int) -> np.ndarray:
         """Previous duals moved ``shift`` stages earlier (last stage repeated)."""
-        N = self.n_stages
-        prev = prev_w[self.w_off:self.w_off + self.n_w]
         if self.n_w == 0:
             return np.zeros(0)
-        src = np.minimum(np.arange(N) + shift, N - 1)  # blocks are uniform and stage-major
-        return prev.reshape(N, -1)[src].ravel()
+        N = self.n_stages
+        prev = self.cs.per_block(prev_w[self.w_off:self.w_off + self.n_w])
+        return prev[np.minimum(np.arange(N) + shift, N - 1)].ravel()
 
     def max_slack(self, w: np.ndarray) -> float:
         if self._slack_idx.size == 0:

@@ -26,9 +26,9 @@ def main(argv: list[str] | None = None) -> int:
     mpc.prebuild()
     for lib in mpc.compiled_libraries:
         print(lib)
-    n_nlp = 1 + (cfg.k_max if cfg.slot_variants else 0)
-    print(f"{len(mpc.compiled_libraries)} of {n_nlp} NLPs compiled or found in {time.perf_counter() - t0:.0f} s")
-    return 0 if len(mpc.compiled_libraries) == n_nlp else 1
+    n = len(mpc.compiled_libraries)
+    print(f"{n} of {mpc.n_nlps} NLPs compiled or found in {time.perf_counter() - t0:.0f} s")
+    return 0 if n == mpc.n_nlps else 1
 
 
 if __name__ == "__main__":
