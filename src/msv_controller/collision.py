@@ -65,7 +65,7 @@ DISTANCE and the two signed-distance forms equal the exact distance / signed dis
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
@@ -664,6 +664,20 @@ class CollisionConstraintSet:
                 row[2 * n:] = np.asarray(poly.b, dtype=float)[idx]  # (pad_halfspaces repeats the last row)
         return out.reshape(-1)
 
+    def translated_parameter_values(self, slots: Mapping[int, tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """:meth:`parameter_values` of slots whose obstacle is one polygon translated over the stages (the
+        predicted tracks of Sec. 10.2): ``slots[i] = (A, B)`` with ``A`` (m, 2) and ``B`` (n_stages, m), slot i's
+        obstacle at stage k being ``A p <= B[k]``; slots not in the mapping are empty."""
+        n = self.n_faces
+        out = np.empty((self.n_stages, self.n_slots, 3 * n))
+        A0, b0 = _dummy_obstacle(n)
+        out[:] = np.concatenate([A0[:, 0], A0[:, 1], b0])
+        for i, (A, B) in slots.items():
+            Ap, _ = pad_halfspaces(A, np.zeros(A.shape[0]), n)
+            out[:, i, :2 * n] = np.concatenate([Ap[:, 0], Ap[:, 1]])
+            out[:, i, 2 * n:] = np.asarray(B, dtype=float).reshape(self.n_stages, -1)[:, _pad_index(A.shape[0], n)]
+        return out.reshape(-1)
+
     def bounds(self, culling: Any = None, obstacles: Sequence[Sequence[ConvexPolygon | None]] | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per-solve ``(lbw, ubw, lbg, ubg)`` of the set.
@@ -684,29 +698,34 @@ class CollisionConstraintSet:
         # every block has the layout of DualBlock.bounds: mu (n_mu), lambda (n_lam), then the rest; the blocks are
         # equal in size and contiguous in (k, i) order, so the decisions are made per block and applied at once
         n_mu, n_lam = self.block_mu, self.block_lam
-        keep_mu = np.zeros((nb, n_mu), dtype=bool)
-        keep_lam = np.ones((nb, n_lam), dtype=bool)
-        enabled = np.zeros(nb, dtype=bool)
-        for k in range(self.n_stages):
-            for i in range(self.n_slots):
-                b = k * self.n_slots + i
-                poly = self._obstacle(obstacles, k, i)
-                present = poly is not None or (obstacles is None and culling is not None)
-                if culling is not None and i < len(culling.keep_mu):
-                    km = np.asarray(culling.keep_mu[i][k], dtype=bool).reshape(-1)
-                    if n_lam:
-                        kl = np.asarray(culling.keep_lam[i][k], dtype=bool).reshape(-1)
-                        if kl.size != n_lam:
-                            raise ValueError(f"keep_lam has {kl.size} faces, the vessel has {n_lam}")
-                        if kl.any():  # if no vessel face is kept, all are kept (conservative)
-                            keep_lam[b] = kl
-                    enabled[b] = present and bool(culling.pair_enabled[i, k])
-                else:
-                    km = np.ones(0 if poly is None else poly.n_faces, dtype=bool)
-                    enabled[b] = present and culling is None
-                if km.size > n_mu:
-                    raise ValueError(f"keep_mu has {km.size} faces, the block has {n_mu}")
-                keep_mu[b, :km.size] = km  # faces beyond (padding) are dropped
+        ns, nsl = self.n_stages, self.n_slots
+        keep_mu = np.zeros((ns, nsl, n_mu), dtype=bool)
+        keep_lam = np.ones((ns, nsl, n_lam), dtype=bool)
+        n_faces = np.zeros((ns, nsl), dtype=int)  # 0: empty slot
+        for k, row in enumerate((obstacles or ())[:ns]):
+            for i, poly in enumerate(row[:nsl]):
+                if poly is not None:
+                    n_faces[k, i] = poly.n_faces
+        present = n_faces > 0 if obstacles is not None or culling is None else np.ones((ns, nsl), dtype=bool)
+        if n_faces.max(initial=0) > n_mu:
+            raise ValueError(f"an obstacle has {n_faces.max()} faces, the block has {n_mu}")
+        n_culled = 0 if culling is None else min(nsl, len(culling.keep_mu))
+        # slots without a culling result: every face of a present obstacle active (none if culling was given)
+        keep_mu[:, n_culled:] = np.arange(n_mu)[None, None, :] < n_faces[:, n_culled:, None]
+        enabled = present & (culling is None)
+        for i in range(n_culled):
+            km = np.asarray(culling.keep_mu[i], dtype=bool)[:ns].reshape(ns, -1)
+            if km.shape[1] > n_mu:
+                raise ValueError(f"keep_mu has {km.shape[1]} faces, the block has {n_mu}")
+            keep_mu[:, i, :km.shape[1]] = km  # faces beyond (padding) are dropped
+            if n_lam:
+                kl = np.asarray(culling.keep_lam[i], dtype=bool)[:ns].reshape(ns, -1)
+                if kl.shape[1] != n_lam:
+                    raise ValueError(f"keep_lam has {kl.shape[1]} faces, the vessel has {n_lam}")
+                any_kl = kl.any(axis=1)  # if no vessel face is kept, all are kept (conservative)
+                keep_lam[any_kl, i] = kl[any_kl]
+            enabled[:, i] = present[:, i] & np.asarray(culling.pair_enabled[i, :ns], dtype=bool)
+        keep_mu, keep_lam, enabled = keep_mu.reshape(nb, n_mu), keep_lam.reshape(nb, n_lam), enabled.reshape(nb)
         enabled &= keep_mu.any(axis=1)
         LW, UW = lbw.reshape(nb, -1), ubw.reshape(nb, -1)
         LG, UG = lbg.reshape(nb, -1), ubg.reshape(nb, -1)

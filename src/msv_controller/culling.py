@@ -148,31 +148,54 @@ def _perp(t: np.ndarray) -> np.ndarray:
 
 def _faces(mask_vertices: np.ndarray) -> np.ndarray:
     """Face j true iff vertices j and j+1 both true (last axis = vertices)."""
-    return mask_vertices & np.roll(mask_vertices, -1, axis=-1)
+    return mask_vertices & np.concatenate((mask_vertices[..., 1:], mask_vertices[..., :1]), axis=-1)
+
+
+def _next_vertex(V: np.ndarray) -> np.ndarray:
+    """Vertex j+1 (cyclic) in place of vertex j of vertex arrays (..., m, 2) (``np.roll(V, -1, axis=-2)``)."""
+    return np.concatenate((V[..., 1:, :], V[..., :1, :]), axis=-2)
 
 
 def _edge_halfspaces(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit outward normals (..., m, 2) and offsets (..., m) of CCW vertex arrays (..., m, 2)."""
-    E = np.roll(V, -1, axis=-2) - V
+    E = _next_vertex(V) - V
     n = np.stack([E[..., 1], -E[..., 0]], axis=-1)
-    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-    return n, np.einsum("...j,...j->...", n, V)
+    n = n / np.maximum(np.sqrt(_dot(n, n)), 1e-12)[..., None]
+    return n, _dot(n, V)
 
 
-def _check_obstacle(ov: np.ndarray, n_stages: int, i: int) -> np.ndarray:
-    ov = np.asarray(ov, dtype=float)
-    if ov.ndim == 2:
-        ov = np.broadcast_to(ov, (n_stages, *ov.shape))
-    if ov.ndim != 3 or ov.shape[0] != n_stages or ov.shape[2] != 2 or ov.shape[1] < 3:
-        raise ValueError(f"obstacle {i}: vertices must be (m, 2) or ({n_stages}, m, 2) with m >= 3, "
-                         f"got {ov.shape}")
-    if not np.all(np.isfinite(ov)):
-        raise ValueError(f"obstacle {i}: vertices contain NaN or inf")
-    E = np.roll(ov, -1, axis=1) - ov
-    cross = E[..., 0] * np.roll(E, -1, axis=1)[..., 1] - E[..., 1] * np.roll(E, -1, axis=1)[..., 0]
-    if np.any(cross < -1e-9 * max(1.0, float(np.abs(ov).max())) ** 2):
-        raise ValueError(f"obstacle {i}: vertices must be convex and counter-clockwise in the (x, y) plane")
-    return ov
+def _check_obstacles(obstacles: Sequence[np.ndarray], n_stages: int) -> dict[int, tuple[list[int], np.ndarray]]:
+    """Validate the obstacles and stack them by vertex count: ``{m: (indices, (G, n_stages, m, 2))}``."""
+    by_m: dict[int, list[tuple[int, np.ndarray]]] = {}
+    for i, ov in enumerate(obstacles):
+        ov = np.asarray(ov, dtype=float)
+        if ov.ndim == 2:
+            ov = np.broadcast_to(ov, (n_stages, *ov.shape))
+        if ov.ndim != 3 or ov.shape[0] != n_stages or ov.shape[2] != 2 or ov.shape[1] < 3:
+            raise ValueError(f"obstacle {i}: vertices must be (m, 2) or ({n_stages}, m, 2) with m >= 3, "
+                             f"got {ov.shape}")
+        by_m.setdefault(ov.shape[1], []).append((i, ov))
+    groups = {}
+    bad: dict[int, str] = {}
+    for m, members in by_m.items():
+        idx = [i for i, _ in members]
+        O = np.stack([ov for _, ov in members])  # (G, n, m, 2)
+        flat = O.reshape(len(idx), -1)
+        finite = np.isfinite(flat).all(axis=1)
+        Oc = O if finite.all() else np.where(finite[:, None, None, None], O, 0.0)
+        E = _next_vertex(Oc) - Oc
+        En = _next_vertex(E)
+        cross = (E[..., 0] * En[..., 1] - E[..., 1] * En[..., 0]).reshape(len(idx), -1)
+        scale = np.maximum(1.0, np.abs(Oc.reshape(len(idx), -1)).max(axis=1)) ** 2
+        convex = (cross >= -1e-9 * scale[:, None]).all(axis=1)
+        for g in np.flatnonzero(~(finite & convex)):
+            bad[idx[g]] = ("vertices contain NaN or inf" if not finite[g] else
+                           "vertices must be convex and counter-clockwise in the (x, y) plane")
+        groups[m] = (idx, O)
+    if bad:
+        i = min(bad)
+        raise ValueError(f"obstacle {i}: {bad[i]}")
+    return groups
 
 
 def cull(vessel: VesselShape, poses: np.ndarray, velocities: np.ndarray, obstacles: Sequence[np.ndarray],
@@ -192,6 +215,9 @@ def cull(vessel: VesselShape, poses: np.ndarray, velocities: np.ndarray, obstacl
     Returns
     -------
     CullingResult
+
+    The rules are evaluated on arrays over all obstacles with the same number of vertices at once (axis ``g``),
+    every predicted state (``s``) and stage (``n``).
     """
     cfg = config or CullingConfig()
     P = np.asarray(poses, dtype=float)
@@ -205,10 +231,9 @@ def cull(vessel: VesselShape, poses: np.ndarray, velocities: np.ndarray, obstacl
     if not (np.all(np.isfinite(P)) and np.all(np.isfinite(Vel))):
         raise ValueError("poses or velocities contain NaN or inf")
     S, n_st = P.shape[:2]
-    obs = [_check_obstacle(ov, n_st, i) for i, ov in enumerate(obstacles)]
-    K = len(obs)
+    groups = _check_obstacles(obstacles, n_st)
+    K = len(obstacles)
     L = vessel.n_faces
-    tol = cfg.tol
 
     pos = P[..., :2]  # (S, n, 2)
     if vessel.polygon is None:
@@ -216,132 +241,153 @@ def cull(vessel: VesselShape, poses: np.ndarray, velocities: np.ndarray, obstacl
         Cv = dv = None
     else:
         c, s = np.cos(P[..., 2]), np.sin(P[..., 2])
-        R = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (S, n, 2, 2)
-        VV = np.einsum("snij,lj->snli", R, vessel.polygon.vertices) + pos[:, :, None, :]
-        Cv = np.einsum("lj,snij->snli", vessel.polygon.A, R)  # C~ R^T, rows = world normals
-        dv = vessel.polygon.b[None, None, :] + np.einsum("snlj,snj->snl", Cv, pos)
+        R = np.empty((S, n_st, 2, 2))  # (S, n, 2, 2) rotations R(psi)
+        R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1] = c, -s, s, c
+        VV = _dot(R[:, :, None], vessel.polygon.vertices[None, None, :, None, :]) + pos[:, :, None, :]
+        Cv = _dot(vessel.polygon.A[None, None, :, None, :], R[:, :, None])  # C~ R^T, rows = world normals
+        dv = vessel.polygon.b[None, None, :] + _dot(Cv, pos[:, :, None, :])
 
-    speed = np.linalg.norm(Vel, axis=-1)
+    speed = np.sqrt(_dot(Vel, Vel))
     moving = speed > cfg.min_speed  # (S, n)
     T = Vel / np.where(moving, speed, 1.0)[..., None]
     Nn = _perp(T)
     sa, ca_ = np.sin(cfg.view_angle), np.cos(cfg.view_angle)
     out_left_n = -sa * T + ca_ * Nn  # outward normals of the side planes
     out_right_n = -sa * T - ca_ * Nn
-    near = np.einsum("snj,snlj->snl", T, VV).min(axis=-1)  # t^T s_V(-t), (7.58) near plane
-    far = np.einsum("snj,snj->sn", T, pos) + cfg.far_plane
+    near = _dot(T[:, :, None], VV).min(axis=-1)  # t^T s_V(-t), (7.58) near plane
+    t_pos = _dot(T, pos)
+    far = t_pos + cfg.far_plane
     # corners of F: along-track t from the body origin, half-width w(t) = offset + tan(angle) t
     tan_a = np.tan(cfg.view_angle)
-    t0 = np.maximum(near - np.einsum("snj,snj->sn", T, pos), -cfg.side_offset / tan_a)
-    tc = np.stack([t0, t0, np.full_like(t0, cfg.far_plane), np.full_like(t0, cfg.far_plane)], axis=-1)
+    t0 = np.maximum(near - t_pos, -cfg.side_offset / tan_a)
+    tc = np.empty((S, n_st, 4))
+    tc[..., 0], tc[..., 1], tc[..., 2:] = t0, t0, cfg.far_plane
     wc = (cfg.side_offset + tan_a * tc) * np.array([1.0, -1.0, 1.0, -1.0])
     corners = pos[:, :, None, :] + tc[..., None] * T[:, :, None, :] + wc[..., None] * Nn[:, :, None, :]
-
-    # per obstacle, per sample and stage: face culls of each rule, shape (S, n, m_i)
-    frus: list[np.ndarray] = []
-    occl: list[np.ndarray] = []
-    bko: list[np.ndarray] = []
-    bkv: list[np.ndarray] = []
-    needed: list[tuple[np.ndarray, np.ndarray]] = []  # faces of the exact dual certificate per state
-    halfspaces = [_edge_halfspaces(ov) for ov in obs]  # (n, m, 2), (n, m)
+    p_left, p_right = pos + cfg.side_offset * Nn, pos - cfg.side_offset * Nn  # on the side planes
     # outer half-spaces of F as (outward normal, offset) per state, for the bounding-circle fast path
     planes_n = np.stack([-T, T, out_left_n, out_right_n], axis=2)  # (S, n, 4, 2)
-    planes_o = np.stack([-near, far, np.einsum("snj,snj->sn", out_left_n, pos + cfg.side_offset * Nn),
-                         np.einsum("snj,snj->sn", out_right_n, pos - cfg.side_offset * Nn)], axis=2)
-    for i, ov in enumerate(obs):
-        O = ov[None]  # (1, n, m, 2)
-        m = ov.shape[1]
-        if cfg.frustum:  # fast path: the bounding circle is outside F at every state -> the whole obstacle
-            ctr = ov.mean(axis=1)  # (n, 2)
-            rad = np.linalg.norm(ov - ctr[:, None], axis=-1).max(axis=-1)  # (n,)
-            dist = np.einsum("snpj,nj->snp", planes_n, ctr) - planes_o  # (S, n, 4)
-            if np.all(moving & np.any(dist > (rad + tol)[None, :, None], axis=-1)):
-                frus.append(np.ones((S, n_st, m), dtype=bool))
-                for lst in (occl, bko):
-                    lst.append(np.zeros((S, n_st, m), dtype=bool))
-                bkv.append(np.zeros((S, n_st, L), dtype=bool))
-                needed.append((np.zeros((S, n_st, m), dtype=bool), np.zeros((S, n_st, L), dtype=bool)))
-                continue
-        if cfg.frustum:
-            pt = np.einsum("snj,snmj->snm", T, np.broadcast_to(O, (S, n_st, m, 2)))
-            rel_l = O - (pos + cfg.side_offset * Nn)[:, :, None, :]
-            rel_r = O - (pos - cfg.side_offset * Nn)[:, :, None, :]
-            outs = (pt < near[..., None] - tol, pt > far[..., None] + tol,
-                    np.einsum("snj,snmj->snm", out_left_n, rel_l) > tol,
-                    np.einsum("snj,snmj->snm", out_right_n, rel_r) > tol)
-            f = np.zeros((S, n_st, m), dtype=bool)
-            for o in outs:  # both vertices in one outer half-space of F (Fig. 7.3a)
-                f |= _faces(o)
-            # or the face's own line leaves all corners of F strictly on one side (separating-axis test)
-            An_i, bn_i = halfspaces[i]
-            sc = np.einsum("nmj,sncj->sncm", An_i, corners) - bn_i[None, :, None, :]  # (S, n, 4, m)
-            f |= np.all(sc > tol, axis=2) | np.all(sc < -tol, axis=2)
-            frus.append(f & moving[..., None])
-        else:
-            frus.append(np.zeros((S, n_st, m), dtype=bool))
-        An, bn = halfspaces[i]
-        sv = np.einsum("nmj,snlj->snml", An, VV)  # a_j^T v_l of the vessel vertices
-        separated = np.any(sv.min(axis=-1) > bn[None] + tol, axis=-1)  # an obstacle face separates
-        if Cv is not None and dv is not None:
-            so = np.einsum("snlj,nmj->snlm", Cv, ov)  # c_l^T v_j of the obstacle vertices
-            separated |= np.any(so.min(axis=-1) > dv + tol, axis=-1)  # a vessel face separates (SAT)
-        if cfg.backface_obstacle:  # (7.61a): all vessel vertices in H^-(a_j, b_j)
-            bf = np.all(sv <= bn[None, :, :, None] + tol, axis=-1)
-            bf &= separated[..., None]  # guard: no backface culling at overlapping states
-            bko.append(bf)
-        else:
-            bko.append(np.zeros((S, n_st, m), dtype=bool))
-        if Cv is not None and dv is not None and cfg.backface_vessel:  # (7.61b): obstacle in H^-(c_l, d_l)
-            bv = np.all(so <= dv[..., None] + tol, axis=-1)
-            bv &= separated[..., None]
-            bkv.append(bv)
-        else:
-            bkv.append(np.zeros((S, n_st, L), dtype=bool))
-        occl.append(np.zeros((S, n_st, m), dtype=bool))
-        needed.append(_certificate_faces(ov, An, bn, VV, sv, Cv, dv, so if Cv is not None else None))
+    planes_o = np.stack([-near, far, _dot(out_left_n, p_left), _dot(out_right_n, p_right)], axis=2)
+    frustum = (moving, T, near, far, p_left, p_right, out_left_n, out_right_n, corners, planes_n, planes_o)
 
+    # per group of obstacles with m vertices: face culls of each rule, shape (G, S, n, m) (vessel faces: L)
+    rules: dict[int, dict[str, np.ndarray]] = {m: _group_rules(O, VV, Cv, dv, frustum, cfg) for m, (_, O) in
+                                               groups.items()}
+    obs: list[np.ndarray] = [np.empty(0)] * K
+    halfspaces: list[tuple[np.ndarray, np.ndarray]] = [(np.empty(0), np.empty(0))] * K
+    occl: list[np.ndarray] = [np.empty(0)] * K
+    for m, (idx, O) in groups.items():
+        for g, i in enumerate(idx):  # views: _occlusion writes into the group's array
+            obs[i], halfspaces[i], occl[i] = O[g], (rules[m]["An"][g], rules[m]["bn"][g]), rules[m]["occl"][g]
     if cfg.occlusion and K > 1:
-        _occlusion(obs, halfspaces, pos, cfg, occl)
+        cand = np.zeros((S, n_st, K), dtype=bool)
+        for idx, O in groups.values():
+            cand[..., idx] = np.moveaxis(_occluder_candidates(O, pos, cfg), 0, -1)
+        _occlusion(obs, halfspaces, pos, cfg, occl, cand)
 
-    keep_mu, keep_lam, removed_by = [], [], []
+    keep_mu: list[np.ndarray] = [np.empty(0)] * K
+    keep_lam: list[np.ndarray] = [np.empty(0)] * K
+    removed_by: list[np.ndarray] = [np.empty(0)] * K
     counts = {"frustum": 0, "occlusion": 0, "backface_obstacle": 0, "backface_vessel": 0,
               "n_mu_before": 0, "n_mu_after": 0, "n_lambda_before": 0, "n_lambda_after": 0,
               "n_obstacles_before": K, "n_obstacles_after": 0}
     pair_enabled = np.zeros((K, n_st), dtype=bool)
-    for i, ov in enumerate(obs):
-        m = ov.shape[1]
-        rules = [np.all(r[i], axis=0) for r in (frus, occl, bko)]  # conservative over the S states
-        code = np.zeros((n_st, m), dtype=np.int8)
-        for r_idx in range(len(rules) - 1, -1, -1):
-            code[rules[r_idx]] = r_idx + 1
+    for m, (idx, _) in groups.items():
+        r = rules[m]
+        G = len(idx)
+        code = np.zeros((G, n_st, m), dtype=np.int8)  # the first rule that culls (conservative over the S states)
+        for r_idx in range(len(RULES) - 1, -1, -1):
+            code[np.all(r[RULES[r_idx]], axis=1)] = r_idx + 1
         km = code == 0
-        en = km.any(axis=1)
-        kl = ~np.all(bkv[i], axis=0) if L else np.zeros((n_st, 0), dtype=bool)
+        en = km.any(axis=2)  # (G, n)
+        kl = ~np.all(r["backface_vessel"], axis=1) if L else np.zeros((G, n_st, 0), dtype=bool)
         # guard: the faces of the exact certificate at any predicted state stay (obstacle still present)
-        need_mu, need_lam = needed[i]
-        restore = np.any(need_mu, axis=0) & en[:, None]
+        restore = np.any(r["need_mu"], axis=1) & en[..., None]
         code[restore] = 0
         km |= restore
         if L:
-            kl |= np.any(need_lam, axis=0) & en[:, None]
-        keep_mu.append(km)
-        keep_lam.append(kl)
-        removed_by.append(code)
-        pair_enabled[i] = en
+            kl |= np.any(r["need_lam"], axis=1) & en[..., None]
         for r_idx, name in enumerate(RULES):
             counts[name] += int((code == r_idx + 1).sum())
-        counts["backface_vessel"] += int((~kl[en]).sum())
-        counts["n_mu_before"] += n_st * m
-        counts["n_lambda_before"] += n_st * L
-        counts["n_mu_after"] += int(km[en].sum())
-        counts["n_lambda_after"] += int(kl[en].sum())
-        counts["n_obstacles_after"] += int(en.any())
+        counts["backface_vessel"] += int((~kl & en[..., None]).sum())
+        counts["n_mu_before"] += G * n_st * m
+        counts["n_lambda_before"] += G * n_st * L
+        counts["n_mu_after"] += int((km & en[..., None]).sum())
+        counts["n_lambda_after"] += int((kl & en[..., None]).sum())
+        counts["n_obstacles_after"] += int(en.any(axis=1).sum())
+        pair_enabled[idx] = en
+        for g, i in enumerate(idx):
+            keep_mu[i], keep_lam[i], removed_by[i] = km[g], kl[g], code[g]
     return CullingResult(keep_mu, keep_lam, pair_enabled, removed_by, counts)
 
 
-def _certificate_faces(ov: np.ndarray, An: np.ndarray, bn: np.ndarray, VV: np.ndarray, sv: np.ndarray,
-                       Cv: np.ndarray | None, dv: np.ndarray | None, so: np.ndarray | None
-                       ) -> tuple[np.ndarray, np.ndarray]:
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Inner product over the last axis (x, y) of broadcast 2-vectors (faster than einsum on these shapes)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
+def _group_rules(O: np.ndarray, VV: np.ndarray, Cv: np.ndarray | None, dv: np.ndarray | None,
+                 frustum: tuple[np.ndarray, ...], cfg: CullingConfig) -> dict[str, np.ndarray]:
+    """Frustum (7.58) and backface (7.61) culls of G obstacles with m vertices, O (G, n, m, 2), at every state.
+
+    Returns arrays (G, S, n, m) ``frustum``, ``backface_obstacle``, ``occlusion`` (zeros, filled later),
+    ``need_mu``; (G, S, n, L) ``backface_vessel``, ``need_lam``; the obstacles' half-spaces ``An`` (G, n, m, 2),
+    ``bn`` (G, n, m) and ``occl``, the occlusion array itself.
+    """
+    moving, T, near, far, p_left, p_right, out_left_n, out_right_n, corners, planes_n, planes_o = frustum
+    G, n_st, m = O.shape[:3]
+    S, L = VV.shape[0], (0 if Cv is None else Cv.shape[2])
+    tol = cfg.tol
+    An, bn = _edge_halfspaces(O)  # (G, n, m, 2), (G, n, m)
+    f = np.zeros((G, S, n_st, m), dtype=bool)
+    bko = np.zeros((G, S, n_st, m), dtype=bool)
+    bkv = np.zeros((G, S, n_st, L), dtype=bool)
+    need_mu = np.zeros((G, S, n_st, m), dtype=bool)
+    need_lam = np.zeros((G, S, n_st, L), dtype=bool)
+    occl = np.zeros((G, S, n_st, m), dtype=bool)
+    out = {"frustum": f, "occlusion": occl, "backface_obstacle": bko, "backface_vessel": bkv,
+           "need_mu": need_mu, "need_lam": need_lam, "An": An, "bn": bn, "occl": occl}
+    inside = np.arange(G)
+    if cfg.frustum:  # the bounding circle outside F at every state: the whole obstacle is culled by the frustum
+        ctr = O.sum(axis=2) / m  # (G, n, 2): the vertex mean
+        dc = O - ctr[:, :, None]
+        rad = np.sqrt(_dot(dc, dc)).max(axis=-1)  # (G, n)
+        dist = _dot(planes_n[None], ctr[:, None, :, None, :]) - planes_o[None]  # (G, S, n, 4)
+        outside = np.all(moving[None] & np.any(dist > (rad + tol)[:, None, :, None], axis=-1), axis=(1, 2))
+        f[outside] = True
+        inside = np.flatnonzero(~outside)
+        if inside.size == 0:
+            return out
+    Oi, Ai, bi = O[inside], An[inside], bn[inside]
+    if cfg.frustum:
+        Ob = Oi[:, None]  # (g, 1, n, m, 2)
+        pt = _dot(T[None, :, :, None], Ob)  # (g, S, n, m)
+        outs = (pt < near[None, ..., None] - tol, pt > far[None, ..., None] + tol,
+                _dot(out_left_n[None, :, :, None], Ob - p_left[None, :, :, None, :]) > tol,
+                _dot(out_right_n[None, :, :, None], Ob - p_right[None, :, :, None, :]) > tol)
+        fi = _faces(outs[0])
+        for o in outs[1:]:  # both vertices in one outer half-space of F (Fig. 7.3a)
+            fi |= _faces(o)
+        # or the face's own line leaves all corners of F strictly on one side (separating-axis test)
+        sc = _dot(Ai[:, None, :, None], corners[None, :, :, :, None]) - bi[:, None, :, None, :]  # (g, S, n, 4, m)
+        fi |= np.all(sc > tol, axis=3) | np.all(sc < -tol, axis=3)
+        f[inside] = fi & moving[None, ..., None]
+    sv = _dot(Ai[:, None, :, :, None], VV[None, :, :, None])  # (g, S, n, m, L): a_j^T v_l of the vessel vertices
+    separated = np.any(sv.min(axis=-1) > bi[:, None] + tol, axis=-1)  # (g, S, n): an obstacle face separates
+    so = None
+    if Cv is not None and dv is not None:
+        so = _dot(Cv[None, :, :, :, None], Ob[:, :, :, None] if cfg.frustum else Oi[:, None, :, None])  # (g,S,n,L,m)
+        separated |= np.any(so.min(axis=-1) > dv[None] + tol, axis=-1)  # a vessel face separates (SAT)
+    if cfg.backface_obstacle:  # (7.61a): all vessel vertices in H^-(a_j, b_j); guard: not at overlapping states
+        bko[inside] = np.all(sv <= bi[:, None, :, :, None] + tol, axis=-1) & separated[..., None]
+    if so is not None and dv is not None and cfg.backface_vessel:  # (7.61b): obstacle in H^-(c_l, d_l)
+        bkv[inside] = np.all(so <= dv[None, ..., None] + tol, axis=-1) & separated[..., None]
+    need_mu[inside], need_lam[inside] = _certificate_faces(Oi, bi, VV, sv, dv, so)
+    return out
+
+
+def _certificate_faces(O: np.ndarray, bn: np.ndarray, VV: np.ndarray, sv: np.ndarray, dv: np.ndarray | None,
+                       so: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """Faces that carry the exact dual certificate (7.52)-(7.54) at each predicted state.
 
     Disjoint: the closest features (vertex-edge pair) give the optimal direction z; the obstacle faces whose
@@ -349,70 +395,75 @@ def _certificate_faces(ov: np.ndarray, An: np.ndarray, bn: np.ndarray, VV: np.nd
     closest feature and their neighbours). Overlapping: the minimum-penetration axis (a face normal of either
     polygon) and the faces at the other polygon's deepest vertex. Culling a needed face would remove the
     certificate, and the relaxed (unbounded) polygons that are left can intersect although the true ones are
-    apart, which makes the NLP infeasible. Returns ``need_mu`` (S, n, m) and ``need_lam`` (S, n, L).
+    apart, which makes the NLP infeasible. Obstacles O (G, n, m, 2), their offsets bn (G, n, m), vessel vertices
+    VV (S, n, L, 2), sv (G, S, n, m, L) and so (G, S, n, L, m) of :func:`_group_rules`. Returns ``need_mu``
+    (G, S, n, m) and ``need_lam`` (G, S, n, L).
     """
-    S, n, L = VV.shape[:3]
-    m = ov.shape[1]
-    need_mu = np.zeros((S, n, m), dtype=bool)
-    need_lam = np.zeros((S, n, L), dtype=bool)
-    s_i, k_i = np.indices((S, n))
+    G, n, m = O.shape[:3]
+    S, L = VV.shape[0], VV.shape[2]
+    need_mu = np.zeros((G, S, n, m), dtype=bool)
+    need_lam = np.zeros((G, S, n, L), dtype=bool)
+    g_i, s_i, k_i = np.indices((G, S, n))
     # separations along the obstacle normals and the vessel normals (SAT); all <= 0: overlap
-    sep_o = sv.min(axis=-1) - bn[None]  # (S, n, m)
+    sep_o = sv.min(axis=-1) - bn[:, None]  # (G, S, n, m)
     best_o = sep_o.max(axis=-1)
     j_o = sep_o.argmax(axis=-1)
     if so is not None and dv is not None:
-        sep_v = so.min(axis=-1) - dv  # (S, n, L)
+        sep_v = so.min(axis=-1) - dv[None]  # (G, S, n, L)
         best_v = sep_v.max(axis=-1)
         l_v = sep_v.argmax(axis=-1)
     else:
-        best_v = np.full((S, n), -np.inf)
-        l_v = np.zeros((S, n), dtype=int)
+        best_v = np.full((G, S, n), -np.inf)
+        l_v = np.zeros((G, S, n), dtype=int)
     overlap = (best_o <= 0.0) & (best_v <= 0.0)
-    # disjoint: vessel vertices to obstacle edges, shape (S, n, L, m)
-    Eo = np.roll(ov, -1, axis=1) - ov
-    rel = VV[:, :, :, None, :] - ov[None, :, None, :, :]
-    t1 = np.clip(np.einsum("snlmj,nmj->snlm", rel, Eo) / np.einsum("nmj,nmj->nm", Eo, Eo)[None, :, None], 0, 1)
-    d1 = np.linalg.norm(rel - t1[..., None] * Eo[None, :, None], axis=-1)
-    f1 = d1.reshape(S, n, -1)
+    # disjoint: vessel vertices to obstacle edges, shape (G, S, n, L, m)
+    Eo = _next_vertex(O) - O
+    rel = VV[None, :, :, :, None, :] - O[:, None, :, None, :, :]
+    Eo_b = Eo[:, None, :, None]
+    t1 = np.clip(_dot(rel, Eo_b) / _dot(Eo, Eo)[:, None, :, None], 0, 1)
+    r1 = rel - t1[..., None] * Eo_b
+    d1 = np.sqrt(_dot(r1, r1))
+    f1 = d1.reshape(G, S, n, -1)
     i1 = f1.argmin(axis=-1)
     dmin1 = f1.min(axis=-1)
     l1, j1 = np.unravel_index(i1, (L, m))
-    tt1 = np.take_along_axis(t1.reshape(S, n, -1), i1[..., None], axis=-1)[..., 0]
-    if L >= 3:  # obstacle vertices to vessel edges, shape (S, n, m, L)
-        Ev = np.roll(VV, -1, axis=2) - VV
-        rel2 = ov[None, :, :, None, :] - VV[:, :, None, :, :]
-        t2 = np.clip(np.einsum("snmlj,snlj->snml", rel2, Ev) / np.einsum("snlj,snlj->snl", Ev, Ev)[:, :, None],
-                     0, 1)
-        d2 = np.linalg.norm(rel2 - t2[..., None] * Ev[:, :, None], axis=-1)
-        f2 = d2.reshape(S, n, -1)
+    tt1 = t1.reshape(G, S, n, -1)[g_i, s_i, k_i, i1]
+    if L >= 3:  # obstacle vertices to vessel edges, shape (G, S, n, m, L)
+        Ev = _next_vertex(VV) - VV
+        rel2 = O[:, None, :, :, None, :] - VV[None, :, :, None, :, :]
+        Ev_b = Ev[None, :, :, None]
+        t2 = np.clip(_dot(rel2, Ev_b) / _dot(Ev, Ev)[None, :, :, None], 0, 1)
+        r2 = rel2 - t2[..., None] * Ev_b
+        d2 = np.sqrt(_dot(r2, r2))
+        f2 = d2.reshape(G, S, n, -1)
         i2 = f2.argmin(axis=-1)
         dmin2 = f2.min(axis=-1)
         j2, l2 = np.unravel_index(i2, (m, L))
-        tt2 = np.take_along_axis(t2.reshape(S, n, -1), i2[..., None], axis=-1)[..., 0]
+        tt2 = t2.reshape(G, S, n, -1)[g_i, s_i, k_i, i2]
     else:
-        dmin2 = np.full((S, n), np.inf)
-        j2 = l2 = np.zeros((S, n), dtype=int)
-        tt2 = np.full((S, n), 0.5)
+        dmin2 = np.full((G, S, n), np.inf)
+        j2 = l2 = np.zeros((G, S, n), dtype=int)
+        tt2 = np.full((G, S, n), 0.5)
     case_a = ~overlap & (dmin1 <= dmin2)  # a vessel vertex is closest to an obstacle edge
     case_b = ~overlap & ~case_a  # an obstacle vertex is closest to a vessel edge
     pen_o = overlap & (best_o >= best_v)  # penetration axis is an obstacle normal
     pen_v = overlap & ~pen_o
-    deep_l = np.take_along_axis(sv, j_o[..., None, None], axis=2)[..., 0, :].argmin(axis=-1)  # (S, n)
+    deep_l = sv[g_i, s_i, k_i, j_o].argmin(axis=-1)  # (G, S, n): the vessel vertex deepest along j_o
     if so is not None:
-        deep_j = np.take_along_axis(so, l_v[..., None, None], axis=2)[..., 0, :].argmin(axis=-1)
+        deep_j = so[g_i, s_i, k_i, l_v].argmin(axis=-1)
     else:
-        deep_j = np.zeros((S, n), dtype=int)
+        deep_j = np.zeros((G, S, n), dtype=int)
     eps = 1e-9
     # closest point at the start vertex of edge j (t = 0): faces j-1 and j; at its end (t = 1): j and j+1
     a0, a1 = case_a & (tt1 <= eps), case_a & (tt1 >= 1.0 - eps)
     b0, b1 = case_b & (tt2 <= eps), case_b & (tt2 >= 1.0 - eps)
     for mask, j in ((case_a, j1), (a0, j1 - 1), (a1, j1 + 1), (case_b, j2 - 1), (case_b, j2), (pen_o, j_o),
                     (pen_v, deep_j - 1), (pen_v, deep_j)):
-        need_mu[s_i[mask], k_i[mask], j[mask] % m] = True
+        need_mu[g_i[mask], s_i[mask], k_i[mask], j[mask] % m] = True
     if L >= 3:
         for mask, ll in ((case_a, l1 - 1), (case_a, l1), (case_b, l2), (b0, l2 - 1), (b1, l2 + 1),
                          (pen_o, deep_l - 1), (pen_o, deep_l), (pen_v, l_v)):
-            need_lam[s_i[mask], k_i[mask], ll[mask] % L] = True
+            need_lam[g_i[mask], s_i[mask], k_i[mask], ll[mask] % L] = True
     return need_mu, need_lam
 
 
@@ -468,14 +519,21 @@ def _in_shadow(points: np.ndarray, apex: np.ndarray, chord: np.ndarray, tol: flo
     return (c1 >= -tol) & (c2 >= -tol) & (behind >= -tol)
 
 
+def _occluder_candidates(O: np.ndarray, pos: np.ndarray, cfg: CullingConfig) -> np.ndarray:
+    """Obstacles O (G, n, m, 2) that may be occluders at the states ``pos`` (S, n, 2): (G, S, n) bool.
+
+    A cheap bound on (7.60): Omega <= a_k / ||p^O - p^V|| <= diameter / distance of the vertex mean.
+    """
+    D = O[:, :, :, None] - O[:, :, None]
+    diam = np.sqrt(_dot(D, D)).max(axis=(2, 3))  # (G, n)
+    rel = (O.sum(axis=2) / O.shape[2])[:, None] - pos[None]  # (G, S, n, 2): from the vertex mean
+    return diam[:, None] / np.maximum(np.sqrt(_dot(rel, rel)), 1e-12) > cfg.solid_angle_min
+
+
 def _occlusion(obs: list[np.ndarray], halfspaces: list[tuple[np.ndarray, np.ndarray]], pos: np.ndarray,
-               cfg: CullingConfig, occl: list[np.ndarray]) -> None:
-    """Fill ``occl[i][s, k, j]`` with (7.59) for occluders chosen by (7.60) > Omega_min."""
-    S, n_st = pos.shape[:2]
-    # cheap bound first: Omega <= a_k / ||p^O - p^V|| <= diameter / distance of the vertex mean
-    diam = [np.linalg.norm(ov[:, :, None] - ov[:, None], axis=-1).max(axis=(1, 2)) for ov in obs]  # (n,)
-    cand = np.stack([diam[i][None] / np.maximum(np.linalg.norm(ov.mean(axis=1)[None] - pos, axis=-1), 1e-12)
-                     > cfg.solid_angle_min for i, ov in enumerate(obs)], axis=-1)  # (S, n, K)
+               cfg: CullingConfig, occl: list[np.ndarray], cand: np.ndarray) -> None:
+    """Fill ``occl[i][s, k, j]`` with (7.59) for occluders chosen by (7.60) > Omega_min among the candidates
+    ``cand`` (S, n, K) of :func:`_occluder_candidates`."""
     for s, k in zip(*np.nonzero(cand.any(axis=-1)), strict=True):
         apex = pos[s, k]
         for io, ov in enumerate(obs):

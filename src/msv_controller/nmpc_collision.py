@@ -16,6 +16,7 @@ Glue between :mod:`msv_controller.nmpc` and the dual constraints of :mod:`msv_co
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from functools import cached_property, lru_cache
 from typing import Any
@@ -130,6 +131,7 @@ class CollisionBlock:
             dtype=int)
         self._slots: dict[int, int] = {}  # mmsi -> slot
         self._polys: list[list[ConvexPolygon | None]] = []
+        self._slot_vertices: dict[int, np.ndarray] = {}  # slot -> (n_stages, m, 2) predicted vertices
         self._lbw = self.cs.lbw.copy()
         self._ubw = self.cs.ubw.copy()
         self._new_slots: set[int] = set()
@@ -176,12 +178,12 @@ class CollisionBlock:
         """Obstacle per slot: keep the slot of a known MMSI, fill free slots with the closest new ones."""
         k_max = self.cfg.k_max
         cand = []
+        px, py = float(p_vessel[0]), float(p_vessel[1])
         for o in obstacles:
             pos = np.asarray(o.position, dtype=float)
-            if pos.shape != (2,) or not np.all(np.isfinite(pos)) or not np.isfinite(o.sog) \
-                    or not np.isfinite(o.heading):
+            if pos.shape != (2,) or not all(map(math.isfinite, (pos[0], pos[1], o.sog, o.heading))):
                 continue
-            d = float(np.linalg.norm(pos - p_vessel))
+            d = math.hypot(pos[0] - px, pos[1] - py)
             if d <= self.cfg.radar_range:
                 cand.append((d, o))
         cand.sort(key=lambda c: c[0])
@@ -218,26 +220,32 @@ class CollisionBlock:
         t_term = self.t_term if self.cfg.terminal_obstacle_extrapolation else np.zeros_like(self.t_term)
         times = np.concatenate([t + self.dt * np.arange(1, self.cfg.N + 1), t + self.cfg.t_hor + t_term])
         polys: list[list[ConvexPolygon | None]] = [[None] * cfg.k_max for _ in range(N)]
+        self._slot_vertices.clear()
+        halfspaces: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for i, o in enumerate(slots):
             if o is None:
                 continue
             pos, _ = predict(o, times)  # (N, 2) NED, heading held (Sec. 10.2)
             base = obstacle_footprint(o, pos[0], cfg.n_faces_max)
             shift = pos - pos[0]
+            V = base.vertices[None] + shift[:, None]  # (N, m, 2): translated along the predicted track
+            B = base.b[None] + shift @ base.A.T
+            self._slot_vertices[i] = V
+            halfspaces[i] = (base.A, B)
             for k in range(N):
-                polys[k][i] = ConvexPolygon(base.vertices + shift[k], base.A, base.b + base.A @ shift[k])
+                polys[k][i] = ConvexPolygon(V[k], base.A, B[k])
         self._polys = polys
         n_present = sum(o is not None for o in slots)
-        n_mu_before = sum(p.n_faces for row in polys for p in row if p is not None)
-        n_lam_before = self.vessel.n_faces * sum(p is not None for row in polys for p in row)
+        n_mu_before = N * sum(A.shape[0] for A, _ in halfspaces.values())
+        n_lam_before = self.vessel.n_faces * N * len(halfspaces)
         culling = None
         culled_by: dict[str, int] = {}
         if cfg.culling and n_present:
-            culling = self._cull(x_hat, u_applied, slots, polys, tau_ext, x_guess)
+            culling = self._cull(x_hat, u_applied, slots, tau_ext, x_guess)
             culled_by = {k: int(culling.counts[k]) for k in
                          ("frustum", "occlusion", "backface_obstacle", "backface_vessel")}
         self.last_culling = culling
-        p = self.cs.parameter_values(polys)
+        p = self.cs.translated_parameter_values(halfspaces)
         lbw, ubw, lbg, ubg = self.cs.bounds(culling, polys)
         if np.isfinite(self.slack_max):
             ubw[self._slack_idx - self.w_off] = np.minimum(ubw[self._slack_idx - self.w_off], self.slack_max)
@@ -280,8 +288,7 @@ class CollisionBlock:
         return xs
 
     def _cull(self, x_hat: np.ndarray, u_applied: np.ndarray, slots: Sequence[Obstacle | None],
-              polys: list[list[ConvexPolygon | None]], tau_ext: np.ndarray | None,
-              x_guess: np.ndarray | None = None) -> CullingResult:
+              tau_ext: np.ndarray | None, x_guess: np.ndarray | None = None) -> CullingResult:
         """Culling (7.58)-(7.61) over the states of (7.57) and the warm start, re-indexed by slot.
 
         Sampled states: the three input sequences of (7.57) plus the warm-start trajectory (the shifted previous
@@ -302,7 +309,7 @@ class CollisionBlock:
         c, s_ = np.cos(xs[..., 2]), np.sin(xs[..., 2])
         vel = np.stack([c * xs[..., 3] - s_ * xs[..., 4], s_ * xs[..., 3] + c * xs[..., 4]], axis=-1)
         present = [i for i, o in enumerate(slots) if o is not None]
-        verts = [np.stack([polys[k][i].vertices for k in range(N)]) for i in present]  # type: ignore[union-attr]
+        verts = [self._slot_vertices[i] for i in present]
         res = cull(self.vessel, xs[..., 0:3], vel, verts, self.cull_cfg)
         k_max, L = self.cfg.k_max, self.vessel.n_faces
         keep_mu = [np.zeros((N, 1), dtype=bool)] * k_max
@@ -315,7 +322,8 @@ class CollisionBlock:
             km, kl, rb = res.keep_mu[j].copy(), res.keep_lam[j].copy(), res.removed_by[j].copy()
             en = res.pair_enabled[j].copy()
             # distance of the sampled vessel positions to the obstacle's vertices, per stage
-            d = np.linalg.norm(verts[j][None, :, :, :] - xs[:, :, None, 0:2], axis=-1).min(axis=(0, 2))
+            rel = verts[j][None, :, :, :] - xs[:, :, None, 0:2]
+            d = np.sqrt((rel * rel).sum(axis=-1).min(axis=(0, 2)))
             restore = (~en) & (d < self.cull_guard)
             if restore.any():
                 km[restore] = True

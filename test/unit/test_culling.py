@@ -279,3 +279,90 @@ def test_kept_faces_still_certify_the_exact_signed_distance_at_every_predicted_s
                     assert -poly.b @ mu - vp.b @ lam == pytest.approx(sd, abs=1e-6)
                     checked += 1
         assert checked > 20
+
+
+def _random_scene(rng: np.random.Generator, n: int, n_obstacles: int) -> tuple[np.ndarray, np.ndarray, list]:
+    """Three predicted states along nearby headings and moving obstacles with 3 to 7 vertices."""
+    psis = rng.uniform(-0.5, 0.5) + np.array([0.0, -0.3, 0.3])
+    P = np.stack([straight(speed=8.0, psi=p, n=n)[0] for p in psis])
+    V = np.stack([straight(speed=8.0, psi=p, n=n)[1] for p in psis])
+    obstacles = []
+    for c in rng.uniform(-150, 300, (n_obstacles, 2)):
+        m = int(rng.integers(3, 8))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, m))
+        verts = c + rng.uniform(5, 40) * np.column_stack([np.cos(ang), np.sin(ang)])  # convex, CCW
+        obstacles.append(translate_over_horizon(verts, rng.normal(0, 3, 2), 2.0 * np.arange(n)))
+    return P, V, obstacles
+
+
+@pytest.mark.parametrize("vessel", [SHIP, POINT], ids=["ship", "singleton"])
+def test_obstacles_are_culled_as_if_alone(vessel: VesselShape) -> None:
+    """The rules are evaluated on arrays of all obstacles with the same vertex count at once: without occlusion
+    (the only rule that couples obstacles), each obstacle's result equals that of culling it alone, and the
+    results come back in the input order however the vertex counts are mixed."""
+    rng = np.random.default_rng(11)
+    cfg = CullingConfig(occlusion=False)
+    n_checked = 0
+    for _ in range(6):
+        P, V, obstacles = _random_scene(rng, 6, 9)
+        r = cull(vessel, P, V, obstacles, cfg)
+        assert len(r.keep_mu) == len(obstacles) and r.pair_enabled.shape == (len(obstacles), 6)
+        total = {k: 0 for k in r.counts}
+        for i, ov in enumerate(obstacles):
+            alone = cull(vessel, P, V, [ov], cfg)
+            assert r.keep_mu[i].shape == (6, ov.shape[1])
+            np.testing.assert_array_equal(r.keep_mu[i], alone.keep_mu[0])
+            np.testing.assert_array_equal(r.keep_lam[i], alone.keep_lam[0])
+            np.testing.assert_array_equal(r.removed_by[i], alone.removed_by[0])
+            np.testing.assert_array_equal(r.pair_enabled[i], alone.pair_enabled[0])
+            for k, v in alone.counts.items():
+                total[k] += v
+            n_checked += int(alone.pair_enabled[0].any())
+        assert {k: v for k, v in total.items()} == r.counts
+    assert n_checked > 10  # obstacles that stay in at some stage, not only frustum-culled ones
+
+
+def test_occlusion_is_independent_of_the_obstacle_order() -> None:
+    """Occlusion couples the obstacles; permuting the input (and so the grouping by vertex count) permutes the
+    results and changes nothing else."""
+    rng = np.random.default_rng(5)
+    P, V, obstacles = _random_scene(rng, 5, 10)
+    wall = ConvexPolygon.rectangle(4.0, 3000.0, center=(110.0, 0.0)).vertices  # (7.60) about 27 from the start
+    obstacles = [wall, *(ov + [150.0, 0.0] for ov in obstacles)]  # most of them behind the wall
+    r = cull(SHIP, P, V, obstacles)
+    assert r.counts["occlusion"] > 20
+    perm = rng.permutation(len(obstacles))
+    rp = cull(SHIP, P, V, [obstacles[j] for j in perm])
+    assert rp.counts == r.counts
+    for a, j in enumerate(perm):
+        np.testing.assert_array_equal(rp.keep_mu[a], r.keep_mu[j])
+        np.testing.assert_array_equal(rp.removed_by[a], r.removed_by[j])
+        np.testing.assert_array_equal(rp.pair_enabled[a], r.pair_enabled[j])
+
+
+def test_bad_obstacle_is_named_by_its_index_across_vertex_counts() -> None:
+    poses, vel = straight()
+    tri = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
+    bad = square(50.0, 0.0).copy()
+    bad[2] = np.nan
+    with pytest.raises(ValueError, match="obstacle 2: vertices contain NaN"):
+        cull(SHIP, poses, vel, [square(0.0, 0.0), tri, bad, tri[::-1]])
+    with pytest.raises(ValueError, match="obstacle 1: vertices must be convex"):
+        cull(SHIP, poses, vel, [square(0.0, 0.0), tri[::-1], bad])
+
+
+def test_translated_parameter_values_are_those_of_the_stage_polygons() -> None:
+    """The NMPC passes each slot's obstacle as one polygon translated over the stages (A, B[k]); the parameters
+    equal those of the per-stage polygons, with an empty slot and polygons padded to n_faces."""
+    rng = np.random.default_rng(3)
+    n_st, n_slots = 5, 3
+    etas = [ca.SX.sym(f"eta{k}", 3) for k in range(n_st)]
+    cs = CollisionConstraintSet(ConstraintForm.SIGNED_DISTANCE, SHIP, etas, n_slots=n_slots, n_faces=6, d_safe=3.0)
+    base = {0: ConvexPolygon.from_points(rng.normal(0, 20, (7, 2))), 2: ConvexPolygon.rectangle(30.0, 8.0)}
+    assert base[0].n_faces <= 6
+    shift = {i: np.cumsum(rng.normal(0, 5, (n_st, 2)), axis=0) for i in base}
+    polys = [[None if i not in base else
+              ConvexPolygon(base[i].vertices + shift[i][k], base[i].A, base[i].b + base[i].A @ shift[i][k])
+              for i in range(n_slots)] for k in range(n_st)]
+    slots = {i: (p.A, np.stack([polys[k][i].b for k in range(n_st)])) for i, p in base.items()}
+    np.testing.assert_array_equal(cs.translated_parameter_values(slots), cs.parameter_values(polys))
