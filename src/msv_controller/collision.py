@@ -673,13 +673,15 @@ class CollisionConstraintSet:
         A0, b0 = _dummy_obstacle(n)
         out[:] = np.concatenate([A0[:, 0], A0[:, 1], b0])
         for i, (A, B) in slots.items():
-            Ap, _ = pad_halfspaces(A, np.zeros(A.shape[0]), n)
-            out[:, i, :2 * n] = np.concatenate([Ap[:, 0], Ap[:, 1]])
-            out[:, i, 2 * n:] = np.asarray(B, dtype=float).reshape(self.n_stages, -1)[:, _pad_index(A.shape[0], n)]
+            if A.shape[0] > n:
+                raise ValueError(f"obstacle has {A.shape[0]} faces, more than the NLP's n_faces = {n}")
+            idx = _pad_index(A.shape[0], n)  # padding repeats the last row, as pad_halfspaces does
+            out[:, i, :2 * n] = np.asarray(A, dtype=float)[idx].T.reshape(-1)
+            out[:, i, 2 * n:] = np.asarray(B, dtype=float).reshape(self.n_stages, -1)[:, idx]
         return out.reshape(-1)
 
-    def bounds(self, culling: Any = None, obstacles: Sequence[Sequence[ConvexPolygon | None]] | None = None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def bounds(self, culling: Any = None, obstacles: Sequence[Sequence[ConvexPolygon | None]] | None = None,
+               n_faces: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per-solve ``(lbw, ubw, lbg, ubg)`` of the set.
 
         Parameters
@@ -689,6 +691,7 @@ class CollisionConstraintSet:
         obstacles : ``obstacles[k][i]`` as in :meth:`parameter_values`; empty slots (None) are disabled and
             padded faces are inactive. If None, all slots count as present with ``n_faces`` faces
             (only with ``culling`` given).
+        n_faces : instead of ``obstacles``, the obstacles' face counts (n_stages, n_slots), 0 for an empty slot.
         """
         lbw, ubw = self.lbw.copy(), self.ubw.copy()
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
@@ -701,12 +704,16 @@ class CollisionConstraintSet:
         ns, nsl = self.n_stages, self.n_slots
         keep_mu = np.zeros((ns, nsl, n_mu), dtype=bool)
         keep_lam = np.ones((ns, nsl, n_lam), dtype=bool)
-        n_faces = np.zeros((ns, nsl), dtype=int)  # 0: empty slot
-        for k, row in enumerate((obstacles or ())[:ns]):
-            for i, poly in enumerate(row[:nsl]):
-                if poly is not None:
-                    n_faces[k, i] = poly.n_faces
-        present = n_faces > 0 if obstacles is not None or culling is None else np.ones((ns, nsl), dtype=bool)
+        given = obstacles is not None or n_faces is not None
+        if n_faces is None:
+            n_faces = np.zeros((ns, nsl), dtype=int)  # 0: empty slot
+            for k, row in enumerate((obstacles or ())[:ns]):
+                for i, poly in enumerate(row[:nsl]):
+                    if poly is not None:
+                        n_faces[k, i] = poly.n_faces
+        elif np.shape(n_faces) != (ns, nsl):
+            raise ValueError(f"n_faces must be ({ns}, {nsl}), got {np.shape(n_faces)}")
+        present = n_faces > 0 if given or culling is None else np.ones((ns, nsl), dtype=bool)
         if n_faces.max(initial=0) > n_mu:
             raise ValueError(f"an obstacle has {n_faces.max()} faces, the block has {n_mu}")
         n_culled = 0 if culling is None else min(nsl, len(culling.keep_mu))

@@ -278,8 +278,9 @@ def cull(vessel: VesselShape, poses: np.ndarray, velocities: np.ndarray, obstacl
     occl: list[np.ndarray] = [np.empty(0)] * K
     for m, (idx, O) in groups.items():
         for g, i in enumerate(idx):  # views: _occlusion writes into the group's array
-            obs[i], halfspaces[i], occl[i] = O[g], (rules[m]["An"][g], rules[m]["bn"][g]), rules[m]["occl"][g]
-    if cfg.occlusion and K > 1:
+            obs[i], halfspaces[i], occl[i] = O[g], (rules[m]["An"][g], rules[m]["bn"][g]), rules[m]["occlusion"][g]
+    # occlusion: not needed when the frustum culls every obstacle whole (its code wins over occlusion's)
+    if cfg.occlusion and K > 1 and any(r["inside"].size for r in rules.values()):
         cand = np.zeros((S, n_st, K), dtype=bool)
         for idx, O in groups.values():
             cand[..., idx] = np.moveaxis(_occluder_candidates(O, pos, cfg), 0, -1)
@@ -332,7 +333,7 @@ def _group_rules(O: np.ndarray, VV: np.ndarray, Cv: np.ndarray | None, dv: np.nd
 
     Returns arrays (G, S, n, m) ``frustum``, ``backface_obstacle``, ``occlusion`` (zeros, filled later),
     ``need_mu``; (G, S, n, L) ``backface_vessel``, ``need_lam``; the obstacles' half-spaces ``An`` (G, n, m, 2),
-    ``bn`` (G, n, m) and ``occl``, the occlusion array itself.
+    ``bn`` (G, n, m); ``inside``, the obstacles not culled whole by the frustum (indices into G).
     """
     moving, T, near, far, p_left, p_right, out_left_n, out_right_n, corners, planes_n, planes_o = frustum
     G, n_st, m = O.shape[:3]
@@ -345,9 +346,9 @@ def _group_rules(O: np.ndarray, VV: np.ndarray, Cv: np.ndarray | None, dv: np.nd
     need_mu = np.zeros((G, S, n_st, m), dtype=bool)
     need_lam = np.zeros((G, S, n_st, L), dtype=bool)
     occl = np.zeros((G, S, n_st, m), dtype=bool)
-    out = {"frustum": f, "occlusion": occl, "backface_obstacle": bko, "backface_vessel": bkv,
-           "need_mu": need_mu, "need_lam": need_lam, "An": An, "bn": bn, "occl": occl}
     inside = np.arange(G)
+    out = {"frustum": f, "occlusion": occl, "backface_obstacle": bko, "backface_vessel": bkv,
+           "need_mu": need_mu, "need_lam": need_lam, "An": An, "bn": bn, "inside": inside}
     if cfg.frustum:  # the bounding circle outside F at every state: the whole obstacle is culled by the frustum
         ctr = O.sum(axis=2) / m  # (G, n, 2): the vertex mean
         dc = O - ctr[:, :, None]
@@ -355,7 +356,7 @@ def _group_rules(O: np.ndarray, VV: np.ndarray, Cv: np.ndarray | None, dv: np.nd
         dist = _dot(planes_n[None], ctr[:, None, :, None, :]) - planes_o[None]  # (G, S, n, 4)
         outside = np.all(moving[None] & np.any(dist > (rad + tol)[:, None, :, None], axis=-1), axis=(1, 2))
         f[outside] = True
-        inside = np.flatnonzero(~outside)
+        inside = out["inside"] = np.flatnonzero(~outside)
         if inside.size == 0:
             return out
     Oi, Ai, bi = O[inside], An[inside], bn[inside]

@@ -62,16 +62,22 @@ def _body_polygon(vertices: bytes, n: int, n_faces_max: int) -> ConvexPolygon:
     return obstacle_polygon(np.frombuffer(vertices, dtype=float).reshape(n, 2), n_faces_max)
 
 
-def obstacle_footprint(obstacle: Obstacle, position: np.ndarray, n_faces_max: int) -> ConvexPolygon:
-    """The obstacle's convex footprint (:func:`obstacle_polygon`) at ``position`` (NED) with its heading.
+def obstacle_track(obstacle: Obstacle, positions: np.ndarray, n_faces_max: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The obstacle's convex footprint (:func:`obstacle_polygon`) with its heading at each of ``positions``
+    (k, 2) NED: vertices (k, m, 2), the halfspace normals A (m, 2) shared by all (a translation keeps them) and
+    offsets B (k, m), so that the footprint at position j is ``A p <= B[j]``.
 
     The hull is taken in the body frame, once per footprint, and then posed: the same polygon as the hull of the
     posed vertices, without a hull per solve, and with the faces in the same order from one solve to the next
-    (the warm start shifts the duals face by face).
+    (the warm start shifts the duals face by face). In halfspace form (7.3): ``C = C~ R^T``, ``d = d~ + C p``.
     """
     body = np.ascontiguousarray(obstacle.polygon, dtype=float)
     poly = _body_polygon(body.tobytes(), body.shape[0], n_faces_max)
-    return poly.transformed(np.array([position[0], position[1], obstacle.heading]))
+    c, s = math.cos(obstacle.heading), math.sin(obstacle.heading)
+    Rt = np.array([[c, s], [-s, c]])  # R(psi)^T
+    A = poly.A @ Rt
+    return (poly.vertices @ Rt)[None] + positions[:, None], A, poly.b[None] + positions @ A.T
 
 
 class CollisionBlock:
@@ -130,7 +136,8 @@ class CollisionBlock:
             [w_offset + self.cs.w_slice(k, i).stop - 1 for k in range(cfg.N) for i in range(n_slots)],
             dtype=int)
         self._slots: dict[int, int] = {}  # mmsi -> slot
-        self._polys: list[list[ConvexPolygon | None]] = []
+        self._polys: list[list[ConvexPolygon | None]] | None = []
+        self._slot_halfspaces: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # slot -> (A (m, 2), b (n_stages, m))
         self._slot_vertices: dict[int, np.ndarray] = {}  # slot -> (n_stages, m, 2) predicted vertices
         self._lbw = self.cs.lbw.copy()
         self._ubw = self.cs.ubw.copy()
@@ -219,22 +226,17 @@ class CollisionBlock:
         # leaves them, unless terminal_obstacle_extrapolation moves them on as far as the own vessel
         t_term = self.t_term if self.cfg.terminal_obstacle_extrapolation else np.zeros_like(self.t_term)
         times = np.concatenate([t + self.dt * np.arange(1, self.cfg.N + 1), t + self.cfg.t_hor + t_term])
-        polys: list[list[ConvexPolygon | None]] = [[None] * cfg.k_max for _ in range(N)]
         self._slot_vertices.clear()
-        halfspaces: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._slot_halfspaces.clear()
+        self._polys = None  # built on demand (stage_polygons) from the two above
+        halfspaces = self._slot_halfspaces
         for i, o in enumerate(slots):
             if o is None:
                 continue
             pos, _ = predict(o, times)  # (N, 2) NED, heading held (Sec. 10.2)
-            base = obstacle_footprint(o, pos[0], cfg.n_faces_max)
-            shift = pos - pos[0]
-            V = base.vertices[None] + shift[:, None]  # (N, m, 2): translated along the predicted track
-            B = base.b[None] + shift @ base.A.T
+            V, A, B = obstacle_track(o, pos, cfg.n_faces_max)  # translated along the predicted track
             self._slot_vertices[i] = V
-            halfspaces[i] = (base.A, B)
-            for k in range(N):
-                polys[k][i] = ConvexPolygon(V[k], base.A, B[k])
-        self._polys = polys
+            halfspaces[i] = (A, B)
         n_present = sum(o is not None for o in slots)
         n_mu_before = N * sum(A.shape[0] for A, _ in halfspaces.values())
         n_lam_before = self.vessel.n_faces * N * len(halfspaces)
@@ -246,7 +248,10 @@ class CollisionBlock:
                          ("frustum", "occlusion", "backface_obstacle", "backface_vessel")}
         self.last_culling = culling
         p = self.cs.translated_parameter_values(halfspaces)
-        lbw, ubw, lbg, ubg = self.cs.bounds(culling, polys)
+        n_faces = np.zeros((N, cfg.k_max), dtype=int)
+        for i, (A, _) in halfspaces.items():
+            n_faces[:, i] = A.shape[0]
+        lbw, ubw, lbg, ubg = self.cs.bounds(culling, n_faces=n_faces)
         if np.isfinite(self.slack_max):
             ubw[self._slack_idx - self.w_off] = np.minimum(ubw[self._slack_idx - self.w_off], self.slack_max)
         self._lbw, self._ubw = lbw, ubw
@@ -342,7 +347,7 @@ class CollisionBlock:
         sl = slice(self.w_off, self.w_off + self.n_w)
         guess = np.zeros(self.n_w) if shifted is None else shifted.copy()
         for i in range(cfg.k_max):
-            if self._polys and self._polys[0][i] is None:
+            if i not in self._slot_vertices:  # empty slot
                 continue
             if shifted is not None and i not in self._new_slots:
                 continue
@@ -354,9 +359,7 @@ class CollisionBlock:
             anchors = sorted(set(np.linspace(0, N - 1, min(N, 4)).round().astype(int)))
             certs = {}
             for k in anchors:
-                poly = self._polys[k][i]
-                if poly is None:
-                    continue
+                poly = self._stage_polygon(k, i)
                 A, b = pad_halfspaces(poly.A, poly.b, cfg.n_faces_max)
                 km = np.zeros(cfg.n_faces_max, dtype=bool)
                 km[: poly.n_faces] = True
@@ -381,7 +384,7 @@ class CollisionBlock:
         first blowing up) on the recorded pf_kiel situations."""
         cfg, cs = self.cfg, self.cs
         frac = cfg.recertify_fraction
-        if frac >= 1.0 or not self._polys or cs.block_w == 0:
+        if frac >= 1.0 or not self._slot_vertices or cs.block_w == 0:
             return
         # screen every (stage, slot) pair at once: the guess's dual mass on faces fixed at 0 in this solve against
         # its total, for pairs with a free mu
@@ -392,9 +395,9 @@ class CollisionBlock:
         fixed_mass = np.where(free, 0.0, g).sum(axis=2)
         redo = free[:, :, :n_mu].any(axis=2) & (total > 0.0) & (fixed_mass > frac * total)
         for k, i in zip(*np.nonzero(redo), strict=True):
-            poly = self._polys[k][i]
-            if poly is None or i in self._new_slots or k + 1 >= len(etas):
+            if i not in self._slot_vertices or i in self._new_slots or k + 1 >= len(etas):
                 continue
+            poly = self._stage_polygon(k, i)
             A, b = pad_halfspaces(poly.A, poly.b, cfg.n_faces_max)
             km = free[k, i, :n_mu].copy()
             kl = free[k, i, n_mu:nd].copy() if cs.block_lam else None
@@ -421,8 +424,17 @@ class CollisionBlock:
     def slots(self) -> dict[int, int]:
         return dict(self._slots)
 
+    def _stage_polygon(self, k: int, i: int) -> ConvexPolygon:
+        """Slot i's obstacle at stage k (the slot must hold one)."""
+        A, B = self._slot_halfspaces[i]
+        return ConvexPolygon(self._slot_vertices[i][k], A, B[k])
+
     @property
     def stage_polygons(self) -> list[list[ConvexPolygon | None]]:
+        """The predicted obstacle polygons of the last preparation, ``[stage][slot]`` (None: empty slot)."""
+        if self._polys is None:
+            self._polys = [[self._stage_polygon(k, i) if i in self._slot_vertices else None
+                            for i in range(self.cfg.k_max)] for k in range(self.n_stages)]
         return self._polys
 
 

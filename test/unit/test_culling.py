@@ -208,8 +208,11 @@ def test_set_bounds_are_the_blocks_bounds(form) -> None:
     keep_lam[1][2] = False  # slot 1, stage 2: every vessel face culled (all are kept then)
     enabled = rng.random((2, n_st)) < 0.8
     r = CullingResult(keep_mu, keep_lam, enabled, [np.zeros((n_st, m), dtype=np.int8) for m in faces])
+    n_faces = np.array([[0 if p is None else p.n_faces for p in row] for row in polys])
     for culling in (r, None):
         lbw, ubw, lbg, ubg = cs.bounds(culling, polys)
+        for got, exp in zip(cs.bounds(culling, n_faces=n_faces), (lbw, ubw, lbg, ubg), strict=True):
+            np.testing.assert_array_equal(got, exp)  # the face counts instead of the polygons
         for k in range(n_st):
             for i in range(n_slots):
                 blk, poly = cs.blocks[k][i], polys[k][i]

@@ -428,12 +428,12 @@ def test_guess_on_culled_faces_is_recertified() -> None:
     for k in range(cb.n_stages):
         ws, blk = cb.cs.w_slice(k, 0), cb.cs.blocks[k][0]
         free = cb._ubw[ws][: blk.n_mu] > 0
-        if free.any() and not free[: cb._polys[k][0].n_faces].all():
+        if free.any() and not free[: cb.stage_polygons[k][0].n_faces].all():
             cases.append((k, ws, blk, free))
     assert len(cases) >= 2, "the obstacle's backfaces are culled at some stages"
     (k1, ws1, blk1, free1), (_, ws2, _, free2) = cases[0], cases[1]
     guess = np.zeros(cb.n_w)
-    guess[ws1][np.flatnonzero(~free1[: cb._polys[k1][0].n_faces])[0]] = 1.0  # all of it on a culled face
+    guess[ws1][np.flatnonzero(~free1[: cb.stage_polygons[k1][0].n_faces])[0]] = 1.0  # all of it on a culled face
     on_kept = np.zeros(cb.n_w)
     on_kept[ws2.start + int(np.flatnonzero(free2)[0])] = 1.0
     guess[ws2] = on_kept[ws2]
@@ -533,3 +533,27 @@ def test_compiled_nlp_falls_back_without_a_compiler(tmp_path, monkeypatch: pytes
     assert other.compiled_libraries == []
     other.set_path(STRAIGHT)
     np.testing.assert_allclose(other.step(0.0, x0).u_plan, ref.step(0.0, x0).u_plan, atol=1e-8)
+
+
+def test_obstacle_track_is_the_footprint_posed_at_each_predicted_position() -> None:
+    """The NLP's obstacle at each stage: the footprint's hull (body frame) posed with the obstacle's heading at the
+    predicted position (7.2)-(7.3), the same polygon as the AIS bridge's predicted footprint."""
+    from msv_ais_bridge.obstacles import predict
+    from msv_controller.geometry import ConvexPolygon
+    from msv_controller.nmpc_collision import obstacle_track
+
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        fp = ConvexPolygon.from_points(rng.normal(0, [40, 8], (12, 2))).vertices
+        o = Obstacle(mmsi=7, t_report=3.0, position=rng.normal(0, 300, 2), heading=rng.uniform(-np.pi, np.pi),
+                     sog=rng.uniform(0, 6), course=0.0, polygon=fp)
+        times = 3.0 + 2.5 * np.arange(6)
+        pos, _ = predict(o, times)
+        V, A, B = obstacle_track(o, pos, 8)
+        world = predict_polygons(o, times)  # (k, n, 2): every footprint point posed
+        for k in range(len(times)):
+            hull = ConvexPolygon.from_points(world[k])
+            np.testing.assert_allclose(np.sort(V[k], axis=0), np.sort(hull.vertices, axis=0), atol=1e-9)
+            np.testing.assert_allclose(np.linalg.norm(A, axis=1), 1.0)
+            np.testing.assert_allclose((A @ V[k].T).max(axis=1), B[k], atol=1e-9)  # each face touches the hull
+            assert np.all(A @ world[k].T <= B[k][:, None] + 1e-9)  # and contains every footprint point
