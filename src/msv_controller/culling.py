@@ -20,7 +20,9 @@ Safety guards (not in the thesis): the backface rules are not applied at a predi
 overlaps the obstacle (there "hidden" faces mean nothing, and the faces kept would form a relaxed obstacle that
 contains the vessel, so the NLP could become infeasible; in the extreme all faces would be culled and the
 obstacle dropped); the occluder's own front faces are never culled by its own shadow; the frustum is skipped at
-states slower than ``min_speed`` (its direction is undefined).
+states slower than ``min_speed`` (its direction is undefined); the faces that carry the exact dual certificate at
+any predicted state stay; optionally (``guard_radius``) an obstacle close to a sampled vessel position is never
+left out entirely.
 
 Face j of a polygon is the edge from vertex j to vertex j+1 (CCW in the NED (x, y) plane), the same order as
 the rows of ``geometry.ConvexPolygon.A`` and therefore of the duals in ``collision.DualBlock``.
@@ -62,6 +64,9 @@ class CullingConfig:
         Below this speed (m/s) the direction of travel is undefined and the frustum culls nothing.
     tol : float
         Geometric tolerance (m) in favour of *not* culling.
+    guard_radius : float
+        Proximity guard (m; 0 = off): an obstacle that the rules would leave out entirely at a stage stays in,
+        with all its faces, while one of its vertices is closer than this to a sampled vessel position.
     """
 
     view_angle: float = float(np.deg2rad(45.0))
@@ -74,6 +79,7 @@ class CullingConfig:
     backface_vessel: bool = True
     min_speed: float = 0.1
     tol: float = 1e-6
+    guard_radius: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 < self.view_angle < 0.5 * np.pi:
@@ -291,9 +297,9 @@ def cull(vessel: VesselShape, poses: np.ndarray, velocities: np.ndarray, obstacl
     removed_by: list[np.ndarray] = [np.empty(0)] * K
     counts = {"frustum": 0, "occlusion": 0, "backface_obstacle": 0, "backface_vessel": 0,
               "n_mu_before": 0, "n_mu_after": 0, "n_lambda_before": 0, "n_lambda_after": 0,
-              "n_obstacles_before": K, "n_obstacles_after": 0}
+              "n_obstacles_before": K, "n_obstacles_after": 0, "guard_restored": 0}
     pair_enabled = np.zeros((K, n_st), dtype=bool)
-    for m, (idx, _) in groups.items():
+    for m, (idx, O) in groups.items():
         r = rules[m]
         G = len(idx)
         code = np.zeros((G, n_st, m), dtype=np.int8)  # the first rule that culls (conservative over the S states)
@@ -308,6 +314,15 @@ def cull(vessel: VesselShape, poses: np.ndarray, velocities: np.ndarray, obstacl
         km |= restore
         if L:
             kl |= np.any(r["need_lam"], axis=1) & en[..., None]
+        if cfg.guard_radius > 0.0:  # proximity guard: an obstacle near a sampled position is not left out
+            rel = O[:, None] - pos[None, :, :, None, :]  # (G, S, n, m, 2)
+            near_stage = np.sqrt(_dot(rel, rel).min(axis=(1, 3))) < cfg.guard_radius  # (G, n)
+            keep_all = ~en & near_stage
+            code[keep_all] = 0
+            km[keep_all] = True
+            kl[keep_all] = True
+            en |= keep_all
+            counts["guard_restored"] += int(keep_all.sum())
         for r_idx, name in enumerate(RULES):
             counts[name] += int((code == r_idx + 1).sum())
         counts["backface_vessel"] += int((~kl & en[..., None]).sum())

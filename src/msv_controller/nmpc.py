@@ -157,7 +157,7 @@ class NMPCConfig:
     far_plane: float = 200.0
     side_offset: float = 50.0
     solid_angle_min: float = 15.0
-    cull_guard_margin: float = 40.0  # m, see nmpc_collision.CollisionBlock._cull (guard radius L_oa/2 + d_safe + this)
+    cull_guard_margin: float = 40.0  # m, culling's proximity guard radius L_oa/2 + d_safe + this (guard_radius)
     # solve an NLP with only the slots that have a free dual variable this iteration (see the module docstring);
     # False: always the NLP with all k_max slots
     slot_variants: bool = True

@@ -144,11 +144,12 @@ class CollisionBlock:
         self._new_slots: set[int] = set()
         self.kept_slots = np.zeros(0, dtype=int)  # of the last prepare: slots with a free dual variable
         self.last_culling: CullingResult | None = None
-        self.cull_cfg = CullingConfig(view_angle=float(np.deg2rad(cfg.view_angle_deg)), far_plane=cfg.far_plane,
-                                      side_offset=cfg.side_offset, solid_angle_min=cfg.solid_angle_min)
-        self._model = model
         # culling guard radius: no obstacle closer than this to a sampled vessel position is left out entirely
         self.cull_guard = 0.5 * model.geometry.L_oa + cfg.d_safe + cfg.cull_guard_margin
+        self.cull_cfg = CullingConfig(view_angle=float(np.deg2rad(cfg.view_angle_deg)), far_plane=cfg.far_plane,
+                                      side_offset=cfg.side_offset, solid_angle_min=cfg.solid_angle_min,
+                                      guard_radius=self.cull_guard)
+        self._model = model
 
     @cached_property
     def rollout(self) -> ca.Function:
@@ -301,8 +302,8 @@ class CollisionBlock:
         removes faces, which only makes the dual constraints more conservative, but when it removes *every*
         face of an obstacle at a stage the obstacle is left out there; that is allowed only if the obstacle is
         farther than ``cull_guard`` from every sampled vessel position, else the pair is kept with all faces
-        (the frustum's side planes narrow behind the body origin and would drop a target alongside the stern
-        of a 161 m hull while the optimized trajectory differs from the samples).
+        (``CullingConfig.guard_radius``; the frustum's side planes narrow behind the body origin and would drop a
+        target alongside the stern of a 161 m hull while the optimized trajectory differs from the samples).
         """
         N = self.n_stages
         xs = self.predicted_states(x_hat, u_applied, tau_ext)[:, 1:, :]  # stages k = 1..N (+ terminal)
@@ -317,28 +318,14 @@ class CollisionBlock:
         verts = [self._slot_vertices[i] for i in present]
         res = cull(self.vessel, xs[..., 0:3], vel, verts, self.cull_cfg)
         k_max, L = self.cfg.k_max, self.vessel.n_faces
-        keep_mu = [np.zeros((N, 1), dtype=bool)] * k_max
+        keep_mu = [np.zeros((N, 1), dtype=bool)] * k_max  # empty slots
         keep_lam = [np.ones((N, L), dtype=bool)] * k_max
         removed = [np.zeros((N, 1), dtype=np.int8)] * k_max
         enabled = np.zeros((k_max, N), dtype=bool)
-        counts = dict(res.counts)
-        counts["guard_restored"] = 0
         for j, i in enumerate(present):
-            km, kl, rb = res.keep_mu[j].copy(), res.keep_lam[j].copy(), res.removed_by[j].copy()
-            en = res.pair_enabled[j].copy()
-            # distance of the sampled vessel positions to the obstacle's vertices, per stage
-            rel = verts[j][None, :, :, :] - xs[:, :, None, 0:2]
-            d = np.sqrt((rel * rel).sum(axis=-1).min(axis=(0, 2)))
-            restore = (~en) & (d < self.cull_guard)
-            if restore.any():
-                km[restore] = True
-                rb[restore] = 0
-                if L:
-                    kl[restore] = True
-                en[restore] = True
-                counts["guard_restored"] += int(restore.sum())
-            keep_mu[i], keep_lam[i], removed[i], enabled[i] = km, kl, rb, en
-        return CullingResult(list(keep_mu), list(keep_lam), enabled, list(removed), counts)
+            keep_mu[i], keep_lam[i], removed[i] = res.keep_mu[j], res.keep_lam[j], res.removed_by[j]
+            enabled[i] = res.pair_enabled[j]
+        return CullingResult(keep_mu, keep_lam, enabled, removed, dict(res.counts))
 
     def initial_guess(self, w0: np.ndarray, etas: np.ndarray, shifted: np.ndarray | None) -> None:
         """Dual guess: the shifted previous duals for known slots, a geometric certificate for new ones."""

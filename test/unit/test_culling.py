@@ -369,3 +369,21 @@ def test_translated_parameter_values_are_those_of_the_stage_polygons() -> None:
               for i in range(n_slots)] for k in range(n_st)]
     slots = {i: (p.A, np.stack([polys[k][i].b for k in range(n_st)])) for i, p in base.items()}
     np.testing.assert_array_equal(cs.translated_parameter_values(slots), cs.parameter_values(polys))
+
+
+def test_proximity_guard_keeps_an_obstacle_the_rules_would_leave_out() -> None:
+    """A target abeam of the stern lies outside the frustum (whose side planes narrow behind the body origin) and
+    is left out entirely; with guard_radius it stays with all faces while it is that close, and the faces it
+    keeps are not counted as culled."""
+    poses, vel = straight(speed=5.0)  # moves 10 m per stage along +x
+    abeam = square(-60.0, 45.0, size=10.0)  # 60 m behind the body origin, 45 m to starboard
+    off = cull(SHIP, poses, vel, [abeam], only("frustum"))
+    assert not off.pair_enabled[0].any() and off.counts["frustum"] == 4 * N_ST
+    d = np.linalg.norm(abeam[None] - poses[:, None, :2], axis=-1).min(axis=1)  # per stage, growing
+    radius = 0.5 * (d[1] + d[2])  # stages 0, 1 within, 2.. beyond
+    on = cull(SHIP, poses, vel, [abeam], only("frustum", guard_radius=radius))
+    np.testing.assert_array_equal(on.pair_enabled[0], d < radius)
+    assert on.keep_mu[0][:2].all() and on.keep_lam[0][:2].all() and np.all(on.removed_by[0][:2] == 0)
+    assert not on.keep_mu[0][2:].any()
+    assert on.counts["guard_restored"] == 2 and on.counts["frustum"] == 4 * (N_ST - 2)
+    assert on.counts["n_mu_after"] == 2 * 4 and on.counts["n_obstacles_after"] == 1
