@@ -231,6 +231,11 @@ def main() -> None:
     off_med = {name: r["solve_med"] for name, c, r, *_ in rows if c == "off"}
     med_nlp = [r[2]["solve_med"] / off_med[r[0]] for r in on]
     med_it = [r[2]["it_med"] / off_med[r[0]] for r in on]
+    # whole iterations with culling against whole iterations without (the NLP and its obstacle preparation both)
+    off_it = {name: r for name, c, r, *_ in rows if c == "off"}
+    it_it_med = [r[2]["it_med"] / off_it[r[0]]["it_med"] for r in on]
+    it_it_sum = [(r[2]["solve_sum"] + r[2]["cull_sum"]) / (off_it[r[0]]["solve_sum"] + off_it[r[0]]["cull_sum"])
+                 for r in on]
     med_ok = all(r[2]["it_med"] <= 20.0 for r in on)
     p95_ok = all(r[2]["it_p95"] <= 100.0 for r in on)
     md += ["", "Targets (issue 3): iteration median <= 20 ms and p95 <= 100 ms with culling "
@@ -247,7 +252,11 @@ def main() -> None:
            "iteration target above is stated on medians): solve median with culling over solve median without "
            f"{min(med_nlp):.2f}-{max(med_nlp):.2f} (<= 0.5 for {sum(v <= 0.5 for v in med_nlp)} of {len(on)} "
            f"forms), iteration median with culling over solve median without {min(med_it):.2f}-{max(med_it):.2f} "
-           f"(<= 0.5 for {sum(v <= 0.5 for v in med_it)} of {len(on)}).",
+           f"(<= 0.5 for {sum(v <= 0.5 for v in med_it)} of {len(on)}). Read as whole iterations with culling "
+           "over whole iterations without (both prepare their obstacles; without culling that is the polygons, "
+           f"parameters, bounds and dual guess): medians {min(it_it_med):.2f}-{max(it_it_med):.2f} (<= 0.5 for "
+           f"{sum(v <= 0.5 for v in it_it_med)} of {len(on)}), totals {min(it_it_sum):.2f}-{max(it_it_sum):.2f} "
+           f"(<= 0.5 for {sum(v <= 0.5 for v in it_it_sum)} of {len(on)}).",
            "",
            "What bounds the last two readings: IPOPT removes fixed variables but keeps the rows of a slot that is "
            "switched off, and CasADi evaluates every slot, so with one NLP of all slots culling shortens the solve "
