@@ -392,7 +392,7 @@ def _group_rules(O: np.ndarray, VV: np.ndarray, Cv: np.ndarray | None, dv: np.nd
     separated = np.any(sv.min(axis=-1) > bi[:, None] + tol, axis=-1)  # (g, S, n): an obstacle face separates
     so = None
     if Cv is not None and dv is not None:
-        so = _dot(Cv[None, :, :, :, None], Ob[:, :, :, None] if cfg.frustum else Oi[:, None, :, None])  # (g,S,n,L,m)
+        so = _dot(Cv[None, :, :, :, None], Oi[:, None, :, None])  # (g, S, n, L, m): c_l^T v_j of the obstacle vertices
         separated |= np.any(so.min(axis=-1) > dv[None] + tol, axis=-1)  # a vessel face separates (SAT)
     if cfg.backface_obstacle:  # (7.61a): all vessel vertices in H^-(a_j, b_j); guard: not at overlapping states
         bko[inside] = np.all(sv <= bi[:, None, :, :, None] + tol, axis=-1) & separated[..., None]
