@@ -442,4 +442,4 @@ def rk4_rollout(model: Any, N: int, dt: float) -> ca.Function:
         k4 = f(x + dt * k3, ub, tau)
         x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         xs.append(x)
-    return ca.Function("rollout", [x0, u, tau], [ca.horzcat(*xs)])
+    return ca.Function("rollout", [x0, u, tau], [ca.cse(ca.horzcat(*xs))])  # CSE: 9411 -> 7988 instructions
