@@ -185,9 +185,13 @@ def test_graph_equals_the_cores_in_one_process(runs: dict) -> None:
     """The node graph computes what its cores compute when called in one process in the same order.
 
     Catches any error of the message boundary (frames, units, stamps, ordering). Not bit-identical: a pose
-    travels as a quaternion, whose round trip changes the last bit, and the allocation's active set and
-    fallback switch on such differences; so the true trajectories are compared to 1e-3 (m, rad, m/s, rad/s)
-    over 10 s (a frame or sign error gives errors of order 1) and the commands in RMS.
+    travels as a quaternion, whose round trip changes the last bit, and OSQP stops its iterations where its
+    1e-6 tolerances are met, which turns such differences into command differences of order 1e-6; the closed
+    loop then amplifies them (and the allocation's active set and fallback switch on them). Measured on
+    2026-12-17: the true states agree to 8e-12 over the first 2 s, 5e-6 over 5 s and 1.1e-2 over 10 s (the
+    last figure depends on the host: it stayed below 1e-3 on the machines of 2026-12-15). So the first 2 s
+    are compared tightly (1e-8: a delay of one step, a frame, sign or unit error gives far more), the 10 s to
+    0.05 (m, rad, m/s, rad/s; a frame or sign error gives errors of order 1), and the commands in RMS.
     """
     from msv_tools.inprocess import run_inprocess
 
@@ -196,7 +200,9 @@ def test_graph_equals_the_cores_in_one_process(runs: dict) -> None:
     n = min(run.truth.t.size, ref.t.size)
     assert n > 990
     np.testing.assert_allclose(run.truth.t[:n], ref.t[:n], atol=1e-9)
-    np.testing.assert_allclose(run.truth.v[:n], ref.x[:n], atol=1e-3)
+    early = int(np.searchsorted(ref.t, 2.0))
+    np.testing.assert_allclose(run.truth.v[:early], ref.x[:early], atol=1e-8)
+    np.testing.assert_allclose(run.truth.v[:n], ref.x[:n], atol=0.05)
     rms = np.sqrt(np.mean((run.u_cmd.v[: n - 1] - ref.u[: n - 1]) ** 2, axis=0))
     assert np.all(rms < 0.02 * (MODEL.u_max - MODEL.u_min)), rms
 
