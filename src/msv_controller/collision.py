@@ -721,6 +721,8 @@ class CollisionConstraintSet:
         keep_mu[:, n_culled:] = np.arange(n_mu)[None, None, :] < n_faces[:, n_culled:, None]
         enabled = present & (culling is None)
         for i in range(n_culled):
+            if not present[:, i].any():  # an empty slot stays disabled, whatever its culling entry says
+                continue
             km = np.asarray(culling.keep_mu[i], dtype=bool)[:ns].reshape(ns, -1)
             if km.shape[1] > n_mu:
                 raise ValueError(f"keep_mu has {km.shape[1]} faces, the block has {n_mu}")
