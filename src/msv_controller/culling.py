@@ -279,14 +279,15 @@ def cull(vessel: VesselShape, poses: np.ndarray, velocities: np.ndarray, obstacl
     # per group of obstacles with m vertices: face culls of each rule, shape (G, S, n, m) (vessel faces: L)
     rules: dict[int, dict[str, np.ndarray]] = {m: _group_rules(O, VV, Cv, dv, frustum, cfg) for m, (_, O) in
                                                groups.items()}
-    obs: list[np.ndarray] = [np.empty(0)] * K
-    halfspaces: list[tuple[np.ndarray, np.ndarray]] = [(np.empty(0), np.empty(0))] * K
-    occl: list[np.ndarray] = [np.empty(0)] * K
-    for m, (idx, O) in groups.items():
-        for g, i in enumerate(idx):  # views: _occlusion writes into the group's array
-            obs[i], halfspaces[i], occl[i] = O[g], (rules[m]["An"][g], rules[m]["bn"][g]), rules[m]["occlusion"][g]
     # occlusion: not needed when the frustum culls every obstacle whole (its code wins over occlusion's)
     if cfg.occlusion and K > 1 and any(r["inside"].size for r in rules.values()):
+        obs: list[np.ndarray] = [np.empty(0)] * K
+        halfspaces: list[tuple[np.ndarray, np.ndarray]] = [(np.empty(0), np.empty(0))] * K
+        occl: list[np.ndarray] = [np.empty(0)] * K
+        for m, (idx, O) in groups.items():
+            for g, i in enumerate(idx):  # views: _occlusion writes into the group's array
+                obs[i], halfspaces[i] = O[g], (rules[m]["An"][g], rules[m]["bn"][g])
+                occl[i] = rules[m]["occlusion"][g]
         cand = np.zeros((S, n_st, K), dtype=bool)
         for idx, O in groups.values():
             cand[..., idx] = np.moveaxis(_occluder_candidates(O, pos, cfg), 0, -1)

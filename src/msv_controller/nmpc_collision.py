@@ -34,7 +34,7 @@ from msv_controller.collision import (
     pad_halfspaces,
 )
 from msv_controller.culling import CullingConfig, CullingResult, cull, input_sequences
-from msv_controller.geometry import ConvexPolygon
+from msv_controller.geometry import ConvexPolygon, rotation
 from msv_model.fastcall import BufferedFunction
 
 log = logging.getLogger(__name__)
@@ -74,8 +74,7 @@ def obstacle_track(obstacle: Obstacle, positions: np.ndarray, n_faces_max: int
     """
     body = np.ascontiguousarray(obstacle.polygon, dtype=float)
     poly = _body_polygon(body.tobytes(), body.shape[0], n_faces_max)
-    c, s = math.cos(obstacle.heading), math.sin(obstacle.heading)
-    Rt = np.array([[c, s], [-s, c]])  # R(psi)^T
+    Rt = rotation(obstacle.heading).T
     A = poly.A @ Rt
     return (poly.vertices @ Rt)[None] + positions[:, None], A, poly.b[None] + positions @ A.T
 
