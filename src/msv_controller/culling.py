@@ -152,6 +152,11 @@ def _perp(t: np.ndarray) -> np.ndarray:
     return np.stack([-t[..., 1], t[..., 0]], axis=-1)
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Inner product over the last axis (x, y) of broadcast 2-vectors (faster than einsum on these shapes)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
 def _faces(mask_vertices: np.ndarray) -> np.ndarray:
     """Face j true iff vertices j and j+1 both true (last axis = vertices)."""
     return mask_vertices & np.concatenate((mask_vertices[..., 1:], mask_vertices[..., :1]), axis=-1)
@@ -336,11 +341,6 @@ def cull(vessel: VesselShape, poses: np.ndarray, velocities: np.ndarray, obstacl
         for g, i in enumerate(idx):
             keep_mu[i], keep_lam[i], removed_by[i] = km[g], kl[g], code[g]
     return CullingResult(keep_mu, keep_lam, pair_enabled, removed_by, counts)
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Inner product over the last axis (x, y) of broadcast 2-vectors (faster than einsum on these shapes)."""
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
 
 
 def _group_rules(O: np.ndarray, VV: np.ndarray, Cv: np.ndarray | None, dv: np.ndarray | None,
