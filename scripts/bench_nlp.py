@@ -54,6 +54,7 @@ class Row:
     t_ref: float
     ref_ok: bool
     f_star: float | None = None
+    kkt: str = "dense"  # the KKT factorization IPSQP used (and how many sparse ones it redid densely)
 
     @property
     def same_optimum(self) -> bool:
@@ -81,8 +82,30 @@ def compare(pr: P.Problem, repeat: int) -> tuple[Row, object, object]:
     row = Row(pr.name, f"{n.n_w}/{n.n_g}/{n.n_h}", res.status.value, res.objective, ip.objective,
               res.max_violation, ip.max_violation, res.iterations + res.restoration_iterations, ip.iterations, t, t_ip,
               ip.success,
-              pr.f_star)  # fmt: skip
+              pr.f_star, kkt_label(res))  # fmt: skip
     return row, res, ip
+
+
+def kkt_label(res) -> str:  # noqa: ANN001
+    return res.linear_solver + (f" ({res.dense_fallbacks} dense)" if res.dense_fallbacks else "")
+
+
+def kkt_rows(problems: list[P.Problem]) -> list[str]:
+    """The same problems with each KKT factorization (dense Bunch-Kaufman, sparse LDLᵀ with verified inertia)."""
+    lines = [
+        "| problem | n_w + n_g | KKT | status | c(w*) | iterations | dense refactorizations | time [ms] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for pr in problems:
+        for ls in ("dense", "sparse"):
+            res = IPSQPSolver(pr.nlp, SolverOptions(max_iter=500, linear_solver=ls)).solve(pr.w0, pr.p)
+            lines.append(
+                f"| {pr.name} | {pr.nlp.n_w + pr.nlp.n_g} | {ls} | {res.status.value} | {fmt(res.objective)} "
+                f"| {res.iterations + res.restoration_iterations} | {res.dense_fallbacks} "
+                f"| {res.wall_time * 1e3:.1f} |"
+            )
+            print(lines[-1])
+    return lines
 
 
 def allocation_rows(cases: int, repeat: int) -> list[Row]:
@@ -240,16 +263,19 @@ def main() -> None:
     rows += allocation_rows(args.cases, args.repeat)
     osqp_line = osqp_row(args.cases, args.repeat)
     print(osqp_line)
+    kkt_lines = kkt_rows([P.hanging_chain(50), P.hanging_chain(100)] + [pr for pr, _, _ in pend])
     plot_multipliers(pend)
     plot_solutions(pend)
 
-    head = ("| problem | n_w/n_g/n_h | IPSQP status | c(w*) IPSQP | c(w*) IPOPT | literature | viol IPSQP | viol IPOPT "
-            "| iter IPSQP / IPOPT | time IPSQP / IPOPT [ms] (ratio) | same optimum | iter <= 2x |")  # fmt: skip
-    lines = [head, "|" + "---|" * 12]
+    head = ("| problem | n_w/n_g/n_h | KKT | IPSQP status | c(w*) IPSQP | c(w*) IPOPT | literature | viol IPSQP "
+            "| viol IPOPT | iter IPSQP / IPOPT | time IPSQP / IPOPT [ms] (ratio) | same optimum "
+            "| iter <= 2x |")  # fmt: skip
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         lit = "" if r.f_star is None else f"{r.f_star:.10g}"
         lines.append(
-            f"| {r.name} | {r.size} | {r.status} | {fmt(r.f)} | {fmt(r.f_ref)}{'' if r.ref_ok else ' (IPOPT failed)'} "
+            f"| {r.name} | {r.size} | {r.kkt} | {r.status} | {fmt(r.f)} "
+            f"| {fmt(r.f_ref)}{'' if r.ref_ok else ' (IPOPT failed)'} "
             f"| {lit} | {r.viol:.1e} | {r.viol_ref:.1e} | {r.iters:g} / {r.iters_ref:g} "
             f"| {r.t * 1e3:.1f} / {r.t_ref * 1e3:.1f} ({r.t / r.t_ref:.1f}x) | {'yes' if r.same_optimum else 'NO'} "
             f"| {'yes' if r.iters_ok else 'NO'} |"
@@ -267,13 +293,22 @@ def main() -> None:
         "wall time of the solver call. 'same optimum': IPSQP's objective within 1e-6 relative of IPOPT's or "
         "lower, with violation <= 1e-6. IPSQP iterations include those of its restoration phase (as IPOPT's "
         "count does). Allocation rows: worst case of the relative objective difference, mean "
-        "iterations, median times.",
+        "iterations, median times. KKT: the factorization of (6.41) IPSQP chose with its default "
+        "`linear_solver='auto'` (sparse from n_w + n_g >= 500 with the exact Hessian), with the number of "
+        "sparse factorizations it redid densely because refinement did not verify them.",
         "",
         *lines,
         "",
         f"Targets met: same optimum on {n_opt}/{len(rows)} rows, iterations within 2x on {n_it}/{len(rows)}.",
         "",
         osqp_line,
+        "",
+        "KKT factorization, each forced (`SolverOptions(linear_solver=...)`, one run each): dense = LAPACK "
+        "Bunch-Kaufman; sparse = CasADi's `ldl` with a static regularization 1e-10 and iterative refinement, "
+        "its inertia accepted only where refinement converges, else that factorization is redone densely "
+        "(`msv_nlp/kkt.py`).",
+        "",
+        *kkt_lines,
         "",
         *[f"Cross-check: {c}" for c in cross],
         "",
@@ -288,9 +323,11 @@ def main() -> None:
         "Pendulum data (ours): M = 0.3 kg, m = 0.1 kg, l = 0.3 m, J = m l²/3, "
         "b = 0.1 N s/m (see `PendulumParameters`); for t_f = 3 s both solvers reach the same local minimum, in "
         "which |u| stays below 2.8 N (bounds inactive); the thesis's 58.73 for t_f = 1 s, |u| <= 10 exceeds the "
-        "largest value ½·10²·1 = 50 the printed cost can take, so its costs are not comparable. The linear "
-        "algebra is dense Bunch-Kaufman (LAPACK dsytrf) for the exact inertia, so the time ratio grows with "
-        "n_w + n_g (the pendulum's KKT matrix is 913×913) where IPOPT uses sparse MUMPS.",
+        "largest value ½·10²·1 = 50 the printed cost can take, so its costs are not comparable. Linear algebra: "
+        "below n_w + n_g = 500 dense Bunch-Kaufman (LAPACK dsytrf, exact inertia); from there (the pendulum's "
+        "KKT matrix is 913×913) the sparse LDLᵀ. On the chains' ill-conditioned KKT matrices the unpivoted "
+        "sparse factorization is refused often (the KKT table) and its 1e-13-accurate steps take the solver to "
+        "other local minima; that is why 'auto' leaves problems of this size dense.",
         "",
         "![defect multipliers](figures/nlp_pendulum_multipliers.png)",
         "",

@@ -13,15 +13,15 @@ full matrix (6.41) has the required inertia (n_w + n_h, n_g + n_h, 0) exactly wh
     K = [[∇²_ww L + ∇h Z ∇hᵀ + δI,  ∇g ],
          [∇gᵀ,                      −γI]]
 
-has inertia (n_w, n_g, 0). K is factorized with LAPACK's symmetric indefinite Bunch-Kaufman factorization
-(``dsytrf``, P K Pᵀ = L D Lᵀ with 1×1 and 2×2 blocks in D) and its inertia is read from D (Sylvester's law).
-Why dense: SciPy has no sparse symmetric-indefinite factorization that reports inertia (``splu`` pivots
-asymmetrically, so its U diagonal says nothing about the signs of eigenvalues); CasADi's sparse ``ldl``
-linear solver reports the number of negative eigenvalues but factorizes without pivoting and breaks down
-(zeros in D) on these KKT matrices; HSL MA27/MA57 are not available. The problems of this project are small
-(control allocation: n_w = 8) or medium (pendulum, N = 100: K is 913×913, one factorization ≈ 20-60 ms on
-the 2-core test machine). Dense Bunch-Kaufman gives the exact inertia the correction (6.41) needs, with no
-extra dependency; the price is O((n_w + n_g)³) per factorization.
+has inertia (n_w, n_g, 0). Small problems factorize K with LAPACK's symmetric indefinite Bunch-Kaufman
+factorization (``dsytrf``, P K Pᵀ = L D Lᵀ with 1×1 and 2×2 blocks in D) and read its inertia from D
+(Sylvester's law). Large ones (``linear_solver``, default ``"auto"``: n_w + n_g >= 500 with the exact Hessian)
+use the sparse LDLᵀ of :mod:`msv_nlp.kkt`: CasADi's unpivoted sparse ``ldl`` of K plus a static regularization,
+iterative refinement on K itself, and the inertia accepted only where refinement converges (the argument
+that it is then K's is in that module); a factorization that cannot be verified is redone densely. No
+pivoting sparse symmetric-indefinite factorization that reports the inertia is available to the project
+(SciPy's ``splu`` pivots asymmetrically, CasADi's ``mumps`` does not report it, HSL and PARDISO are not
+installable); docs/NLP.md has the measurements.
 
 Inertia correction follows Nocedal & Wright (2006), Algorithm B.1: try δ = γ = 0; on zero eigenvalues (or
 fewer than n_g negative ones, i.e. a rank-deficient ∇g) set γ = 1e-8 μ^¼; then δ = 1e-4 (or half the last
@@ -62,12 +62,14 @@ from __future__ import annotations
 import enum
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
 from scipy.linalg import lapack
 
+from msv_nlp.kkt import SparseKKT
 from msv_nlp.problem import NLP, Derivatives, Values
 
 
@@ -169,6 +171,12 @@ class SolverOptions:
         Relative stationarity of the constraint violation that flags a locally infeasible problem.
     infeas_patience : int
         Consecutive iterations the infeasibility test must hold.
+    linear_solver : str
+        Factorization of the KKT matrix (6.41): ``"dense"`` (LAPACK Bunch-Kaufman), ``"sparse"`` (CasADi's
+        sparse LDLᵀ with verified inertia, :mod:`msv_nlp.kkt`; the dense one wherever the sparse one cannot
+        be verified), or ``"auto"``: sparse with the exact Hessian when n_w + n_g >= ``sparse_min_size``.
+    sparse_min_size : int
+        Size of K from which ``"auto"`` factorizes sparsely (below it the dense factorization is faster).
     """
 
     max_iter: int = 500
@@ -215,6 +223,8 @@ class SolverOptions:
     resto_target: float = 1e-4
     infeas_tol: float = 1e-3
     infeas_patience: int = 5
+    linear_solver: str = "auto"
+    sparse_min_size: int = 500
 
     def __post_init__(self) -> None:
         if not 0.0 < self.tau < 1.0:
@@ -227,6 +237,8 @@ class SolverOptions:
             raise ValueError("mu0, tol_opt and tol_con must be positive")
         if self.max_iter < 0:
             raise ValueError("max_iter must be non-negative")
+        if self.linear_solver not in ("auto", "dense", "sparse"):
+            raise ValueError(f"linear_solver must be 'auto', 'dense' or 'sparse', got {self.linear_solver!r}")
 
 
 @dataclass(frozen=True)
@@ -282,6 +294,10 @@ class Result:
     wall_time : float
         Seconds spent in :meth:`IPSQPSolver.solve`.
     log : tuple of IterationRecord
+    linear_solver : str
+        ``"dense"`` or ``"sparse"`` (the factorization the solver used for (6.41)).
+    dense_fallbacks : int
+        KKT factorizations of a sparse solve that were redone densely (refinement did not verify them).
     """
 
     w: np.ndarray
@@ -302,6 +318,8 @@ class Result:
     max_violation: float
     wall_time: float
     log: tuple[IterationRecord, ...]
+    linear_solver: str = "dense"
+    dense_fallbacks: int = 0
 
     @property
     def success(self) -> bool:
@@ -412,6 +430,16 @@ class IPSQPSolver:
         n = nlp.n_w + nlp.n_g
         self._lwork = int(lapack.dsytrf_lwork(max(n, 1), lower=1)[0]) if n > 0 else 1
         self._delta_last = 0.0
+        self._dense_fallbacks = 0
+        o = self.options
+        exact = o.hessian is HessianMode.EXACT
+        sparse = o.linear_solver == "sparse" or (o.linear_solver == "auto" and exact and n >= o.sparse_min_size)
+        self._kkt: SparseKKT | None = None
+        if sparse and n > 0:
+            full = np.indices((nlp.n_w, nlp.n_w)).reshape(2, -1)  # a BFGS matrix is dense
+            hess = nlp.hess_pattern if exact else (full[0], full[1])
+            self._kkt = SparseKKT(nlp.n_w, nlp.n_g, hess, nlp.jac_g_pattern, nlp.jac_h_pattern)
+        self.linear_solver = "sparse" if self._kkt is not None else "dense"
 
     # ------------------------------------------------------------------------------------------------ public
     def solve(
@@ -451,6 +479,7 @@ class IPSQPSolver:
         self._restorations = 0
         self._resto_iters = 0
         self._delta_last = 0.0
+        self._dense_fallbacks = 0
         self._mu = self.options.mu0
         self._it: _Iterate | None = None
         try:
@@ -629,12 +658,17 @@ class IPSQPSolver:
         if n_g + n_h == 0:
             return np.zeros(0), np.zeros(0)
         # rows: ∇_w L (6.32a) and ∇_s L = σ − μ/s (6.32b)
-        A = np.zeros((n_w + n_h, n_g + n_h))
-        A[:n_w, :n_g] = der.jac_g.T
-        A[:n_w, n_g:] = der.jac_h.T
-        A[n_w:, n_g:] = np.eye(n_h)
         b = -np.concatenate([der.grad_c, -sig_floor])
-        y = np.linalg.lstsq(A, b, rcond=None)[0]
+        y = None
+        if self._kkt is not None:  # normal equations B Bᵀ y = B b of the least-squares problem, sparse
+            B = self._kkt.constraint_matrix(der.jac_g, der.jac_h)
+            y = self._kkt.normal_solve(B, B @ b)
+        if y is None:
+            A = np.zeros((n_w + n_h, n_g + n_h))
+            A[:n_w, :n_g] = der.jac_g.T
+            A[:n_w, n_g:] = der.jac_h.T
+            A[n_w:, n_g:] = np.eye(n_h)
+            y = np.linalg.lstsq(A, b, rcond=None)[0]
         if not _finite(y) or (y.size and np.max(np.abs(y)) > o.lam_init_max):
             return np.zeros(n_g), sig_floor
         return y[:n_g], np.maximum(y[n_g:], sig_floor)
@@ -713,37 +747,61 @@ class IPSQPSolver:
         r_s = it.sig - self._mu / it.s
         r_g = it.val.g
         r_h = it.val.h + it.s
-        base = H + jh.T @ (z[:, None] * jh)
         rhs = np.concatenate([-r_w + jh.T @ (r_s - z * r_h), -r_g])
         n = n_w + n_g
-        K = np.zeros((n, n))
-        K[n_w:, :n_w] = jg
-        K[:n_w, n_w:] = jg.T
+        kkt = self._kkt
+        sparse_base = kkt.base_values(H, jg, jh, z) if kkt is not None else None
+        dense: dict[str, np.ndarray] = {}  # the dense K, built only if a factorization needs it
+
+        def dense_K() -> np.ndarray:
+            if not dense:
+                dense["base"] = H + jh.T @ (z[:, None] * jh)
+                K = dense["K"] = np.zeros((n, n))
+                K[n_w:, :n_w] = jg
+                K[:n_w, n_w:] = jg.T
+            return dense["K"]
+
         # zero-pivot threshold on the scale of ∇g only: δ, Z = S⁻¹Σ and large multipliers in ∇²L legitimately
         # produce large pivots and small Schur-complement pivots; it must stay far below γ
         zero_tol = o.zero_pivot_rel * max(1.0, float(np.max(np.abs(jg), initial=0.0)))
 
-        def attempt(delta: float, gamma: float) -> tuple[np.ndarray, np.ndarray, bool, int]:
-            K[:n_w, :n_w] = base
+        def attempt(delta: float, gamma: float) -> tuple[bool, int, Callable[[], np.ndarray]]:
+            """Factorize K(δ, γ): (inertia right, deficit, solver of K x = rhs)."""
+            if kkt is not None and sparse_base is not None:
+                fac = kkt.factorize(sparse_base, delta, gamma)
+                x = kkt.solve(rhs)[0] if fac.verified else None
+                if x is not None:  # refinement converged: K is nonsingular with the inertia of M (kkt.py)
+                    neg = fac.negative
+                    return neg == n_g, max(0, n_g - neg), lambda: x
+                self._dense_fallbacks += 1
+            K = dense_K()
+            K[:n_w, :n_w] = dense["base"]
             K[np.arange(n_w), np.arange(n_w)] += delta
             K[np.arange(n_w, n), np.arange(n_w, n)] = -gamma
             ldu, ipiv, (pos, neg, zero) = self._factorize(K, zero_tol)
-            # fewer than n_g negative eigenvalues: ∇g rank deficient (a shift δ cannot fix that, γ does)
-            return ldu, ipiv, (pos == n_w and neg == n_g and zero == 0), zero + max(0, n_g - neg)
 
-        if not _finite(base, rhs):
+            def solve() -> np.ndarray:
+                sol, info = lapack.dsytrs(ldu, ipiv, rhs[:, None], lower=1)
+                if info != 0:
+                    raise _Stop(Status.KKT_SINGULAR, "KKT solve failed")
+                return sol.reshape(-1)
+
+            # fewer than n_g negative eigenvalues: ∇g rank deficient (a shift δ cannot fix that, γ does)
+            return (pos == n_w and neg == n_g and zero == 0), zero + max(0, n_g - neg), solve
+
+        if not _finite(H, jh, z, rhs):
             raise _Stop(Status.NONFINITE, "non-finite KKT system")
         delta, gamma, corrections = 0.0, 0.0, 0
-        ldu, ipiv, ok, zero = attempt(delta, gamma)  # Nocedal & Wright Alg. B.1
+        ok, zero, solve = attempt(delta, gamma)  # Nocedal & Wright Alg. B.1
         if not ok and zero > 0 and n_g > 0:
             gamma = o.gamma_coef * self._mu**o.gamma_exp
             corrections += 1
-            ldu, ipiv, ok, zero = attempt(delta, gamma)
+            ok, zero, solve = attempt(delta, gamma)
         if not ok:
             delta = o.delta_first if self._delta_last == 0.0 else max(1e-20, o.delta_shrink * self._delta_last)
             while True:
                 corrections += 1
-                ldu, ipiv, ok, zero = attempt(delta, gamma)
+                ok, zero, solve = attempt(delta, gamma)
                 if ok:
                     break
                 if zero > 0 and gamma == 0.0 and n_g > 0:
@@ -753,10 +811,9 @@ class IPSQPSolver:
                 if delta > o.delta_max:
                     raise _Stop(Status.KKT_SINGULAR, "inertia correction (6.41) failed: δ exceeded its limit")
             self._delta_last = delta
-        sol, info = lapack.dsytrs(ldu, ipiv, rhs[:, None], lower=1)
-        if info != 0 or not _finite(sol):
+        sol = solve()
+        if not _finite(sol):
             raise _Stop(Status.KKT_SINGULAR, "KKT solve failed")
-        sol = sol.reshape(-1)
         dw, dlam = sol[:n_w], sol[n_w:]
         ds = -r_h - jh @ dw
         dsig = -r_s - z * ds
@@ -842,16 +899,22 @@ class IPSQPSolver:
         if not _finite(*der_t):
             return None
         n_w, n_g, n_h = nlp.n_w, nlp.n_g, nlp.n_h
-        A = np.zeros((n_g + n_h, n_w + n_h))
-        A[:n_g, :n_w] = der_t.jac_g
-        A[n_g:, :n_w] = der_t.jac_h
-        A[n_g:, n_w:] = np.eye(n_h)
         gt = np.concatenate([val_t.g, val_t.h + s_t])
-        try:  # normal equations of the minimum-norm problem, the Schur complement of (6.50)
-            y = sla.cho_solve(sla.cho_factor(A @ A.T), -gt)
-            d_soc = A.T @ y
-        except (np.linalg.LinAlgError, ValueError):
-            d_soc = np.linalg.lstsq(A, -gt, rcond=None)[0]
+        d_soc = None
+        if self._kkt is not None:  # the same normal equations, sparse
+            B = self._kkt.constraint_matrix(der_t.jac_g, der_t.jac_h)
+            y_s = self._kkt.normal_solve(B, -gt)
+            d_soc = None if y_s is None else B.T @ y_s
+        if d_soc is None:
+            A = np.zeros((n_g + n_h, n_w + n_h))
+            A[:n_g, :n_w] = der_t.jac_g
+            A[n_g:, :n_w] = der_t.jac_h
+            A[n_g:, n_w:] = np.eye(n_h)
+            try:  # normal equations of the minimum-norm problem, the Schur complement of (6.50)
+                y = sla.cho_solve(sla.cho_factor(A @ A.T), -gt)
+                d_soc = A.T @ y
+            except (np.linalg.LinAlgError, ValueError):
+                d_soc = np.linalg.lstsq(A, -gt, rcond=None)[0]
         step = np.concatenate([w_t - it.w, s_t - it.s]) + d_soc
         beta = _fraction_to_boundary(it.s, step[n_w:], o.tau) if n_h else 1.0
         w_c, s_c, val_c, phi_c = trial_at(beta * step[:n_w], beta * step[n_w:])
@@ -889,6 +952,7 @@ class IPSQPSolver:
                 restoration_iterations=0, mu=self._mu,
                 dual_infeasibility=math.nan, infeasibility=math.nan, complementarity=math.nan,
                 max_violation=math.nan, wall_time=wall, log=tuple(self._log),
+                linear_solver=self.linear_solver, dense_fallbacks=self._dense_fallbacks,
             )  # fmt: skip
         dual, compl, primal = self._errors(it, 0.0, scaled=False)
         viol = max(np.max(np.abs(it.val.g), initial=0.0), np.max(it.val.h, initial=0.0), 0.0)
@@ -898,4 +962,5 @@ class IPSQPSolver:
             restorations=self._restorations, restoration_iterations=self._resto_iters,
             mu=self._mu, dual_infeasibility=dual, infeasibility=primal, complementarity=compl,
             max_violation=float(viol), wall_time=wall, log=tuple(self._log),
+            linear_solver=self.linear_solver, dense_fallbacks=self._dense_fallbacks,
         )  # fmt: skip

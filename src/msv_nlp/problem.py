@@ -82,6 +82,8 @@ class NLP:
         Cost and constraint expressions (column vectors for g and h).
     name : str
         Name used for the generated CasADi functions.
+    hess_pattern, jac_g_pattern, jac_h_pattern : tuple of numpy.ndarray
+        (rows, cols) of the structural nonzeros of ∇²_ww L, ∇g and ∇h (for the sparse KKT factorization).
     """
 
     n_w: int
@@ -98,6 +100,9 @@ class NLP:
     _derivs: BufferedFunction
     _hess: BufferedFunction
     _grad_lag: BufferedFunction
+    hess_pattern: tuple[np.ndarray, np.ndarray]
+    jac_g_pattern: tuple[np.ndarray, np.ndarray]
+    jac_h_pattern: tuple[np.ndarray, np.ndarray]
 
     @classmethod
     def from_casadi(
@@ -151,8 +156,9 @@ class NLP:
             raise ValueError("an expression depends on symbols other than w and p; pass them as p")
         lag = c + ca.dot(lam, gv) + ca.dot(sig, hv)
         hess, grad_lag = ca.hessian(lag, w)
+        jac_g, jac_h = ca.jacobian(gv, w), ca.jacobian(hv, w)
         values = ca.Function(f"{name}_values", [w, p], [c, gv, hv])
-        derivs = ca.Function(f"{name}_derivs", [w, p], [ca.gradient(c, w), ca.jacobian(gv, w), ca.jacobian(hv, w)])
+        derivs = ca.Function(f"{name}_derivs", [w, p], [ca.gradient(c, w), jac_g, jac_h])
         hess_f = ca.Function(f"{name}_hess", [w, p, lam, sig], [hess])  # ∇²_ww L of (6.36a)
         grad_lag_f = ca.Function(f"{name}_grad_lag", [w, p, lam, sig], [grad_lag])  # (6.32a)
         return cls(
@@ -170,6 +176,9 @@ class NLP:
             _derivs=BufferedFunction(derivs, copy=True, keep_shape=True),
             _hess=BufferedFunction(hess_f, copy=True, keep_shape=True),
             _grad_lag=BufferedFunction(grad_lag_f, copy=True, keep_shape=True),
+            hess_pattern=_pattern(hess),
+            jac_g_pattern=_pattern(jac_g),
+            jac_h_pattern=_pattern(jac_h),
         )
 
     @classmethod
@@ -227,6 +236,12 @@ class NLP:
     def gradient_lagrangian(self, w: np.ndarray, p: np.ndarray, lam: np.ndarray, sigma: np.ndarray) -> np.ndarray:
         """∇_w L = ∇c + (∇g) λ + (∇h) σ, the left-hand side of (6.32a), shape (n_w,)."""
         return self._grad_lag(w, p, lam, sigma)[0].reshape(-1)
+
+
+def _pattern(expr: Symbolic) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the structural nonzeros of a CasADi matrix expression."""
+    rows, cols = expr.sparsity().get_triplet()
+    return np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
 
 
 def _has_free(expr: Symbolic, inputs: list[Any]) -> bool:
