@@ -143,3 +143,27 @@ def test_duplicate_or_backwards_stamp_resends_last_command(harness):
     assert c["duplicate_tau"] == 1 and c["backwards_tau"] == 1
     nxt = harness.send_tau(0.06, np.array([-5.0, 0.0, 0.0]))
     assert not np.array_equal(convert.from_actuators(nxt)[1], u1)
+
+
+def test_node_runs_its_nonlinear_fallback_with_the_ipsqp_solver(rclpy_context):
+    # issue 4: the project's IP-SQP selected by parameter as the fallback solver of the running node. The case
+    # of test_allocation.py::test_fallback_with_ipsqp_agrees_with_ipopt (at rest, dt = 0.1 s, u0 = 0) needs it.
+    overrides = [Parameter("fallback_solver", value="ipsqp"), Parameter("dt", value=0.1),
+                 Parameter("u0", value=[0.0] * 5)]  # fmt: skip
+    h = Harness(rclpy_context, overrides)
+    try:
+        h.pub_odom.publish(convert.odometry_msg(0.1, np.zeros(3), np.zeros(3)))  # the stamp of the first tau*
+        h.spin_until(lambda: h.node._x_hat is not None)
+        tau = np.array([0.5, -0.5, 0.1])
+        msg = h.send_tau(0.1, tau)
+        cfg = h.node.allocator.config
+        expected = Allocator(CyberShip2(), cfg).allocate(tau, np.zeros(6))
+        assert expected.fallback_used and expected.solver.value == "ipsqp"
+        np.testing.assert_allclose(convert.from_actuators(msg)[1], expected.u, atol=1e-9)
+        h.spin_until(lambda: len(h.diag) >= 1)
+        v = diag_values(h.diag[-1])
+        assert v["solver"] == "ipsqp" and v["fallback_used"] == 1 and v["nlp_solve_time_us"] > 0
+        after = h.send_tau(0.2, tau)  # and it keeps allocating
+        assert convert.stamp_ns(after.header.stamp) == 200_000_000
+    finally:
+        h.close()
