@@ -176,7 +176,8 @@ class SolverOptions:
         sparse LDLᵀ with verified inertia, :mod:`msv_nlp.kkt`; the dense one wherever the sparse one cannot
         be verified), or ``"auto"``: sparse with the exact Hessian when n_w + n_g >= ``sparse_min_size``.
     sparse_min_size : int
-        Size of K from which ``"auto"`` factorizes sparsely (below it the dense factorization is faster).
+        Size of K from which ``"auto"`` factorizes sparsely. Below it the dense factorization is cheap, and its
+        pivoting copes with ill-conditioned KKT matrices that the unpivoted sparse one refuses (docs/NLP.md).
     """
 
     max_iter: int = 500

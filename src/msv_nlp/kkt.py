@@ -42,9 +42,8 @@ Pattern = tuple[np.ndarray, np.ndarray]  #: (rows, cols) of the structural nonze
 
 @dataclass(frozen=True)
 class SparseFactorization:
-    """One factorization of K(δ, γ): the negative eigenvalue count of M and what the solve needs."""
+    """One factorization of K(δ, γ)."""
 
-    values: np.ndarray  #: nonzeros of K(δ, γ) (no static regularization) in the CSC order of the pattern
     negative: int  #: negative pivots of M = K + E_s
     verified: bool  #: refinement converged on the probe right-hand side: ``negative`` is K's count
 
@@ -119,9 +118,9 @@ class SparseKKT:
         self._sparsity = ca.Sparsity(n, n, pattern.indptr.tolist(), pattern.indices.tolist())
         self._solver = ca.Linsol("ipsqp_kkt", "ldl", self._sparsity, {})
         self._solver.sfact(ca.DM(self._sparsity, 1.0))  # symbolic analysis once per problem
-        self._K: sp.csc_matrix | None = None
+        self._K: sp.csc_matrix | None = None  # K(δ, γ) and M of the last factorization
+        self._M: ca.DM | None = None
         self._K_norm = 1.0
-        self._jg_pattern = (gr, gc)
         # a fixed dense probe right-hand side: it excites every eigenvector of K, where the step's own
         # right-hand side may not (a repeated constraint gives a consistent, null-space-free one)
         self._probe = np.random.default_rng(20261217).standard_normal(n)
@@ -129,7 +128,7 @@ class SparseKKT:
     def constraint_matrix(self, jac_g: np.ndarray, jac_h: np.ndarray) -> sp.csr_matrix:
         """B = [[∇gᵀ, 0], [∇hᵀ, I]] (rows g, h; columns w, s) in sparse form, from the dense Jacobians."""
         n_h = jac_h.shape[0]
-        gr, gc = self._jg_pattern
+        gr, gc = self._jg[0], self._jg[1]
         jr, jc = self._jh_rows, self._jh_cols
         rows = np.concatenate([gr, self.n_g + jr, self.n_g + np.arange(n_h)])
         cols = np.concatenate([gc, jc, self.n_w + np.arange(n_h)])
@@ -175,7 +174,7 @@ class SparseKKT:
         self._K = sp.csc_matrix((vals, self._indices, self._indptr), shape=(self.n, self.n))
         self._K_norm = float(abs(self._K).sum(axis=1).max()) if self.nnz else 0.0
         verified = self.solve(self._probe)[0] is not None
-        return SparseFactorization(vals, int(self._solver.neig(M)), verified)
+        return SparseFactorization(int(self._solver.neig(M)), verified)
 
     def solve(self, rhs: np.ndarray) -> tuple[np.ndarray | None, int]:
         """Solve K x = rhs for the last :meth:`factorize` by iterative refinement: (x, refinement steps), or
