@@ -185,13 +185,13 @@ class SparseKKT:
         or a step fails to reduce the residual by the factor ``contraction``. The result is accepted if it
         reached ``refine_tol``, or ``accept_tol`` after at least one contracting step.
         """
-        K = self._K
-        if K is None:
+        K, M = self._K, self._M
+        if K is None or M is None:
             raise RuntimeError("factorize first")
         b_norm = float(np.max(np.abs(rhs), initial=0.0))
 
         def m_solve(b: np.ndarray) -> np.ndarray:
-            return np.asarray(self._solver.solve(self._M, ca.DM(b))).reshape(-1)
+            return np.asarray(self._solver.solve(M, ca.DM(b))).reshape(-1)
 
         def residual(x: np.ndarray) -> tuple[np.ndarray, float, float]:
             r = rhs - K @ x
