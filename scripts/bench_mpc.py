@@ -89,19 +89,21 @@ def reference_run(duration: float) -> tuple[list[tuple[float, np.ndarray, list[O
 
 
 def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = None,
-           slot_variants: bool = True) -> dict[str, float]:
+           slot_variants: bool = True, warm_start_duals: bool = False) -> dict[str, float]:
     """Re-solve the recorded situations in order with a fresh controller; the row's figures."""
     path, _ = pf_kiel_path()
-    cfg = NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants)
+    cfg = NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants,
+                     warm_start_duals=warm_start_duals)
     if k_max is not None:  # fewer obstacle slots than the default (k_max = 0: the NLP without collision avoidance)
         cfg = replace(cfg, k_max=k_max)
     mpc = PathFollowingNMPC(cfg)
     mpc.set_path(path)
     mpc.prebuild()  # the slot-sized NLPs: their one-off build is not part of any iteration
     n = len(situations)
-    solve, cull, fb, free, dual_b, dual_a, present, iters, nlp = (np.zeros(n) for _ in range(9))
+    solve, cull, fb, free, dual_b, dual_a, present, iters, nlp, acc = (np.zeros(n) for _ in range(10))
     for i, (t, x, obs) in enumerate(situations):
         r = mpc.step(t, x, obs)
+        acc[i] = r.solver_status == "Solved_To_Acceptable_Level"
         solve[i], cull[i], fb[i], free[i], iters[i] = r.solve_time, r.cull_time, r.fallback_used, r.n_free_vars, \
             r.iterations
         nlp[i] = r.n_nlp_vars
@@ -117,7 +119,7 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
         "dual_before": float(dual_b[with_obs].mean()) if with_obs.any() else 0.0,
         "dual_after": float(dual_a[with_obs].mean()) if with_obs.any() else 0.0,
         "cull_sum": float(cull.sum()), "solve_sum": float(solve.sum()), "iters_med": float(np.median(iters)),
-        "iters_max": float(iters.max()),
+        "iters_max": float(iters.max()), "iters_sum": float(iters.sum()), "acceptable": float(acc.sum()),
     }
 
 
@@ -152,10 +154,15 @@ def main() -> None:
             variants["single"] = dict(form=form, culling=True, slot_variants=False)
             for k in (0, 1):
                 variants[f"floor{k}"] = dict(form=form, culling=True, k_max=k, slot_variants=False)
+            # IPOPT's dual warm start (off by default), with and without culling
+            variants["wsd_on"] = dict(form=form, culling=True, warm_start_duals=True)
+            variants["wsd_off"] = dict(form=form, culling=False, warm_start_duals=True)
         best = best_replays(variants, situations, args.repeats)
         if form is ConstraintForm.SIGNED_DISTANCE:
             single = best["single"]
             floor = {k: best[f"floor{k}"] for k in (0, 1)}
+            wsd = {(c, w): best[("wsd_" if w else "") + ("on" if c else "off")] for c in (True, False)
+                   for w in (False, True)}
         res = {True: best["on"], False: best["off"]}
         for c in (True, False):
             r = res[c]
@@ -223,6 +230,21 @@ def main() -> None:
     for k, r in floor.items():
         md.append(f"| {k} | {int(r['n_w'])} | {r['solve_med']:.1f} | {r['solve_sum'] * 1e3:.0f} | "
                   f"{(r['solve_sum'] + r['cull_sum']) * 1e3:.0f} |")
+    md += ["", "IPOPT's dual warm start (`mpc.warm_start_duals`, off by default: the previous solve's multipliers "
+           "`lam_x`, `lam_g`, shifted by the elapsed MPC steps like the primal warm start, with "
+           "`warm_start_init_point`), form signed_distance, the same situations (replays interleaved with the rows "
+           "above):", "",
+           "| culling | dual warm start | IPOPT iterations (total) | solve total | solve median | solve p95 | "
+           "solved to acceptable level only | fallbacks |", "|---|---|---|---|---|---|---|---|"]
+    for (c, w), r in wsd.items():
+        md.append(f"| {'on' if c else 'off'} | {'on' if w else 'off'} | {int(r['iters_sum'])} | "
+                  f"{r['solve_sum'] * 1e3:.0f} | {r['solve_med']:.1f} | {r['solve_p95']:.1f} | "
+                  f"{int(r['acceptable'])} | {int(r['fallbacks'])} |")
+    md += ["", "Solve with culling over solve without, both without / both with the dual warm start: totals "
+           f"{wsd[True, False]['solve_sum'] / wsd[False, False]['solve_sum']:.2f} / "
+           f"{wsd[True, True]['solve_sum'] / wsd[False, True]['solve_sum']:.2f}, medians "
+           f"{wsd[True, False]['solve_med'] / wsd[False, False]['solve_med']:.2f} / "
+           f"{wsd[True, True]['solve_med'] / wsd[False, True]['solve_med']:.2f}."]
     on = [r for r in rows if r[1] == "on"]
     off_sum = {name: r["solve_sum"] for name, c, r, *_ in rows if c == "off"}
     lo_off, hi_off = min(off_sum.values()), max(off_sum.values())

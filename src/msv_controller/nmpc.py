@@ -560,8 +560,10 @@ class PathFollowingNMPC:
         lbg = np.concatenate([self._lbg[: self._n_core_g], lbg_c])
         ubg = np.concatenate([self._ubg[: self._n_core_g], ubg_c])
         args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
-        if cfg.warm_start_duals and self._prev_lam is not None:
-            args["lam_x0"], args["lam_g0"] = self._prev_lam
+        if cfg.warm_start_duals:
+            lam = self._shifted_multipliers(t)
+            if lam is not None:
+                args["lam_x0"], args["lam_g0"] = lam
         sel = self._slot_selection()
         a = self._solve(args, sel, lbg, ubg)
         retried = False
@@ -816,6 +818,32 @@ class PathFollowingNMPC:
             w0[self._iu[k]] = u_fix
             xk = xk + cfg.dt * self._xdot_ext(xk, u_fix)
         return w0, None
+
+    def _shifted_multipliers(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """IPOPT's multipliers of the previous solve (bounds ``lam_x``, constraints ``lam_g``) moved by the MPC
+        steps elapsed since it, stage by stage like the primal warm start (:meth:`_initial_guess`; the last stage
+        repeated); None without a previous solve or after a jump of more than a horizon."""
+        if self._prev_lam is None or self._prev_t is None:
+            return None
+        cfg, col = self.cfg, self._collision
+        N = cfg.N
+        shift = int(round((t - self._prev_t) / cfg.dt))
+        if not 0 <= shift <= N:
+            return None
+        lam_x, lam_g = self._prev_lam
+        lx, lg = lam_x.copy(), lam_g.copy()
+        nodes = np.minimum(np.arange(N + 1) + shift, N)
+        lx[self._ix] = lam_x[self._ix][nodes]
+        lx[self._iu] = lam_x[self._iu][nodes]
+        if col.n_w:
+            lx[col.w_off:col.w_off + col.n_w] = col.shifted_duals(lam_x, shift)
+        intervals = np.minimum(np.arange(N) + shift, N - 1)
+        n_def = N * N_XE  # (10.10) defects, then the rudder-rate rows (10.2), one block per interval
+        lg[:n_def] = lam_g[:n_def].reshape(N, N_XE)[intervals].ravel()
+        lg[n_def:self._n_core_g] = lam_g[n_def:self._n_core_g].reshape(N, -1)[intervals].ravel()
+        if col.n_g:
+            lg[col.g_off:col.g_off + col.n_g] = col.shifted_rows(lam_g, shift)
+        return lx, lg
 
     def _xdot_ext(self, xe: np.ndarray, u: np.ndarray) -> np.ndarray:
         xd = self.model.dynamics(xe[:N_X], u, np.zeros(3))

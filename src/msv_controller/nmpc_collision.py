@@ -401,6 +401,13 @@ class CollisionBlock:
         prev = self.cs.per_block(prev_w[self.w_off:self.w_off + self.n_w])
         return prev[np.minimum(np.arange(N) + shift, N - 1)].ravel()
 
+    def shifted_rows(self, lam_g: np.ndarray, shift: int) -> np.ndarray:
+        """The collision rows' entries of a full constraint vector (IPOPT's multipliers) moved ``shift`` stages
+        earlier (last stage repeated), as :meth:`shifted_duals` moves the duals."""
+        N = self.n_stages
+        prev = lam_g[self.g_off:self.g_off + self.n_g].reshape(N, self.cs.n_slots, -1)
+        return prev[np.minimum(np.arange(N) + shift, N - 1)].ravel()
+
     def max_slack(self, w: np.ndarray) -> float:
         if self._slack_idx.size == 0:
             return 0.0

@@ -498,6 +498,31 @@ def test_shifted_duals_move_each_pair_by_the_shift() -> None:
                 np.testing.assert_array_equal(out[cb.cs.w_slice(k, i)], prev_w[cb.w_off:][src])
 
 
+def test_ipopt_multipliers_are_shifted_like_the_primal_warm_start() -> None:
+    """warm_start_duals: the previous solve's lam_x / lam_g move `shift` MPC steps earlier, block by block (nodes
+    for the bounds, intervals for the defects and rate rows, (stage, slot) blocks for the collision rows)."""
+    mpc = PathFollowingNMPC(NMPCConfig(k_max=2, warm_start_duals=True, max_cpu_time=TEST_BUDGET))
+    cb, N, n_g = mpc._collision, mpc.cfg.N, mpc._n_core_g + mpc._collision.n_g
+    lam_x, lam_g = np.arange(mpc.n_w, dtype=float), 1000.0 + np.arange(n_g, dtype=float)
+    mpc._prev_lam, mpc._prev_t = (lam_x, lam_g), 10.0
+    assert mpc._shifted_multipliers(10.0 + (N + 1) * mpc.cfg.dt) is None  # beyond the horizon: cold start
+    for shift in (0, 1, 3):
+        lx, lg = mpc._shifted_multipliers(10.0 + shift * mpc.cfg.dt)
+        for k in range(N + 1):
+            src = min(k + shift, N)
+            np.testing.assert_array_equal(lx[mpc._ix[k]], lam_x[mpc._ix[src]])
+            np.testing.assert_array_equal(lx[mpc._iu[k]], lam_x[mpc._iu[src]])
+        np.testing.assert_array_equal(lx[cb.w_off:cb.w_off + cb.n_w], cb.shifted_duals(lam_x, shift))
+        n_def = N * 7
+        for k in range(N):
+            src = min(k + shift, N - 1)
+            np.testing.assert_array_equal(lg[7 * k:7 * k + 7], lam_g[7 * src:7 * src + 7])  # defects (10.10)
+            np.testing.assert_array_equal(lg[n_def + k], lam_g[n_def + src])  # rudder rate (10.2)
+            for i in range(2):
+                dst_rows, src_rows = cb.cs.g_slice(k, i), cb.cs.g_slice(min(k + shift, cb.n_stages - 1), i)
+                np.testing.assert_array_equal(lg[cb.g_off:][dst_rows], lam_g[cb.g_off:][src_rows])
+
+
 @pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler (cc)")
 def test_compiled_nlp_plans_like_the_symbolic_one(tmp_path) -> None:
     """compiled_nlp_dir: the NLP's functions compiled to C (nlp_compile.py) give the symbolic NLP's plans; the
