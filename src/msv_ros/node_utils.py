@@ -74,6 +74,13 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05, busy_pol
     Callbacks run in this thread, in order (nodes in the given order); exceptions propagate, with a note naming
     the node and the topic. Returns when the context shuts down.
 
+    Several nodes (a container) are also served in *sweeps*: after the ready subscriptions, every subscription is
+    taken from again, sweep after sweep, until one finds nothing, so that a chain of messages among the nodes
+    (lockstep: sim -> estimator -> controller -> allocation -> sim) runs to its end in one wake-up instead of one
+    wait-set round per hop (Fast DDS delivers within a participant during ``publish``). A failed take costs
+    about 1.4 us; the lockstep ``dp_lumped`` container ran 4.00-4.32x real time with sweeps against 3.60-3.88x
+    without (three interleaved runs each, 2026-12-17).
+
     With ``busy_poll=True`` the wait never blocks: the thread polls its wait set and keeps one core busy all the
     time. On this VM a thread that sleeps between steps comes back slowly (in real time the same chain took
     ~1.6x as long per step as in lockstep, where it never sleeps); polling cuts most of that at the price of a core,
@@ -95,15 +102,19 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05, busy_pol
 class LeanSpinner:
     """The loop of :func:`spin_lean`, one wake-up at a time (for a caller with a loop of its own, such as the
     launcher's ``/clock`` watch): ``spin_once(timeout)`` waits at most ``timeout`` s (default: until the
-    fallback executor is due), serves the ready timers, drains the ready subscriptions, and runs the fallback
-    executor when due. ``close()`` releases the handles and writes the trace (``MSV_TRACE``)."""
+    fallback executor is due), serves the ready timers, drains the ready subscriptions, sweeps (``sweep``:
+    default for several nodes; at most ``max_sweeps``, and not past the fallback executor's time), and runs the
+    fallback executor when due. ``close()`` releases the handles and writes the trace (``MSV_TRACE``)."""
 
-    def __init__(self, nodes: Node | Sequence[Node], other_period: float = 0.05, busy_poll: bool = False) -> None:
+    def __init__(self, nodes: Node | Sequence[Node], other_period: float = 0.05, busy_poll: bool = False,
+                 sweep: bool | None = None, max_sweeps: int = 32) -> None:
         self.group: list[Node] = [nodes] if isinstance(nodes, Node) else list(nodes)
         if not self.group:
             raise ValueError("spin_lean: no node to spin")
         self.other_period = float(other_period)
         self.busy_poll = bool(busy_poll)
+        self.sweep = len(self.group) > 1 if sweep is None else bool(sweep)  # several nodes: messages among them
+        self.max_sweeps = int(max_sweeps)
         self.trace = Trace.from_env()
         if self.trace is not None:
             self.trace.trace_publishes()
@@ -170,16 +181,16 @@ class LeanSpinner:
                         if trace is not None:
                             trace.add(woke, a, time.perf_counter(), "timer")
             ready_subs = set(wait_set.get_ready_entities("subscription"))
-            for handle, pointer, callback, msg_type, raw, with_info, node, topic in self._subs:
-                if pointer in ready_subs:
-                    while (taken := _take(handle, msg_type, raw, ctx)) is not None:
-                        a = time.perf_counter()
-                        if with_info:
-                            _run(node, topic, callback, taken[0], taken[1])
-                        else:
-                            _run(node, topic, callback, taken[0])
-                        if trace is not None:
-                            trace.add(woke, a, time.perf_counter(), topic)
+            self._serve([e for e in self._subs if e[1] in ready_subs], woke)
+            if self.sweep:
+                # what this wake-up's callbacks published to this process's own subscriptions (a container's
+                # chain sim -> estimator -> controller -> allocation -> sim) is taken now, sweep after sweep,
+                # instead of one wait-set round per hop; bounded so that the fallback executor is still served
+                sweeps = 0
+                while ctx.ok() and sweeps < self.max_sweeps and time.monotonic() < self._next_other:
+                    sweeps += 1
+                    if not self._serve(self._subs, woke):
+                        break
         else:
             time.sleep(wait)
         if time.monotonic() >= self._next_other:
@@ -191,6 +202,22 @@ class LeanSpinner:
                 return False
             self._next_other = time.monotonic() + self.other_period
         return ctx.ok()
+
+    def _serve(self, entries: Sequence[tuple[Any, int, Callable[..., Any], Any, bool, bool, Node, str]],
+               woke: float) -> bool:
+        """Take every queued message of ``entries`` and run its callback; whether any was taken."""
+        ctx, trace, served = self.context, self.trace, False
+        for handle, _pointer, callback, msg_type, raw, with_info, node, topic in entries:
+            while (taken := _take(handle, msg_type, raw, ctx)) is not None:
+                served = True
+                a = time.perf_counter()
+                if with_info:
+                    _run(node, topic, callback, taken[0], taken[1])
+                else:
+                    _run(node, topic, callback, taken[0])
+                if trace is not None:
+                    trace.add(woke, a, time.perf_counter(), topic)
+        return served
 
     def close(self) -> None:
         if self.trace is not None:

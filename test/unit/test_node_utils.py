@@ -167,6 +167,51 @@ def test_spin_lean_serves_subscriptions_timers_and_sim_time(rclpy_context):
     talker.destroy_node()
 
 
+@pytest.mark.parametrize("sweep", [True, False])
+def test_spinner_of_several_nodes_serves_a_chain_among_them_in_one_wake_up(rclpy_context, sweep):
+    """A container's lockstep step is a chain of messages among its own nodes: with sweeps (the default for
+    several nodes) one wake-up serves it to the end; without, every hop waits for the next wake-up."""
+    import time
+
+    from std_msgs.msg import Int32
+
+    from msv_ros.node_utils import LeanSpinner
+
+    first, second, talker = (Node(n, context=rclpy_context) for n in ("first", "second", "talker"))
+    to_b = first.create_publisher(Int32, "b", qos.COMMAND)
+    to_c = second.create_publisher(Int32, "c", qos.COMMAND)
+    ends: list[int] = []
+    got_a: list[int] = []
+
+    def on_a(m: Int32) -> None:
+        got_a.append(m.data)
+        to_b.publish(Int32(data=m.data + 1))
+
+    first.create_subscription(Int32, "a", on_a, qos.COMMAND)
+    first.create_subscription(Int32, "c", lambda m: ends.append(m.data), qos.COMMAND)  # before "b" in the order
+    second.create_subscription(Int32, "b", lambda m: to_c.publish(Int32(data=m.data + 1)), qos.COMMAND)
+    start = talker.create_publisher(Int32, "a", qos.COMMAND)
+    spinner = LeanSpinner([first, second], sweep=sweep)
+    try:
+        deadline = time.monotonic() + 20
+        while min(start.get_subscription_count(), to_b.get_subscription_count(), to_c.get_subscription_count()) < 1:
+            assert time.monotonic() < deadline, "no match"
+            spinner.spin_once(0.01)
+        spinner.spin_once(0.0)  # anything pending from the start-up
+        start.publish(Int32(data=1))
+        while not got_a:
+            assert time.monotonic() < deadline, "first hop not served"
+            spinner.spin_once(0.5)
+        # the wake-up that served the first hop: with sweeps it served the whole chain
+        assert ends == ([3] if sweep else [])
+        while not ends:
+            assert time.monotonic() < deadline, "chain not served"
+            spinner.spin_once(0.5)
+        assert ends == [3]
+    finally:
+        spinner.close()
+
+
 def test_match_reporter_reports_matched_publishers(rclpy_context):
     """A node's subscriptions' matched-publisher counts, latched on launcher/matched whenever they change; the
     lowest count where several subscriptions share a topic."""
