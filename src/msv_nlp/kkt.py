@@ -169,12 +169,17 @@ class SparseKKT:
         m_vals[self._diag_w] += eps
         m_vals[self._diag_g] -= eps
         M = ca.DM(self._sparsity, m_vals)
-        self._solver.nfact(M)
-        self._M = M
         self._K = sp.csc_matrix((vals, self._indices, self._indptr), shape=(self.n, self.n))
         self._K_norm = float(abs(self._K).sum(axis=1).max()) if self.nnz else 0.0
+        try:
+            self._solver.nfact(M)
+            negative = int(self._solver.neig(M))
+        except RuntimeError:  # CasADi refused the factorization: not verified, the caller goes dense
+            self._M = None
+            return SparseFactorization(-1, False)
+        self._M = M
         verified = self.solve(self._probe)[0] is not None
-        return SparseFactorization(int(self._solver.neig(M)), verified)
+        return SparseFactorization(negative, verified)
 
     def solve(self, rhs: np.ndarray) -> tuple[np.ndarray | None, int]:
         """Solve K x = rhs for the last :meth:`factorize` by iterative refinement: (x, refinement steps), or
@@ -186,12 +191,17 @@ class SparseKKT:
         reached ``refine_tol``, or ``accept_tol`` after at least one contracting step.
         """
         K, M = self._K, self._M
-        if K is None or M is None:
+        if K is None:
             raise RuntimeError("factorize first")
+        if M is None:  # the last factorization failed
+            return None, 0
         b_norm = float(np.max(np.abs(rhs), initial=0.0))
 
         def m_solve(b: np.ndarray) -> np.ndarray:
-            return np.asarray(self._solver.solve(M, ca.DM(b))).reshape(-1)
+            try:
+                return np.asarray(self._solver.solve(M, ca.DM(b))).reshape(-1)
+            except RuntimeError:
+                return np.full(self.n, np.nan)  # refused below like any non-finite solve
 
         def residual(x: np.ndarray) -> tuple[np.ndarray, float, float]:
             r = rhs - K @ x

@@ -147,3 +147,21 @@ def test_sparse_path_reaches_the_literature_optima(builder) -> None:  # noqa: AN
     res = IPSQPSolver(pr.nlp, SolverOptions(linear_solver="sparse")).solve(pr.w0)
     assert res.success, res.message
     assert res.objective == pytest.approx(pr.f_star, rel=1e-6)
+
+
+def test_a_refused_sparse_factorization_falls_back_to_dense() -> None:
+    # CasADi raising in the sparse factorization must not end the solve: that factorization is redone densely
+    pr = P.pendulum_swing_up(t_f=1.0, u_max=10.0, N=10)
+    solver = IPSQPSolver(pr.nlp, SolverOptions(linear_solver="sparse"))
+    assert solver._kkt is not None
+
+    class Refusing:
+        def nfact(self, _m):  # noqa: ANN001, ANN202
+            raise RuntimeError("refused")
+
+    solver._kkt._solver = Refusing()
+    res = solver.solve(pr.w0)
+    dense = IPSQPSolver(pr.nlp, SolverOptions(linear_solver="dense")).solve(pr.w0)
+    assert res.success, res.message
+    assert res.dense_fallbacks >= res.iterations
+    assert res.objective == pytest.approx(dense.objective, rel=1e-12)
