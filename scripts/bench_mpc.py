@@ -89,11 +89,12 @@ def reference_run(duration: float) -> tuple[list[tuple[float, np.ndarray, list[O
 
 
 def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = None,
-           slot_variants: bool = True, warm_start_duals: bool = False) -> dict[str, float]:
+           slot_variants: bool = True, warm_start_duals: bool | None = None) -> dict[str, float]:
     """Re-solve the recorded situations in order with a fresh controller; the row's figures."""
     path, _ = pf_kiel_path()
-    cfg = NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants,
-                     warm_start_duals=warm_start_duals)
+    cfg = NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants)
+    if warm_start_duals is not None:
+        cfg = replace(cfg, warm_start_duals=warm_start_duals)
     if k_max is not None:  # fewer obstacle slots than the default (k_max = 0: the NLP without collision avoidance)
         cfg = replace(cfg, k_max=k_max)
     mpc = PathFollowingNMPC(cfg)
@@ -154,15 +155,15 @@ def main() -> None:
             variants["single"] = dict(form=form, culling=True, slot_variants=False)
             for k in (0, 1):
                 variants[f"floor{k}"] = dict(form=form, culling=True, k_max=k, slot_variants=False)
-            # IPOPT's dual warm start (off by default), with and without culling
-            variants["wsd_on"] = dict(form=form, culling=True, warm_start_duals=True)
-            variants["wsd_off"] = dict(form=form, culling=False, warm_start_duals=True)
+            # IPOPT's dual warm start against none, with and without culling
+            for c in (True, False):
+                for w in (False, True):
+                    variants[f"wsd{int(w)}_{'on' if c else 'off'}"] = dict(form=form, culling=c, warm_start_duals=w)
         best = best_replays(variants, situations, args.repeats)
         if form is ConstraintForm.SIGNED_DISTANCE:
             single = best["single"]
             floor = {k: best[f"floor{k}"] for k in (0, 1)}
-            wsd = {(c, w): best[("wsd_" if w else "") + ("on" if c else "off")] for c in (True, False)
-                   for w in (False, True)}
+            wsd = {(c, w): best[f"wsd{int(w)}_{'on' if c else 'off'}"] for c in (True, False) for w in (False, True)}
         res = {True: best["on"], False: best["off"]}
         for c in (True, False):
             r = res[c]
@@ -230,10 +231,11 @@ def main() -> None:
     for k, r in floor.items():
         md.append(f"| {k} | {int(r['n_w'])} | {r['solve_med']:.1f} | {r['solve_sum'] * 1e3:.0f} | "
                   f"{(r['solve_sum'] + r['cull_sum']) * 1e3:.0f} |")
-    md += ["", "IPOPT's dual warm start (`mpc.warm_start_duals`, off by default: the previous solve's multipliers "
-           "`lam_x`, `lam_g`, shifted by the elapsed MPC steps like the primal warm start, with "
-           "`warm_start_init_point`), form signed_distance, the same situations (replays interleaved with the rows "
-           "above):", "",
+    md += ["", "IPOPT's dual warm start (`mpc.warm_start_duals`, on by default: the previous solve's multipliers "
+           "`lam_x`, `lam_g`, shifted by the elapsed MPC steps like the primal warm start, into an IPOPT with "
+           "`warm_start_init_point`, only when the NLP has no obstacle rows and the same path window as the "
+           "previous solve), form signed_distance, the same situations (replays interleaved with the rows above):",
+           "",
            "| culling | dual warm start | IPOPT iterations (total) | solve total | solve median | solve p95 | "
            "solved to acceptable level only | fallbacks |", "|---|---|---|---|---|---|---|---|"]
     for (c, w), r in wsd.items():

@@ -140,7 +140,9 @@ class NMPCConfig:
     acceptable_tol: float = 1e-3
     constr_viol_tol: float = 1e-4  # accepted primal infeasibility of an early-stopped iterate
     print_level: int = 0
-    warm_start_duals: bool = False
+    # IPOPT's multipliers of the previous solve, shifted, into a collision-free NLP with the same path window
+    # (docs/MPC.md: median solve -23 %, same p95, the same plans on the recorded pf_kiel situations)
+    warm_start_duals: bool = True
     mu_strategy: str = "adaptive"  # IPOPT barrier update ("adaptive" or "monotone")
     linear_solver: str = "mumps"  # IPOPT linear solver bundled with casadi: "mumps" or "spral"
     certificate_guess: bool = True  # dual guess of a new obstacle from the geometry (LPs, ~12 ms per obstacle)
@@ -330,6 +332,7 @@ class PathFollowingNMPC:
         self.path: WaypointPath | None = None
         self._prev_w: np.ndarray | None = None
         self._prev_lam: tuple[np.ndarray, np.ndarray] | None = None
+        self._prev_structure: tuple[Any, ...] | None = None
         self._prev_t: float | None = None
         self._last_feasible: MPCResult | None = None
         self._last: MPCResult | None = None
@@ -420,14 +423,16 @@ class PathFollowingNMPC:
             "error_on_fail": False,
         }
         opts.update(IPOPT_OPTIONS)  # what the dual constraints need (collision.py)
-        if cfg.warm_start_duals:
-            opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
-                         "ipopt.warm_start_mult_bound_push": 1e-6})
         nlp = {"x": self._w, "p": self._p, "f": cost, "g": self._g}
         self._nlp_opts = opts
+        # warm_start_duals: a second IPOPT instance that starts from given multipliers (_variant(k, warm=True)),
+        # for the solves that get the previous solve's shifted multipliers (step: a collision-free NLP)
+        self._nlp_opts_warm = {**opts, "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
+                               "ipopt.warm_start_mult_bound_push": 1e-6}
+        self._nlp_full = nlp
         self.compiled_libraries: list[Any] = []  # the compiled NLPs in use (compiled_nlp_dir)
         self._solver = self._nlpsol("nmpc", nlp)
-        self._variants: dict[int, ca.Function] = {cfg.k_max: self._solver}
+        self._variants: dict[tuple[int, bool], ca.Function] = {(cfg.k_max, False): self._solver}
         # index helpers into w
         stride = N_XE + nu
         self._ix = np.array([[k * stride + i for i in range(N_XE)] for k in range(N + 1)])
@@ -483,6 +488,7 @@ class PathFollowingNMPC:
         """Forget warm start and plans."""
         self._prev_w = None
         self._prev_lam = None
+        self._prev_structure = None
         self._last_feasible = None
         self._last = None
         self._theta_prev = None
@@ -560,11 +566,17 @@ class PathFollowingNMPC:
         lbg = np.concatenate([self._lbg[: self._n_core_g], lbg_c])
         ubg = np.concatenate([self._ubg[: self._n_core_g], ubg_c])
         args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
+        sel = self._slot_selection()
         if cfg.warm_start_duals:
-            lam = self._shifted_multipliers(t)
+            # IPOPT's multipliers, shifted, only into an NLP without obstacle rows (every slot culled or empty)
+            # whose path window is that of the previous solve: warm-started multipliers of the dual collision
+            # constraints, or of another path segment, made such solves slower (docs/MPC.md)
+            structure = (tuple(self._collision.kept_slots.tolist()), win.first_segment, win.last_segment)
+            same = structure == self._prev_structure and not structure[0]
+            lam = self._shifted_multipliers(t) if same else None
+            self._prev_structure = structure
             if lam is not None:
                 args["lam_x0"], args["lam_g0"] = lam
-        sel = self._slot_selection()
         a = self._solve(args, sel, lbg, ubg)
         retried = False
         if a.usable and not a.safe and shifted_duals is not None and cfg.retry_fresh_duals:
@@ -624,13 +636,15 @@ class PathFollowingNMPC:
         return res
 
     def _solve(self, args: dict[str, Any], sel: SlotSelection | None, lbg: np.ndarray, ubg: np.ndarray) -> _Solve:
-        """One IPOPT solve of the full NLP's ``args`` (the slot-sized NLP of ``sel`` if given), judged."""
+        """One IPOPT solve of the full NLP's ``args`` (the slot-sized NLP of ``sel`` if given), judged; with
+        multipliers in ``args`` by the IPOPT instance that starts from them."""
         cfg = self.cfg
-        solver = self._solver
+        warm = "lam_g0" in args
         if sel is not None:  # the NLP with only the slots that have a free variable (same solutions)
-            solver = self._variant(sel.n_slots)  # built on first use (not counted in the solve time)
+            solver = self._variant(sel.n_slots, warm)  # built on first use (not counted in the solve time)
             run_args = sel.restrict(args)
         else:
+            solver = self._variant(cfg.k_max, warm)
             run_args = args
         t_s = time.perf_counter()
         try:
@@ -672,18 +686,24 @@ class PathFollowingNMPC:
         return self.path.window(theta0 - cfg.path_window_margin,
                                 theta0 + self.model.u0 * reach + cfg.path_window_margin, cfg.n_seg_window)
 
-    def _variant(self, k: int) -> Any:
-        """The NLP with k obstacle slots (k = k_max: the full one), built once on first use."""
-        solver = self._variants.get(k)
+    def _variant(self, k: int, warm: bool = False) -> Any:
+        """The NLP with k obstacle slots (k = k_max: the full one), built once on first use; ``warm``: the IPOPT
+        instance that starts from given multipliers (``warm_start_duals``)."""
+        solver = self._variants.get((k, warm))
         if solver is None:
-            w, g, params, cost, X = self._core
-            blk = CollisionBlock(self.cfg, self.model, X, self.cfg.dt, self._n_core_w, self._n_core_g, n_slots=k)
-            nlp = {"x": ca.vertcat(*w, *blk.w), "p": ca.vertcat(*params, *blk.params), "f": cost + blk.cost,
-                   "g": ca.vertcat(*g, *blk.g)}
-            solver = self._variants[k] = self._nlpsol(f"nmpc_k{k}", nlp)
+            if k == self.cfg.k_max:
+                nlp = self._nlp_full
+            else:
+                w, g, params, cost, X = self._core
+                blk = CollisionBlock(self.cfg, self.model, X, self.cfg.dt, self._n_core_w, self._n_core_g,
+                                     n_slots=k)
+                nlp = {"x": ca.vertcat(*w, *blk.w), "p": ca.vertcat(*params, *blk.params), "f": cost + blk.cost,
+                       "g": ca.vertcat(*g, *blk.g)}
+            name = f"nmpc_k{k}" if k < self.cfg.k_max else "nmpc"  # one name: a compiled library serves both
+            solver = self._variants[k, warm] = self._nlpsol(name, nlp, warm)
         return solver
 
-    def _nlpsol(self, name: str, nlp: dict[str, Any]) -> Any:
+    def _nlpsol(self, name: str, nlp: dict[str, Any], warm: bool = False) -> Any:
         """IPOPT on ``nlp``: its functions compiled (``compiled_nlp_dir``), else evaluated by CasADi's SX VM.
 
         The objective and constraints go through CasADi's common subexpression elimination first (``ca.cse``):
@@ -691,15 +711,16 @@ class PathFollowingNMPC:
         28034 -> 24176 instructions), hence the same iterates and slightly cheaper evaluations.
         """
         cfg = self.cfg
+        opts = self._nlp_opts_warm if warm else self._nlp_opts
         nlp = {**nlp, "f": ca.cse(nlp["f"]), "g": ca.cse(nlp["g"])}
         if cfg.compiled_nlp_dir:
             try:
-                solver, lib = compiled_nlpsol(name, nlp, self._nlp_opts, cfg.compiled_nlp_dir, cfg.compile_flags)
+                solver, lib = compiled_nlpsol(name, nlp, opts, cfg.compiled_nlp_dir, cfg.compile_flags)
                 self.compiled_libraries.append(lib)
                 return solver
             except Exception as exc:  # noqa: BLE001 - slower, not broken: the symbolic NLP solves the same
                 log.warning("compiled NLP %s unavailable (%s): CasADi evaluates it symbolically", name, exc)
-        return ca.nlpsol(name, "ipopt", nlp, self._nlp_opts)
+        return ca.nlpsol(name, "ipopt", nlp, opts)
 
     @property
     def n_nlps(self) -> int:
@@ -712,6 +733,8 @@ class PathFollowingNMPC:
         if self.cfg.slot_variants:
             for k in range(self.cfg.k_max):
                 self._variant(k)
+        if self.cfg.warm_start_duals:  # only the NLP without obstacle rows is ever warm-started (step)
+            self._variant(0 if self.cfg.slot_variants else self.cfg.k_max, warm=True)
 
     def _slot_selection(self) -> SlotSelection | None:
         """The slots with a free variable at any stage (``CollisionBlock.kept_slots`` of this solve), as a

@@ -523,6 +523,38 @@ def test_ipopt_multipliers_are_shifted_like_the_primal_warm_start() -> None:
                 np.testing.assert_array_equal(lg[cb.g_off:][dst_rows], lam_g[cb.g_off:][src_rows])
 
 
+def test_multipliers_warm_start_only_a_collision_free_nlp_of_the_same_window(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The rule of warm_start_duals (on by default): IPOPT gets the shifted multipliers only for an NLP without
+    obstacle rows whose path window is the previous solve's; the first solve and a solve with a kept obstacle
+    start cold, and the warm-started solves plan what cold ones plan."""
+    assert NMPCConfig().warm_start_duals
+    mpc = PathFollowingNMPC(NMPCConfig(k_max=2, max_cpu_time=TEST_BUDGET))
+    cold = PathFollowingNMPC(NMPCConfig(k_max=2, warm_start_duals=False, max_cpu_time=TEST_BUDGET))
+    warm_calls: list[bool] = []
+    solve = mpc._solve
+
+    def recording(args, sel, lbg, ubg):  # noqa: ANN001, ANN202
+        warm_calls.append("lam_g0" in args)
+        return solve(args, sel, lbg, ubg)
+
+    monkeypatch.setattr(mpc, "_solve", recording)
+    ahead = Obstacle(mmsi=1, t_report=0.0, position=np.array([330.0, 40.0]), heading=0.0, sog=0.0, course=0.0,
+                     polygon=BOX)  # off the path to starboard, inside the view frustum: kept, avoidable
+    mpc.set_path(STRAIGHT)
+    cold.set_path(STRAIGHT)
+    x = mpc.model.initial_state(north=0.0, east=-10.0, psi=0.0)
+    t, plans = 0.0, []
+    for obstacles in ([], [], [], [ahead], [ahead], []):
+        res, ref = mpc.step(t, x, obstacles), cold.step(t, x, obstacles)
+        assert res.status is ref.status and not res.fallback_used, res.message
+        plans.append(np.max(np.abs(res.u_plan - ref.u_plan)))
+        x = simulate(mpc, x, t, mpc.cfg.dt)
+        t += mpc.cfg.dt
+    # with the obstacle kept: cold, also the second time; after it: a different NLP before, cold
+    assert warm_calls == [False, True, True, False, False, False]
+    assert max(plans) < 1e-5
+
+
 @pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler (cc)")
 def test_compiled_nlp_plans_like_the_symbolic_one(tmp_path) -> None:
     """compiled_nlp_dir: the NLP's functions compiled to C (nlp_compile.py) give the symbolic NLP's plans; the
