@@ -178,6 +178,10 @@ class SolverOptions:
     sparse_min_size : int
         Size of K from which ``"auto"`` factorizes sparsely. Below it the dense factorization is cheap, and its
         pivoting copes with ill-conditioned KKT matrices that the unpivoted sparse one refuses (docs/NLP.md).
+    sparse_static_reg, sparse_refine_tol, sparse_accept_tol : float
+        The sparse factorization's static regularization ε (relative to max(1, max|K|)), the residual ratio at
+        which its iterative refinement stops, and the one up to which a refinement that stopped contracting is
+        still accepted (:class:`msv_nlp.kkt.SparseKKT`).
     """
 
     max_iter: int = 500
@@ -226,6 +230,9 @@ class SolverOptions:
     infeas_patience: int = 5
     linear_solver: str = "auto"
     sparse_min_size: int = 500
+    sparse_static_reg: float = 1e-10
+    sparse_refine_tol: float = 1e-13
+    sparse_accept_tol: float = 1e-10  # IPOPT's residual_ratio_max
 
     def __post_init__(self) -> None:
         if not 0.0 < self.tau < 1.0:
@@ -240,6 +247,8 @@ class SolverOptions:
             raise ValueError("max_iter must be non-negative")
         if self.linear_solver not in ("auto", "dense", "sparse"):
             raise ValueError(f"linear_solver must be 'auto', 'dense' or 'sparse', got {self.linear_solver!r}")
+        if not (self.sparse_static_reg > 0.0 and 0.0 < self.sparse_refine_tol <= self.sparse_accept_tol):
+            raise ValueError("sparse_static_reg must be > 0 and 0 < sparse_refine_tol <= sparse_accept_tol")
 
 
 @dataclass(frozen=True)
@@ -439,7 +448,9 @@ class IPSQPSolver:
         if sparse and n > 0:
             full = np.indices((nlp.n_w, nlp.n_w)).reshape(2, -1)  # a BFGS matrix is dense
             hess = nlp.hess_pattern if exact else (full[0], full[1])
-            self._kkt = SparseKKT(nlp.n_w, nlp.n_g, hess, nlp.jac_g_pattern, nlp.jac_h_pattern)
+            self._kkt = SparseKKT(nlp.n_w, nlp.n_g, hess, nlp.jac_g_pattern, nlp.jac_h_pattern,
+                                  static_reg=o.sparse_static_reg, refine_tol=o.sparse_refine_tol,
+                                  accept_tol=o.sparse_accept_tol)
         self.linear_solver = "sparse" if self._kkt is not None else "dense"
 
     # ------------------------------------------------------------------------------------------------ public

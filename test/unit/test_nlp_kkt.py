@@ -127,6 +127,10 @@ def test_auto_selects_sparse_only_for_large_exact_hessian_problems() -> None:
     assert IPSQPSolver(big.nlp, SolverOptions(linear_solver="dense")).linear_solver == "dense"
     with pytest.raises(ValueError, match="linear_solver"):
         SolverOptions(linear_solver="mumps")
+    with pytest.raises(ValueError, match="sparse_refine_tol"):
+        SolverOptions(sparse_refine_tol=1e-8, sparse_accept_tol=1e-10)
+    tuned = IPSQPSolver(big.nlp, SolverOptions(sparse_static_reg=1e-9, sparse_accept_tol=1e-9))
+    assert tuned._kkt is not None and tuned._kkt.static_reg == 1e-9 and tuned._kkt.accept_tol == 1e-9
 
 
 def test_sparse_path_falls_back_to_dense_on_rank_deficient_constraints() -> None:
