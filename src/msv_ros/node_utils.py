@@ -58,6 +58,7 @@ from msv_ros.trace import Trace
 
 T = TypeVar("T")
 RCLError = _rclpy.RCLError
+SWEEP_ENV = "MSV_SWEEP"  #: "0": a spinner of several nodes does not sweep (LeanSpinner)
 
 
 # ------------------------------------------------------------------------------------------ run_node
@@ -78,8 +79,10 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05, busy_pol
     taken from again, sweep after sweep, until one finds nothing, so that a chain of messages among the nodes
     (lockstep: sim -> estimator -> controller -> allocation -> sim) runs to its end in one wake-up instead of one
     wait-set round per hop (Fast DDS delivers within a participant during ``publish``). A failed take costs
-    about 1.4 us; the lockstep ``dp_lumped`` container ran 4.00-4.32x real time with sweeps against 3.60-3.88x
-    without (three interleaved runs each, 2026-12-17).
+    about 1.4 us, a wait-set round several tens, so the gain is small: the lockstep ``dp_lumped`` container ran
+    4.00-4.32x real time with sweeps against 3.60-3.88x without in three interleaved pairs of runs, and
+    2.90 / 3.68x against 3.30 / 3.11x in ``scripts/bench_dp.py`` an hour later on a slower host (2026-12-17):
+    within that host's noise. ``MSV_SWEEP=0`` in the environment turns the sweeps off.
 
     With ``busy_poll=True`` the wait never blocks: the thread polls its wait set and keeps one core busy all the
     time. On this VM a thread that sleeps between steps comes back slowly (in real time the same chain took
@@ -113,7 +116,8 @@ class LeanSpinner:
             raise ValueError("spin_lean: no node to spin")
         self.other_period = float(other_period)
         self.busy_poll = bool(busy_poll)
-        self.sweep = len(self.group) > 1 if sweep is None else bool(sweep)  # several nodes: messages among them
+        # several nodes: messages among them; MSV_SWEEP=0 switches the default off (scripts/bench_dp.py compares)
+        self.sweep = (len(self.group) > 1 and os.environ.get(SWEEP_ENV, "1") != "0") if sweep is None else bool(sweep)
         self.max_sweeps = int(max_sweeps)
         self.trace = Trace.from_env()
         if self.trace is not None:
