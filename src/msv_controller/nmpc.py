@@ -49,7 +49,7 @@ import scipy.linalg
 
 from msv_controller.collision import IPOPT_OPTIONS, ConstraintForm
 from msv_controller.nlp_compile import compiled_nlpsol
-from msv_controller.nmpc_collision import CollisionBlock
+from msv_controller.nmpc_collision import CollisionBlock, shift_stages
 from msv_guidance.path import SEG_PARAMS, PathWindow, WaypointPath, path_error_ca, path_point_ca, timing_law
 from msv_model.mariner import Mariner
 
@@ -860,10 +860,9 @@ class PathFollowingNMPC:
         lx[self._iu] = lam_x[self._iu][nodes]
         if col.n_w:
             lx[col.w_off:col.w_off + col.n_w] = col.shifted_duals(lam_x, shift)
-        intervals = np.minimum(np.arange(N) + shift, N - 1)
         n_def = N * N_XE  # (10.10) defects, then the rudder-rate rows (10.2), one block per interval
-        lg[:n_def] = lam_g[:n_def].reshape(N, N_XE)[intervals].ravel()
-        lg[n_def:self._n_core_g] = lam_g[n_def:self._n_core_g].reshape(N, -1)[intervals].ravel()
+        lg[:n_def] = shift_stages(lam_g[:n_def], N, shift)
+        lg[n_def:self._n_core_g] = shift_stages(lam_g[n_def:self._n_core_g], N, shift)
         if col.n_g:
             lg[col.g_off:col.g_off + col.n_g] = col.shifted_rows(lam_g, shift)
         return lx, lg

@@ -397,16 +397,12 @@ class CollisionBlock:
         """Previous duals moved ``shift`` stages earlier (last stage repeated)."""
         if self.n_w == 0:
             return np.zeros(0)
-        N = self.n_stages
-        prev = self.cs.per_block(prev_w[self.w_off:self.w_off + self.n_w])
-        return prev[np.minimum(np.arange(N) + shift, N - 1)].ravel()
+        return shift_stages(prev_w[self.w_off:self.w_off + self.n_w], self.n_stages, shift)
 
     def shifted_rows(self, lam_g: np.ndarray, shift: int) -> np.ndarray:
         """The collision rows' entries of a full constraint vector (IPOPT's multipliers) moved ``shift`` stages
         earlier (last stage repeated), as :meth:`shifted_duals` moves the duals."""
-        N = self.n_stages
-        prev = lam_g[self.g_off:self.g_off + self.n_g].reshape(N, self.cs.n_slots, -1)
-        return prev[np.minimum(np.arange(N) + shift, N - 1)].ravel()
+        return shift_stages(lam_g[self.g_off:self.g_off + self.n_g], self.n_stages, shift)
 
     def max_slack(self, w: np.ndarray) -> float:
         if self._slack_idx.size == 0:
@@ -429,6 +425,13 @@ class CollisionBlock:
             self._polys = [[self._stage_polygon(k, i) if i in self._slot_vertices else None
                             for i in range(self.cfg.k_max)] for k in range(self.n_stages)]
         return self._polys
+
+
+def shift_stages(values: np.ndarray, n_stages: int, shift: int) -> np.ndarray:
+    """``values`` made of ``n_stages`` equal contiguous blocks, stage-major, moved ``shift`` stages earlier (the
+    last stage repeated): the warm start of anything laid out per stage."""
+    per_stage = values.reshape(n_stages, -1)
+    return per_stage[np.minimum(np.arange(n_stages) + shift, n_stages - 1)].ravel()
 
 
 def rk4_rollout(model: Any, N: int, dt: float) -> ca.Function:

@@ -372,6 +372,19 @@ class _Direction:
     whw: float  # d_pᵀ W d_p with the corrected W
 
 
+def _constraint_matrix(der: Derivatives) -> np.ndarray:
+    """B = [[∇gᵀ, 0], [∇hᵀ, I]] (rows g, h; columns w, s), dense: the matrix of the least-squares multipliers
+    (Algorithm 1 line 3, Bᵀ) and of the SOC (6.50) (:meth:`msv_nlp.kkt.SparseKKT.constraint_matrix` is the
+    sparse one)."""
+    n_g, n_w = der.jac_g.shape
+    n_h = der.jac_h.shape[0]
+    B = np.zeros((n_g + n_h, n_w + n_h))
+    B[:n_g, :n_w] = der.jac_g
+    B[n_g:, :n_w] = der.jac_h
+    B[n_g:, n_w:] = np.eye(n_h)
+    return B
+
+
 def _finite(*arrays: np.ndarray | float) -> bool:
     return all(bool(np.all(np.isfinite(a))) for a in arrays)
 
@@ -661,7 +674,7 @@ class IPSQPSolver:
         self, der: Derivatives, s: np.ndarray, lam0: np.ndarray | None, sigma0: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Algorithm 1 line 3: (λ_0, σ_0) = argmin ½‖∇L(w_0, s_0, λ, σ)‖², unless warm-started."""
-        o, n_w, n_g, n_h = self.options, self.nlp.n_w, self.nlp.n_g, self.nlp.n_h
+        o, n_g, n_h = self.options, self.nlp.n_g, self.nlp.n_h
         sig_floor = self._mu / s
         if lam0 is not None or sigma0 is not None:
             lam = np.zeros(n_g) if lam0 is None else np.asarray(lam0, dtype=float).reshape(-1).copy()
@@ -676,11 +689,7 @@ class IPSQPSolver:
             B = self._kkt.constraint_matrix(der.jac_g, der.jac_h)
             y = self._kkt.normal_solve(B, B @ b)
         if y is None:
-            A = np.zeros((n_w + n_h, n_g + n_h))
-            A[:n_w, :n_g] = der.jac_g.T
-            A[:n_w, n_g:] = der.jac_h.T
-            A[n_w:, n_g:] = np.eye(n_h)
-            y = np.linalg.lstsq(A, b, rcond=None)[0]
+            y = np.linalg.lstsq(_constraint_matrix(der).T, b, rcond=None)[0]
         if not _finite(y) or (y.size and np.max(np.abs(y)) > o.lam_init_max):
             return np.zeros(n_g), sig_floor
         return y[:n_g], np.maximum(y[n_g:], sig_floor)
@@ -910,7 +919,7 @@ class IPSQPSolver:
         der_t = nlp.derivatives(w_t, self._p)
         if not _finite(*der_t):
             return None
-        n_w, n_g, n_h = nlp.n_w, nlp.n_g, nlp.n_h
+        n_w, n_h = nlp.n_w, nlp.n_h
         gt = np.concatenate([val_t.g, val_t.h + s_t])
         d_soc = None
         if self._kkt is not None:  # the same normal equations, sparse
@@ -918,10 +927,7 @@ class IPSQPSolver:
             y_s = self._kkt.normal_solve(B, -gt)
             d_soc = None if y_s is None else B.T @ y_s
         if d_soc is None:
-            A = np.zeros((n_g + n_h, n_w + n_h))
-            A[:n_g, :n_w] = der_t.jac_g
-            A[n_g:, :n_w] = der_t.jac_h
-            A[n_g:, n_w:] = np.eye(n_h)
+            A = _constraint_matrix(der_t)
             try:  # normal equations of the minimum-norm problem, the Schur complement of (6.50)
                 y = sla.cho_solve(sla.cho_factor(A @ A.T), -gt)
                 d_soc = A.T @ y
