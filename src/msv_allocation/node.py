@@ -33,7 +33,7 @@ from sensor_msgs.msg import JointState
 from msv_allocation.config import AllocationConfig, validate
 from msv_allocation.core import AllocationInputError, AllocationResult, Allocator, Status
 from msv_model.cybership2 import CyberShip2
-from msv_ros import convert, qos
+from msv_ros import qos, wire
 from msv_ros.convert import Frame, MessageError
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
 
@@ -83,34 +83,35 @@ class AllocationNode(Node):
         self.pub_u = self.create_publisher(JointState, "allocation/actuators", qos.COMMAND)
         self.pub_tau = self.create_publisher(WrenchStamped, "allocation/tau_realized", qos.COMMAND)
         self._x_by_stamp: dict[int, np.ndarray] = {}
-        self._pending: WrenchStamped | None = None
+        self._pending: tuple[int, bytes | WrenchStamped] | None = None  # (stamp ns, tau*) waiting for its x̂
         self._pending_since = 0.0
         self._pair_timer = self.create_timer(0.002, self._on_pair_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._pair_timer.cancel()  # runs only while a tau* waits for its odometry
-        self.create_subscription(Odometry, "estimator/odometry", self.on_odometry, qos.COMMAND)
-        self.create_subscription(WrenchStamped, "controller/tau", self.on_tau, qos.COMMAND)
+        # (raw: the serialized bytes, read by msv_ros.wire; rclpy's message objects cost more than DDS here)
+        self.create_subscription(Odometry, "estimator/odometry", self.on_odometry, qos.COMMAND, raw=True)
+        self.create_subscription(WrenchStamped, "controller/tau", self.on_tau, qos.COMMAND, raw=True)
         fallback = self._config.fallback_solver.name if self._config.fallback_enabled else "off"
         self.get_logger().info(f"allocation ready: QP (6.24) by OSQP, fallback {fallback}, dt {self._config.dt} s")
 
     # ------------------------------------------------------------------ callbacks
-    def on_odometry(self, msg: Odometry) -> None:
+    def on_odometry(self, msg: bytes | Odometry) -> None:
         """x̂ = [η, ν] (NED/FRD) for g(x, u)."""
         try:
-            _, eta, nu, _ = convert.from_odometry(msg)
+            _, eta, nu, _ = wire.decode_odometry(msg)
+            ns = wire.stamp_ns(msg)
         except MessageError as e:
             self.diag.problem("rejected_odometry", f"{e}; keeping the previous estimate")
             return
         self._x_hat = np.concatenate((eta, nu))
-        ns = convert.stamp_ns(msg.header.stamp)
         self._x_by_stamp[ns] = self._x_hat
         while len(self._x_by_stamp) > 64:
             self._x_by_stamp.pop(next(iter(self._x_by_stamp)))
-        if self._pending is not None and convert.stamp_ns(self._pending.header.stamp) == ns:
+        if self._pending is not None and self._pending[0] == ns:
             pending, self._pending = self._pending, None
             self._pair_timer.cancel()
-            self._allocate(pending, self._x_hat)
+            self._allocate(*pending, self._x_hat)
 
-    def on_tau(self, msg: WrenchStamped) -> None:
+    def on_tau(self, msg: bytes | WrenchStamped) -> None:
         """Allocate τ* with the x̂ of the same stamp, publish u* with the stamp of τ*.
 
         τ* and x̂ come from different nodes, so DDS may deliver τ* first: then τ* waits (at most
@@ -120,15 +121,19 @@ class AllocationNode(Node):
         if self._pending is not None:  # a newer τ* while one waits: the waiting one goes first
             pending, self._pending = self._pending, None
             self._pair_timer.cancel()
-            self._allocate(pending, self._x_hat)
-        ns = convert.stamp_ns(msg.header.stamp)
+            self._allocate(*pending, self._x_hat)
+        try:
+            ns = wire.stamp_ns(msg)
+        except MessageError as e:  # no stamp to answer with: the simulator re-asks (lockstep) or steps on
+            self.diag.problem("rejected_tau", f"{e}; no command for it")
+            return
         x = self._x_by_stamp.get(ns)
         if x is None and self._x_hat is not None and self.node_params.config.pair_timeout > 0:
-            self._pending = msg
+            self._pending = (ns, msg)
             self._pending_since = time.monotonic()
             self._pair_timer.reset()
             return
-        self._allocate(msg, x if x is not None else self._x_hat)
+        self._allocate(ns, msg, x if x is not None else self._x_hat)
 
     def _on_pair_timer(self) -> None:
         if self._pending is None:
@@ -139,12 +144,13 @@ class AllocationNode(Node):
         pending, self._pending = self._pending, None
         self._pair_timer.cancel()
         self.diag.problem("unpaired_tau", "no odometry with the stamp of tau*: allocating with the latest estimate")
-        self._allocate(pending, self._x_hat)
+        self._allocate(*pending, self._x_hat)
 
-    def _allocate(self, msg: WrenchStamped, x_hat: np.ndarray | None) -> None:
-        stamp = msg.header.stamp
-        t = convert.from_stamp(stamp)
-        ns = convert.stamp_ns(stamp)
+    def _allocate(self, ns: int, msg: bytes | WrenchStamped, x_hat: np.ndarray | None) -> None:
+        """Allocate τ* of ``msg`` (stamped ``ns``) and publish u* with exactly that stamp."""
+        sec, nanosec = divmod(ns, 1_000_000_000)
+        t = sec + 1e-9 * nanosec
+        stamp = ns
         if self._last_ns is not None and ns <= self._last_ns:
             # a second u* for the same (or an older) step would advance the rate limits (6.24d) twice
             key = "duplicate_tau" if ns == self._last_ns else "backwards_tau"
@@ -154,7 +160,7 @@ class AllocationNode(Node):
         self._last_ns = ns
         self._maybe_rebuild()
         try:
-            _, tau_star, _ = convert.from_wrench(msg, expected=Frame.BODY)
+            _, tau_star, _ = wire.decode_wrench(msg, expected=Frame.BODY)
         except MessageError as e:
             self.diag.problem("rejected_tau", f"{e}; holding the last safe command")
             self._publish_hold(stamp, t)
@@ -189,16 +195,13 @@ class AllocationNode(Node):
         self._config = cfg
         self.get_logger().info("allocation parameters changed: allocator rebuilt")
 
-    def _publish(self, stamp, t: float, u: np.ndarray, tau: np.ndarray) -> None:
-        m_u = convert.actuators_msg(t, u)
-        m_u.header.stamp = stamp  # exactly the stamp of τ* (lockstep)
-        self.pub_u.publish(m_u)
+    def _publish(self, stamp: int, t: float, u: np.ndarray, tau: np.ndarray) -> None:
+        """u* and g(x̂, u*) stamped exactly ``stamp`` (ns, the stamp of τ*: lockstep pairs them by it)."""
+        self.pub_u.publish(wire.encode_actuators(t, u, stamp_ns=stamp))
         if self.pub_tau.get_subscription_count() > 0 and np.isfinite(tau).all():  # for the recorder / viewers
-            m_tau = convert.wrench_msg(t, tau, Frame.BODY)
-            m_tau.header.stamp = stamp
-            self.pub_tau.publish(m_tau)
+            self.pub_tau.publish(wire.encode_wrench(t, tau, Frame.BODY, stamp_ns=stamp))
 
-    def _publish_hold(self, stamp, t: float) -> None:
+    def _publish_hold(self, stamp: int, t: float) -> None:
         u = self.allocator.u_prev
         x = self._x_hat if self._x_hat is not None else np.zeros(6)
         self.diag.count("held")

@@ -43,7 +43,7 @@ from msv_controller.feedback_linearization import (
 from msv_guidance.reference import ReferenceTrajectory
 from msv_model import CyberShip2
 from msv_model.wind import true_wind_from_velocity
-from msv_ros import convert, qos
+from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
 
@@ -149,9 +149,10 @@ class ControllerNode(Node):
 
         # inputs first, the trigger (odometry) last: when several are ready, rclpy handles them in this order
         self.create_subscription(MultiDOFJointTrajectory, "guidance/reference", self.on_reference, qos.LATCHED)
-        self.create_subscription(WrenchStamped, "estimator/disturbance", self.on_disturbance, qos.COMMAND)
-        self.create_subscription(Vector3Stamped, "estimator/wind", self.on_wind, qos.COMMAND)
-        self.create_subscription(Odometry, "estimator/odometry", self.on_odometry, qos.COMMAND)
+        # (raw: the serialized bytes, read by msv_ros.wire; rclpy's message objects cost more than DDS here)
+        self.create_subscription(WrenchStamped, "estimator/disturbance", self.on_disturbance, qos.COMMAND, raw=True)
+        self.create_subscription(Vector3Stamped, "estimator/wind", self.on_wind, qos.COMMAND, raw=True)
+        self.create_subscription(Odometry, "estimator/odometry", self.on_odometry, qos.COMMAND, raw=True)
         # wall-clock timer for the pairing timeout (simulated time stands still while lockstep waits for us)
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._sync_timer = self.create_timer(0.005, self._on_sync_timer, clock=self._wall)
@@ -183,17 +184,17 @@ class ControllerNode(Node):
             else:  # the wait for d_hat / wind starts now
                 self._pending = (self._pending[0], self._pending[1], time.monotonic())
 
-    def on_disturbance(self, msg: WrenchStamped) -> None:
+    def on_disturbance(self, msg: bytes | WrenchStamped) -> None:
         try:
-            t, d, _ = convert.from_wrench(msg, expected=Frame.WORLD)
+            t, d, _ = wire.decode_wrench(msg, expected=Frame.WORLD)
         except MessageError as e:
             self.diag.problem("rejected_disturbance", f"{e}; keeping the last d_hat")
             return
         self._store(self._dist, "disturbance", t, d)
 
-    def on_wind(self, msg: Vector3Stamped) -> None:
+    def on_wind(self, msg: bytes | Vector3Stamped) -> None:
         try:
-            t, v, _ = convert.from_vector3_stamped(msg, expected=Frame.WORLD)
+            t, v, _ = wire.decode_vector3_stamped(msg, expected=Frame.WORLD)
         except MessageError as e:
             self.diag.problem("rejected_wind", f"{e}; keeping the last wind estimate")
             return
@@ -216,10 +217,13 @@ class ControllerNode(Node):
         self._compute_and_publish(t_p, x_p)
 
     # ------------------------------------------------------------------ trigger
-    def on_odometry(self, msg: Odometry) -> None:
-        t_msg = convert.from_stamp(msg.header.stamp)
+    def on_odometry(self, msg: bytes | Odometry) -> None:
         try:
-            t, eta, nu, _ = convert.from_odometry(msg)
+            t_msg = wire.stamp_s(msg)  # the stamp of the answer, even if the rest is rejected
+        except MessageError:
+            t_msg = math.nan  # not even a stamp: answered with the last one (_publish_fallback)
+        try:
+            t, eta, nu, _ = wire.decode_odometry(msg)
         except MessageError as e:
             self.diag.problem("rejected_odometry", f"{e}; republishing the last safe tau")
             self._publish_fallback(t_msg)
@@ -351,9 +355,9 @@ class ControllerNode(Node):
         d.update(t)
 
     def _publish(self, t: float, tau: np.ndarray, tau_fb: np.ndarray) -> None:
-        self.pub_tau.publish(convert.wrench_msg(t, tau, Frame.BODY))
+        self.pub_tau.publish(wire.encode_wrench(t, tau, Frame.BODY))
         if self.pub_tau_fb.get_subscription_count() > 0:  # for the recorder / viewers only
-            self.pub_tau_fb.publish(convert.wrench_msg(t, tau_fb, Frame.BODY))
+            self.pub_tau_fb.publish(wire.encode_wrench(t, tau_fb, Frame.BODY))
 
     def _publish_fallback(self, t: float) -> None:
         """Answer a rejected estimate with the last safe tau (zero before the first), stamped ``t``."""

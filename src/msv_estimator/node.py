@@ -54,7 +54,7 @@ from msv_estimator.config import EstimatorConfig, ModelKind, config_from_paramet
 from msv_estimator.estimator import COUNTER_KEYS, Estimator, MeasurementStatus, StepReport, TickStatus
 from msv_estimator.models import Channel
 from msv_model.wind import apparent_wind_from_vector
-from msv_ros import convert, qos
+from msv_ros import qos, wire
 from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame, MessageError
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
 
@@ -156,11 +156,13 @@ class EstimatorNode(Node):
         self.pub_wind = self.create_publisher(Vector3Stamped, "estimator/wind", qos.COMMAND)
         self.pub_odom = self.create_publisher(Odometry, "estimator/odometry", qos.COMMAND)
         # measurements and inputs first, the tick last (docs/INTERFACES.md, lockstep protocol)
-        self.create_subscription(PoseWithCovarianceStamped, "sim/pose_measurement", self.on_pose, qos.SENSOR)
+        # (raw: the serialized bytes, read by msv_ros.wire; rclpy's message objects cost more than DDS here)
+        self.create_subscription(PoseWithCovarianceStamped, "sim/pose_measurement", self.on_pose, qos.SENSOR,
+                                 raw=True)
         if Channel.WIND in self.est.channels:
-            self.create_subscription(Vector3Stamped, "sim/wind_measurement", self.on_wind, qos.SENSOR)
-        self.create_subscription(JointState, "allocation/actuators", self.on_actuators, qos.COMMAND)
-        self.create_subscription(Clock, "/clock", self.on_clock, qos.CLOCK)
+            self.create_subscription(Vector3Stamped, "sim/wind_measurement", self.on_wind, qos.SENSOR, raw=True)
+        self.create_subscription(JointState, "allocation/actuators", self.on_actuators, qos.COMMAND, raw=True)
+        self.create_subscription(Clock, "/clock", self.on_clock, qos.CLOCK, raw=True)
         self.get_logger().info(
             f"{cfg.model.name} model, {cfg.filter.name} with {cfg.iterations} iteration(s), adaptive R "
             f"{'on' if cfg.adaptive else 'off'}, dt_ekf {cfg.dt_ekf} s, gate "
@@ -185,26 +187,26 @@ class EstimatorNode(Node):
         if self._pending_tick is not None and not self._waiting_for(self._pending_tick[0]):
             self._release_tick()
 
-    def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+    def on_pose(self, msg: bytes | PoseWithCovarianceStamped) -> None:
         try:
-            t, eta, _R = convert.from_pose_measurement(msg)
+            t, eta, _R = wire.decode_pose_measurement(msg)
         except MessageError as e:
             self.diag.problem("rejected_pose", str(e))
             return
         self._status(Channel.POSE, self.est.add_measurement(Channel.POSE, t, eta), t)
 
-    def on_wind(self, msg: Vector3Stamped) -> None:
+    def on_wind(self, msg: bytes | Vector3Stamped) -> None:
         try:
-            t, vec, _ = convert.from_vector3_stamped(msg, expected=Frame.BODY)
+            t, vec, _ = wire.decode_vector3_stamped(msg, expected=Frame.BODY)
         except MessageError as e:
             self.diag.problem("rejected_wind", str(e))
             return
         V_wa, gamma_wa = apparent_wind_from_vector(vec[:2])  # (5.60), (5.62)
         self._status(Channel.WIND, self.est.add_measurement(Channel.WIND, t, np.array([V_wa, gamma_wa])), t)
 
-    def on_actuators(self, msg: JointState) -> None:
+    def on_actuators(self, msg: bytes | JointState) -> None:
         try:
-            t, u = convert.from_actuators(msg, self.layout)
+            t, u = wire.decode_actuators(msg, self.layout)
         except MessageError as e:
             self.diag.problem("rejected_actuators", f"{e}; keeping the last command")
             return
@@ -214,8 +216,12 @@ class EstimatorNode(Node):
                 self._release_tick()
 
     # ------------------------------------------------------------------ tick
-    def on_clock(self, msg: Clock) -> None:
-        t = convert.from_clock(msg)
+    def on_clock(self, msg: bytes | Clock) -> None:
+        try:
+            t = wire.decode_clock(msg)
+        except MessageError as e:
+            self.diag.problem("rejected_clock", str(e))
+            return
         if self._pending_tick is not None:  # a newer tick: the waiting one goes first
             self._release_tick()
         if self.params.config.sync_measurements and self._waiting_for(t):
@@ -303,11 +309,11 @@ class EstimatorNode(Node):
         try:
             d = est.disturbance
             if d is not None:
-                self.pub_dist.publish(convert.wrench_msg(t, d, Frame.WORLD))
+                self.pub_dist.publish(wire.encode_wrench(t, d, Frame.WORLD))
             w = est.wind_velocity_ned()
             if w is not None:
-                self.pub_wind.publish(convert.vector3_stamped_msg(t, w, Frame.WORLD))
-            self.pub_odom.publish(convert.odometry_msg(t, x[0:3], x[3:6], P[0:6, 0:6]))
+                self.pub_wind.publish(wire.encode_vector3_stamped(t, w, Frame.WORLD))
+            self.pub_odom.publish(wire.encode_odometry(t, x[0:3], x[3:6], P[0:6, 0:6]))
         except MessageError as e:  # cannot happen with a finite estimate; reported if it does
             self.diag.error("publish_failed", str(e))
         self._report_counters()

@@ -149,7 +149,11 @@ _yaw_quaternion = frames.yaw_to_quaternion
 
 def _quaternion_yaw(name: str, q) -> float:
     """Yaw of a quaternion message; validates finiteness and unit norm (to 1e-3)."""
-    x, y, z, w = q.x, q.y, q.z, q.w
+    return _yaw_of(name, q.x, q.y, q.z, q.w)
+
+
+def _yaw_of(name: str, x: float, y: float, z: float, w: float) -> float:
+    """Yaw of the quaternion (x, y, z, w); validates finiteness and unit norm (to 1e-3)."""
     if not all(math.isfinite(c) for c in (x, y, z, w)):
         raise MessageError(f"{name}: non-finite quaternion ({x}, {y}, {z}, {w})")
     norm = math.sqrt(x * x + y * y + z * z + w * w)
@@ -164,10 +168,31 @@ def _pose_to_ros(eta: np.ndarray) -> tuple[float, float, float]:
 
 
 def _pose_from_ros(name: str, position, orientation) -> np.ndarray:
-    if not all(math.isfinite(c) for c in (position.x, position.y, position.z)):
+    o = orientation
+    return _pose_from_fields(name, (position.x, position.y, position.z, o.x, o.y, o.z, o.w))
+
+
+def _pose_fields(eta: np.ndarray) -> tuple[float, ...]:
+    """geometry_msgs/Pose of a NED pose as its 7 values (position x, y, z, orientation x, y, z, w) in ENU."""
+    x, y, yaw = _pose_to_ros(eta)
+    return (x, y, 0.0, *_yaw_quaternion(yaw))
+
+
+def _pose_from_fields(name: str, values: Sequence[float]) -> np.ndarray:
+    """Inverse of :func:`_pose_fields` (validated): NED η from the 7 values of a Pose."""
+    px, py, pz, qx, qy, qz, qw = values
+    if not all(math.isfinite(c) for c in (px, py, pz)):
         raise MessageError(f"{name}: non-finite position")
-    yaw = _quaternion_yaw(name, orientation)
-    return np.asarray(frames.pose_enu_to_ned(np.array([position.x, position.y, yaw])), dtype=float)
+    yaw = _yaw_of(name, qx, qy, qz, qw)
+    return np.asarray(frames.pose_enu_to_ned(np.array([px, py, yaw])), dtype=float)
+
+
+def _covariance(name: str, cov: object) -> np.ndarray:
+    """A ROS covariance field as 36 finite floats, else MessageError."""
+    a = np.asarray(cov, dtype=float)
+    if a.shape != (36,) or not np.isfinite(a).all():
+        raise MessageError(f"{name}: covariance must be 36 finite values")
+    return a
 
 
 # ----------------------------------------------------------------------------------------------- time
@@ -230,30 +255,36 @@ def pose_measurement_msg(t: float, eta: np.ndarray, R: np.ndarray, frame_id: str
         Measurement covariance of η (NED) [m², m², rad²]; placed, in ENU, at the (x, y, yaw) entries of
         the 6x6 covariance; z, roll, pitch rows are 0.
     """
-    eta = _vec("pose_measurement eta", eta, 3)
-    R = _mat("pose_measurement R", R, 3)
     msg = PoseWithCovarianceStamped()
     msg.header.stamp = to_stamp(t)
     msg.header.frame_id = frame_id
-    _fill_pose_with_cov(msg.pose, eta, R)
+    _fill_pose_with_cov(msg.pose, *pose_measurement_fields(eta, R))
     return msg
 
 
-def _fill_pose_with_cov(pwc, eta: np.ndarray, P_pose: np.ndarray) -> None:
-    x, y, yaw = _pose_to_ros(eta)
-    pwc.pose.position.x, pwc.pose.position.y = x, y
-    qx, qy, qz, qw = _yaw_quaternion(yaw)
-    o = pwc.pose.orientation
-    o.x, o.y, o.z, o.w = qx, qy, qz, qw
-    pwc.covariance = _cov_to_ros(P_pose, _POSE_COV)
+def pose_measurement_fields(eta: np.ndarray, R: np.ndarray) -> tuple[tuple[float, ...], np.ndarray]:
+    """The values of :func:`pose_measurement_msg`'s PoseWithCovariance: ``(pose (7,), covariance (36,))``
+    (validated; shared with the serialized path, :mod:`msv_ros.wire`)."""
+    eta = _vec("pose_measurement eta", eta, 3)
+    R = _mat("pose_measurement R", R, 3)
+    return _pose_fields(eta), _cov_to_ros(R, _POSE_COV)
+
+
+def _fill_pose_with_cov(pwc, pose: Sequence[float], cov: np.ndarray) -> None:
+    p, o = pwc.pose.position, pwc.pose.orientation
+    p.x, p.y, p.z, o.x, o.y, o.z, o.w = pose
+    pwc.covariance = cov
 
 
 def _read_pose_with_cov(name: str, pwc) -> tuple[np.ndarray, np.ndarray]:
     eta = _pose_from_ros(name, pwc.pose.position, pwc.pose.orientation)
-    cov = np.asarray(pwc.covariance, dtype=float)
-    if cov.shape != (36,) or not np.isfinite(cov).all():
-        raise MessageError(f"{name}: covariance must be 36 finite values")
-    return eta, _cov_from_ros(cov, _POSE_COV)
+    return eta, _cov_from_ros(_covariance(name, pwc.covariance), _POSE_COV)
+
+
+def pose_with_cov_from_fields(name: str, pose: Sequence[float], cov: object) -> tuple[np.ndarray, np.ndarray]:
+    """η (3,) and its 3x3 covariance (NED) from the 7 pose values and 36 covariance values of a
+    PoseWithCovariance (validated, as :func:`from_pose_measurement`)."""
+    return _pose_from_fields(name, pose), _cov_from_ros(_covariance(name, cov), _POSE_COV)
 
 
 def from_pose_measurement(msg: PoseWithCovarianceStamped) -> tuple[float, np.ndarray, np.ndarray]:
@@ -287,19 +318,29 @@ def odometry_msg(
         Covariance of [η, ν] (NED/FRD). Odometry has no field for the pose-twist cross-covariance: only
         the two 3x3 diagonal blocks are kept. Zero if omitted.
     """
-    eta = _vec("odometry eta", eta, 3)
-    nu = _vec("odometry nu", nu, 3)
-    P = np.zeros((6, 6)) if P is None else _mat("odometry P", P, 6)
+    pose, pose_cov, twist, twist_cov = odometry_fields(eta, nu, P)
     msg = Odometry()
     msg.header.stamp = to_stamp(t)
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
-    _fill_pose_with_cov(msg.pose, eta, P[:3, :3])
-    u, v_flu, r_flu = _to_ros_vec(nu, Frame.BODY)
-    tw = msg.twist.twist
-    tw.linear.x, tw.linear.y, tw.angular.z = float(u), float(v_flu), float(r_flu)
-    msg.twist.covariance = _cov_to_ros(P[3:, 3:], _TWIST_COV)
+    _fill_pose_with_cov(msg.pose, pose, pose_cov)
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = twist
+    msg.twist.covariance = twist_cov
     return msg
+
+
+def odometry_fields(
+    eta: np.ndarray, nu: np.ndarray, P: np.ndarray | None = None
+) -> tuple[tuple[float, ...], np.ndarray, tuple[float, ...], np.ndarray]:
+    """The values of :func:`odometry_msg`'s pose and twist (validated; shared with :mod:`msv_ros.wire`):
+    ``(pose (7,), pose covariance (36,), twist (6,) = linear x, y, z, angular x, y, z, twist covariance (36,))``."""
+    eta = _vec("odometry eta", eta, 3)
+    nu = _vec("odometry nu", nu, 3)
+    P = np.zeros((6, 6)) if P is None else _mat("odometry P", P, 6)
+    u, v_flu, r_flu = _to_ros_vec(nu, Frame.BODY)
+    twist = (float(u), float(v_flu), 0.0, 0.0, 0.0, float(r_flu))
+    return _pose_fields(eta), _cov_to_ros(P[:3, :3], _POSE_COV), twist, _cov_to_ros(P[3:, 3:], _TWIST_COV)
 
 
 def from_odometry(msg: Odometry) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
@@ -307,19 +348,31 @@ def from_odometry(msg: Odometry) -> tuple[float, np.ndarray, np.ndarray, np.ndar
 
     The cross-covariance blocks of ``P`` are zero (Odometry cannot carry them).
     """
-    eta, P_eta = _read_pose_with_cov("odometry", msg.pose)
+    p, o = msg.pose.pose.position, msg.pose.pose.orientation
     tw = msg.twist.twist
-    lin = (tw.linear.x, tw.linear.y, tw.angular.z)
+    eta, nu, P = odometry_from_fields(
+        (p.x, p.y, p.z, o.x, o.y, o.z, o.w), msg.pose.covariance,
+        (tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y, tw.angular.z), msg.twist.covariance,
+    )  # fmt: skip
+    return from_stamp(msg.header.stamp), eta, nu, P
+
+
+def odometry_from_fields(
+    pose: Sequence[float], pose_cov: object, twist: Sequence[float], twist_cov: object
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse of :func:`odometry_fields` (validated, as :func:`from_odometry`): ``(eta, nu, P)``."""
+    eta, P_eta = pose_with_cov_from_fields("odometry", pose, pose_cov)
+    lin = (twist[0], twist[1], twist[5])
     if not all(math.isfinite(c) for c in lin):
         raise MessageError("odometry: non-finite twist")
     nu = _from_ros_vec(np.array(lin), Frame.BODY)
-    cov = np.asarray(msg.twist.covariance, dtype=float)
+    cov = np.asarray(twist_cov, dtype=float)
     if cov.shape != (36,) or not np.isfinite(cov).all():
         raise MessageError("odometry: twist covariance must be 36 finite values")
     P = np.zeros((6, 6))
     P[:3, :3] = P_eta
     P[3:, 3:] = _cov_from_ros(cov, _TWIST_COV)
-    return from_stamp(msg.header.stamp), eta, nu, P
+    return eta, nu, P
 
 
 # ------------------------------------------------------------------------------------ wrench / vector3
@@ -331,13 +384,18 @@ def wrench_msg(t: float, tau: np.ndarray, frame: Frame) -> WrenchStamped:
     ``frame=Frame.BODY``: τ in FRD, written in ``base_link`` (FLU): force (X, −Y, 0), torque (0, 0, −N).
     ``frame=Frame.WORLD``: τ in NED [north, east, moment about down], written in ``map`` (ENU).
     """
-    tau = _vec("wrench tau", tau, 3)
-    fx, fy, mz = _to_ros_vec(tau, frame)
     msg = WrenchStamped()
     msg.header.stamp = to_stamp(t)
     msg.header.frame_id = frame.value
-    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.torque.z = float(fx), float(fy), float(mz)
+    f, m = msg.wrench.force, msg.wrench.torque
+    f.x, f.y, f.z, m.x, m.y, m.z = wrench_fields(tau, frame)
     return msg
+
+
+def wrench_fields(tau: np.ndarray, frame: Frame) -> tuple[float, ...]:
+    """The 6 values (force x, y, z, torque x, y, z) of :func:`wrench_msg`'s wrench (validated)."""
+    fx, fy, mz = _to_ros_vec(_vec("wrench tau", tau, 3), frame)
+    return float(fx), float(fy), 0.0, 0.0, 0.0, float(mz)
 
 
 def from_wrench(msg: WrenchStamped, expected: Frame | None = None) -> tuple[float, np.ndarray, Frame]:
@@ -345,10 +403,18 @@ def from_wrench(msg: WrenchStamped, expected: Frame | None = None) -> tuple[floa
 
     The frame is read from ``header.frame_id``; with ``expected`` given, another frame is an error.
     """
-    frame = _frame_of("wrench", msg.header.frame_id, expected)
-    w = msg.wrench
-    v = _vec("wrench", (w.force.x, w.force.y, w.torque.z), 3)
-    return from_stamp(msg.header.stamp), _from_ros_vec(v, frame), frame
+    f, m = msg.wrench.force, msg.wrench.torque
+    tau, frame = wrench_from_fields(msg.header.frame_id, (f.x, f.y, f.z, m.x, m.y, m.z), expected)
+    return from_stamp(msg.header.stamp), tau, frame
+
+
+def wrench_from_fields(
+    frame_id: str, values: Sequence[float], expected: Frame | None = None
+) -> tuple[np.ndarray, Frame]:
+    """Inverse of :func:`wrench_fields` (validated, as :func:`from_wrench`): ``(tau, frame)``."""
+    frame = _frame_of("wrench", frame_id, expected)
+    v = _vec("wrench", (values[0], values[1], values[5]), 3)
+    return _from_ros_vec(v, frame), frame
 
 
 def vector3_stamped_msg(t: float, vec: np.ndarray, frame: Frame) -> Vector3Stamped:
@@ -356,25 +422,37 @@ def vector3_stamped_msg(t: float, vec: np.ndarray, frame: Frame) -> Vector3Stamp
 
     ``vec`` has shape (3,) or (2,) (horizontal vector, third component 0).
     """
-    a = np.asarray(vec, dtype=float)
-    if a.shape == (2,):
-        a = np.array([a[0], a[1], 0.0])
-    a = _vec("vector3", a, 3)
-    x, y, z = _to_ros_vec(a, frame)
     msg = Vector3Stamped()
     msg.header.stamp = to_stamp(t)
     msg.header.frame_id = frame.value
-    msg.vector.x, msg.vector.y, msg.vector.z = float(x), float(y), float(z)
+    msg.vector.x, msg.vector.y, msg.vector.z = vector3_fields(vec, frame)
     return msg
+
+
+def vector3_fields(vec: np.ndarray, frame: Frame) -> tuple[float, float, float]:
+    """The 3 values of :func:`vector3_stamped_msg`'s vector (validated)."""
+    a = np.asarray(vec, dtype=float)
+    if a.shape == (2,):
+        a = np.array([a[0], a[1], 0.0])
+    x, y, z = _to_ros_vec(_vec("vector3", a, 3), frame)
+    return float(x), float(y), float(z)
 
 
 def from_vector3_stamped(
     msg: Vector3Stamped, expected: Frame | None = None
 ) -> tuple[float, np.ndarray, Frame]:
     """Inverse of :func:`vector3_stamped_msg`: ``(t, vec (3,) NED/FRD, frame)``."""
-    frame = _frame_of("vector3", msg.header.frame_id, expected)
-    v = _vec("vector3", (msg.vector.x, msg.vector.y, msg.vector.z), 3)
-    return from_stamp(msg.header.stamp), _from_ros_vec(v, frame), frame
+    v = msg.vector
+    vec, frame = vector3_from_fields(msg.header.frame_id, (v.x, v.y, v.z), expected)
+    return from_stamp(msg.header.stamp), vec, frame
+
+
+def vector3_from_fields(
+    frame_id: str, values: Sequence[float], expected: Frame | None = None
+) -> tuple[np.ndarray, Frame]:
+    """Inverse of :func:`vector3_fields` (validated, as :func:`from_vector3_stamped`): ``(vec, frame)``."""
+    frame = _frame_of("vector3", frame_id, expected)
+    return _from_ros_vec(_vec("vector3", values, 3), frame), frame
 
 
 # ----------------------------------------------------------------------------------------- actuators
@@ -419,11 +497,7 @@ def actuators_msg(t: float, u: np.ndarray, layout: ActuatorLayout = CYBERSHIP2_A
 
     Speeds go to ``velocity``, rudder angles to ``position``; the other field of a joint is 0.
     """
-    u = _vec("actuators u", u, layout.size)
-    pos = np.zeros(layout.size)
-    vel = np.zeros(layout.size)
-    for i, kind in enumerate(layout.kinds):
-        (vel if kind is JointKind.VELOCITY else pos)[i] = u[i]
+    pos, vel = actuator_fields(u, layout)
     msg = JointState()
     msg.header.stamp = to_stamp(t)
     msg.name = list(layout.names)
@@ -432,16 +506,34 @@ def actuators_msg(t: float, u: np.ndarray, layout: ActuatorLayout = CYBERSHIP2_A
     return msg
 
 
+def actuator_fields(u: np.ndarray, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS) -> tuple[np.ndarray, np.ndarray]:
+    """``(position, velocity)`` of :func:`actuators_msg`'s joints, in ``layout.names`` order (validated)."""
+    u = _vec("actuators u", u, layout.size)
+    pos = np.zeros(layout.size)
+    vel = np.zeros(layout.size)
+    for i, kind in enumerate(layout.kinds):
+        (vel if kind is JointKind.VELOCITY else pos)[i] = u[i]
+    return pos, vel
+
+
 def from_actuators(
     msg: JointState, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS
 ) -> tuple[float, np.ndarray]:
     """Inverse of :func:`actuators_msg`: ``(t, u)`` in thesis order (joints may come in any order)."""
-    names = list(msg.name)
+    return from_stamp(msg.header.stamp), actuators_from_fields(msg.name, msg.position, msg.velocity, layout)
+
+
+def actuators_from_fields(
+    names: Sequence[str], position: object, velocity: object, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS
+) -> np.ndarray:
+    """Inverse of :func:`actuator_fields` (validated, as :func:`from_actuators`): u in thesis order, the joints
+    in any order."""
+    names = list(names)
     if sorted(names) != sorted(layout.names):
         raise MessageError(f"actuators: joints {names}, expected {list(layout.names)}")
     n = len(names)
-    pos = np.asarray(msg.position, dtype=float)
-    vel = np.asarray(msg.velocity, dtype=float)
+    pos = np.asarray(position, dtype=float)
+    vel = np.asarray(velocity, dtype=float)
     for field, arr in (("position", pos), ("velocity", vel)):
         if arr.shape != (n,):
             raise MessageError(f"actuators: {field} has {arr.size} values for {n} joints")
@@ -451,7 +543,7 @@ def from_actuators(
         u[k] = (vel if kind is JointKind.VELOCITY else pos)[index[name]]
     if not np.all(np.isfinite(u)):
         raise MessageError(f"actuators: non-finite value in {u.tolist()}")
-    return from_stamp(msg.header.stamp), u
+    return u
 
 
 # ------------------------------------------------------------------------------------------ reference

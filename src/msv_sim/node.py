@@ -29,7 +29,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty
 
 from msv_model.wind import apparent_wind_vector_body, true_wind_velocity
-from msv_ros import convert, qos
+from msv_ros import convert, qos, wire
 from msv_ros.convert import ActuatorLayout, Frame, JointKind, MessageError
 from msv_ros.node_utils import Diagnostics, MatchReporter, declare_dataclass_parameters, spin_lean
 from msv_sim.config import Mode, SimNodeConfig, build_plant, validate_sim_config
@@ -63,7 +63,7 @@ class SimNode(Node):
         self.pub_applied = self.create_publisher(JointState, "sim/actuators_applied", qos.COMMAND)
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", qos.CLOCK)
         self.diag = Diagnostics(self, period=1.0)
-        self.create_subscription(JointState, "allocation/actuators", self.on_actuators, qos.COMMAND)
+        self.create_subscription(JointState, "allocation/actuators", self.on_actuators, qos.COMMAND, raw=True)
         # start gate: with wait_for_start, time does not begin before the launcher has seen every node
         self.gate_open = not c.wait_for_start
         self.create_subscription(Empty, "launcher/start", self.on_start, qos.LATCHED)
@@ -139,11 +139,11 @@ class SimNode(Node):
         t = out.t
         msgs: list[tuple[object, object]] = []
         if out.pose_measurement is not None:
-            msgs.append((self.pub_pose, convert.pose_measurement_msg(t, out.pose_measurement, self.R_pose)))
+            msgs.append((self.pub_pose, wire.encode_pose_measurement(t, out.pose_measurement, self.R_pose)))
         if out.wind_measurement is not None:
             vec = apparent_wind_vector_body(*out.wind_measurement)
-            msgs.append((self.pub_wind, convert.vector3_stamped_msg(t, vec, Frame.BODY)))
-        msgs.append((self.pub_clock, convert.clock_msg(t)))  # the tick of this step, right after its sensors
+            msgs.append((self.pub_wind, wire.encode_vector3_stamped(t, vec, Frame.BODY)))
+        msgs.append((self.pub_clock, wire.encode_clock(t)))  # the tick of this step, right after its sensors
         return msgs
 
     def _evaluation_wanted(self) -> bool:
@@ -163,14 +163,14 @@ class SimNode(Node):
         """Evaluation topics of step ``k`` (for the recorder; no node of the loop uses them)."""
         t = out.t
         msgs: list[tuple[object, object]] = [
-            (self.pub_truth, convert.odometry_msg(t, out.x[:3], out.x[3:])),
-            (self.pub_dist, convert.wrench_msg(t, out.d_lumped_ned, Frame.WORLD)),
+            (self.pub_truth, wire.encode_odometry(t, out.x[:3], out.x[3:])),
+            (self.pub_dist, wire.encode_wrench(t, out.d_lumped_ned, Frame.WORLD)),
         ]
         if k % self.wind_truth_every == 0:
-            msgs.append((self.pub_wind_force, convert.wrench_msg(t, out.tau_wind, Frame.BODY)))
+            msgs.append((self.pub_wind_force, wire.encode_wrench(t, out.tau_wind, Frame.BODY)))
             vn, ve = true_wind_velocity(*out.wind_true)
-            msgs.append((self.pub_wind_true, convert.vector3_stamped_msg(t, np.array([vn, ve]), Frame.WORLD)))
-        msgs.append((self.pub_applied, convert.actuators_msg(t, out.u_applied, self.layout)))
+            msgs.append((self.pub_wind_true, wire.encode_vector3_stamped(t, np.array([vn, ve]), Frame.WORLD)))
+        msgs.append((self.pub_applied, wire.encode_actuators(t, out.u_applied, self.layout)))
         return msgs
 
     # ------------------------------------------------------------------ stepping
@@ -213,13 +213,13 @@ class SimNode(Node):
         self.get_logger().info(msg)
         self._stop(0)
 
-    def on_actuators(self, msg: JointState) -> None:
+    def on_actuators(self, msg: bytes | JointState) -> None:
         try:
-            _, u = convert.from_actuators(msg, self.layout)
+            _, u = wire.decode_actuators(msg, self.layout)
         except MessageError as e:
             self.diag.problem("rejected_command", str(e))
             return
-        stamp = convert.stamp_ns(msg.header.stamp)
+        stamp = wire.stamp_ns(msg)
         # only the answer to the current step (lockstep) or a newer one (real time) may change the command:
         # a late answer to an older step must not overwrite it
         lockstep = self.mode is Mode.LOCKSTEP

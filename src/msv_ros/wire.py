@@ -1,0 +1,379 @@
+"""Serialized messages <-> numpy for the topics of the control loop: the fast path of :mod:`msv_ros.convert`.
+
+rclpy turns every received message into Python objects (one ``__init__`` per nested message, field by field)
+and every published one back: on this machine taking a ``nav_msgs/Odometry`` costs ~110-140 us, of which the
+transport is ~7 us (a *raw* take, ``create_subscription(..., raw=True)``), and publishing one ~50 us plus the
+~25 us of building it, against ~10 us for publishing its serialized bytes (``Publisher.publish(bytes)``).
+A lockstep step of the DP graph moves about a dozen such messages, so this conversion, not DDS, was most of
+the graph's cost (docs/BENCHMARKS.md, DP node graph). The nodes therefore subscribe to the loop's topics raw
+and publish bytes, and this module reads and writes those bytes directly, the way ``ros2 topic hz`` and
+rosbag2 avoid deserializing.
+
+The format is OMG CDR (XCDR1, "plain CDR"), which rmw_fastrtps uses for ROS 2 messages: a 4-byte
+encapsulation header (``00 01`` = little endian, then 2 option bytes), then the fields in declaration order,
+each primitive aligned to its size counted from the end of the header; a string is a uint32 length (with the
+terminating NUL) and its bytes; a sequence a uint32 count and its elements. Only the standard types of the
+loop are handled (``rosgraph_msgs/Clock``, ``nav_msgs/Odometry``, ``geometry_msgs/PoseWithCovarianceStamped``,
+``WrenchStamped``, ``Vector3Stamped``, ``sensor_msgs/JointState``); big-endian data (another machine's
+publisher) and message objects go through rclpy's own deserialization instead.
+
+The meaning of every field (frames, covariance blocks, joint names, validation) is not repeated here: each
+function places the values of the ``*_fields`` helpers of :mod:`msv_ros.convert` into the byte layout, or
+hands the values it read to the ``*_from_fields`` readers there. So ``decode_X(serialize(msg))`` returns what
+``convert.from_X(msg)`` returns, and ``deserialize(encode_X(...))`` is ``convert.X_msg(...)``
+(test/unit/test_ros_wire.py checks both on random values, and the errors). Malformed bytes (truncated, a
+length past the end) raise :class:`msv_ros.convert.MessageError` like any other bad message.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Sequence
+
+import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped, Vector3Stamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from msv_ros import convert
+from msv_ros.convert import BODY_FRAME, CYBERSHIP2_ACTUATORS, MAP_FRAME, ActuatorLayout, Frame, MessageError
+
+#: CDR encapsulation header of little-endian plain CDR (what rmw_fastrtps writes on this machine)
+ENCAPSULATION_LE = b"\x00\x01\x00\x00"
+_TIME = struct.Struct("<iI")
+_U32 = struct.Struct("<I")
+_NS = 1_000_000_000
+_RAW = (bytes, bytearray, memoryview)
+
+
+def is_serialized(data: object) -> bool:
+    """True for the bytes of a raw subscription, False for a message object."""
+    return isinstance(data, _RAW)
+
+
+# ------------------------------------------------------------------------------------------ writing
+
+
+class _Writer:
+    """Appends CDR fields to a buffer that starts with the little-endian encapsulation header."""
+
+    __slots__ = ("buf",)
+
+    def __init__(self) -> None:
+        self.buf = bytearray(ENCAPSULATION_LE)
+
+    def _align(self, n: int) -> None:
+        r = (len(self.buf) - 4) % n
+        if r:
+            self.buf += bytes(n - r)
+
+    def time(self, ns: int) -> None:
+        sec, nanosec = divmod(ns, _NS)
+        if not -(2**31) <= sec < 2**31:
+            raise MessageError(f"stamp: {ns * 1e-9} s does not fit builtin_interfaces/Time")
+        self._align(4)
+        self.buf += _TIME.pack(sec, nanosec)
+
+    def header(self, ns: int, frame_id: str) -> None:
+        self.time(ns)
+        self.string(frame_id)
+
+    def string(self, s: str) -> None:
+        b = s.encode()
+        self._align(4)
+        self.buf += _U32.pack(len(b) + 1)
+        self.buf += b
+        self.buf += b"\0"
+
+    def doubles(self, values: np.ndarray) -> None:
+        """A fixed-size array of float64 (or consecutive float64 fields)."""
+        self._align(8)
+        self.buf += np.ascontiguousarray(values, dtype="<f8").tobytes()
+
+    def double_seq(self, values: np.ndarray) -> None:
+        self._align(4)
+        self.buf += _U32.pack(len(values))
+        if len(values):
+            self.doubles(values)
+
+    def string_seq(self, items: Sequence[str]) -> None:
+        self._align(4)
+        self.buf += _U32.pack(len(items))
+        for s in items:
+            self.string(s)
+
+    def bytes(self) -> bytes:
+        return bytes(self.buf)
+
+
+def _stamp(t: float, stamp_ns: int | None) -> int:
+    """Nanoseconds of the stamp: ``stamp_ns`` if given (an exact stamp passed on), else ``t`` rounded as
+    :func:`msv_ros.convert.to_stamp` does."""
+    if stamp_ns is not None:
+        return int(stamp_ns)
+    if not math.isfinite(t):
+        raise MessageError(f"stamp: non-finite time {t}")
+    return round(t * 1e9)
+
+
+def encode_clock(t: float, stamp_ns: int | None = None) -> bytes:
+    """Serialized :func:`msv_ros.convert.clock_msg`."""
+    w = _Writer()
+    w.time(_stamp(t, stamp_ns))
+    return w.bytes()
+
+
+def encode_odometry(
+    t: float,
+    eta: np.ndarray,
+    nu: np.ndarray,
+    P: np.ndarray | None = None,
+    frame_id: str = MAP_FRAME,
+    child_frame_id: str = BODY_FRAME,
+    stamp_ns: int | None = None,
+) -> bytes:
+    """Serialized :func:`msv_ros.convert.odometry_msg` (same arguments; ``stamp_ns`` overrides ``t``'s stamp)."""
+    pose, pose_cov, twist, twist_cov = convert.odometry_fields(eta, nu, P)
+    w = _Writer()
+    w.header(_stamp(t, stamp_ns), frame_id)
+    w.string(child_frame_id)
+    w.doubles(np.concatenate((pose, pose_cov, twist, twist_cov)))  # 7 + 36 + 6 + 36 float64, contiguous
+    return w.bytes()
+
+
+def encode_pose_measurement(t: float, eta: np.ndarray, R: np.ndarray, frame_id: str = MAP_FRAME) -> bytes:
+    """Serialized :func:`msv_ros.convert.pose_measurement_msg`."""
+    pose, cov = convert.pose_measurement_fields(eta, R)
+    w = _Writer()
+    w.header(_stamp(t, None), frame_id)
+    w.doubles(np.concatenate((pose, cov)))
+    return w.bytes()
+
+
+def encode_wrench(t: float, tau: np.ndarray, frame: Frame, stamp_ns: int | None = None) -> bytes:
+    """Serialized :func:`msv_ros.convert.wrench_msg`."""
+    values = convert.wrench_fields(tau, frame)
+    w = _Writer()
+    w.header(_stamp(t, stamp_ns), frame.value)
+    w.doubles(np.array(values))
+    return w.bytes()
+
+
+def encode_vector3_stamped(t: float, vec: np.ndarray, frame: Frame) -> bytes:
+    """Serialized :func:`msv_ros.convert.vector3_stamped_msg`."""
+    values = convert.vector3_fields(vec, frame)
+    w = _Writer()
+    w.header(_stamp(t, None), frame.value)
+    w.doubles(np.array(values))
+    return w.bytes()
+
+
+def encode_actuators(
+    t: float, u: np.ndarray, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS, stamp_ns: int | None = None
+) -> bytes:
+    """Serialized :func:`msv_ros.convert.actuators_msg` (``effort`` empty, ``frame_id`` empty)."""
+    pos, vel = convert.actuator_fields(u, layout)
+    w = _Writer()
+    w.header(_stamp(t, stamp_ns), "")
+    w.string_seq(layout.names)
+    w.double_seq(pos)
+    w.double_seq(vel)
+    w.double_seq(np.empty(0))
+    return w.bytes()
+
+
+# ------------------------------------------------------------------------------------------ reading
+
+
+class _BigEndian(Exception):
+    """Not little-endian plain CDR: rclpy deserializes it."""
+
+
+class _Reader:
+    """Reads CDR fields of one little-endian message; any inconsistency raises MessageError."""
+
+    __slots__ = ("data", "pos", "name")
+
+    def __init__(self, data: bytes, name: str) -> None:
+        self.name = name
+        if len(data) < 4 or data[0] != 0:
+            raise MessageError(f"{name}: not a CDR message ({len(data)} bytes)")
+        if data[1] != 0x01:
+            raise _BigEndian
+        self.data = data
+        self.pos = 4
+
+    def fail(self, why: str) -> MessageError:
+        return MessageError(f"{self.name}: malformed CDR ({len(self.data)} bytes): {why}")
+
+    def _align(self, n: int) -> None:
+        self.pos += (-(self.pos - 4)) % n
+
+    def _u32(self) -> int:
+        self._align(4)
+        if self.pos + 4 > len(self.data):
+            raise self.fail("truncated")
+        (n,) = _U32.unpack_from(self.data, self.pos)
+        self.pos += 4
+        return n
+
+    def time_ns(self) -> tuple[int, float]:
+        """``(ns, seconds)``: the stamp exactly and as :func:`msv_ros.convert.from_stamp` gives it."""
+        self._align(4)
+        if self.pos + 8 > len(self.data):
+            raise self.fail("truncated stamp")
+        sec, nanosec = _TIME.unpack_from(self.data, self.pos)
+        self.pos += 8
+        return sec * _NS + nanosec, sec + 1e-9 * nanosec
+
+    def string(self) -> str:
+        n = self._u32()
+        end = self.pos + n
+        if n == 0 or end > len(self.data) or self.data[end - 1] != 0:
+            raise self.fail("bad string")
+        try:
+            s = bytes(self.data[self.pos : end - 1]).decode()
+        except UnicodeDecodeError:
+            raise self.fail("string is not UTF-8") from None
+        self.pos = end
+        return s
+
+    def doubles(self, n: int) -> np.ndarray:
+        self._align(8)
+        end = self.pos + 8 * n
+        if end > len(self.data):
+            raise self.fail("truncated")
+        a = np.frombuffer(self.data, dtype="<f8", count=n, offset=self.pos)
+        self.pos = end
+        return a
+
+    def double_seq(self) -> np.ndarray:
+        n = self._u32()
+        if 8 * n > len(self.data) - self.pos:
+            raise self.fail(f"sequence of {n} values past the end")
+        return self.doubles(n) if n else np.empty(0)
+
+    def string_seq(self) -> list[str]:
+        n = self._u32()
+        if 4 * n > len(self.data) - self.pos:
+            raise self.fail(f"sequence of {n} strings past the end")
+        return [self.string() for _ in range(n)]
+
+
+def _deserialize(data: bytes, cls: type, name: str):
+    try:
+        return deserialize_message(bytes(data), cls)
+    except Exception as e:  # noqa: BLE001 - rclpy raises several types for bad bytes
+        raise MessageError(f"{name}: cannot deserialize: {e}") from None
+
+
+def stamp_ns(data: object) -> int:
+    """Exact header stamp (ns) of a serialized message whose first field is a Header (or of a message)."""
+    if not is_serialized(data):
+        return convert.stamp_ns(data.header.stamp)  # type: ignore[attr-defined]
+    try:
+        return _Reader(data, "stamp").time_ns()[0]  # type: ignore[arg-type]
+    except _BigEndian:
+        if len(data) < 12:  # type: ignore[arg-type]
+            raise MessageError(f"stamp: truncated message ({len(data)} bytes)") from None  # type: ignore[arg-type]
+        sec, nanosec = struct.unpack_from(">iI", data, 4)  # type: ignore[arg-type]
+        return sec * _NS + nanosec
+
+
+def stamp_s(data: object) -> float:
+    """Header stamp in seconds, as :func:`msv_ros.convert.from_stamp` gives it, of serialized bytes (or of a
+    message); for a reply that must carry the stamp even when the rest of the message is rejected."""
+    if not is_serialized(data):
+        return convert.from_stamp(data.header.stamp)  # type: ignore[attr-defined]
+    ns = stamp_ns(data)
+    sec, nanosec = divmod(ns, _NS)
+    return sec + 1e-9 * nanosec
+
+
+def decode_clock(data: object) -> float:
+    """:func:`msv_ros.convert.from_clock` of serialized bytes (or of a message)."""
+    if not is_serialized(data):
+        return convert.from_clock(data)  # type: ignore[arg-type]
+    try:
+        return _Reader(data, "clock").time_ns()[1]  # type: ignore[arg-type]
+    except _BigEndian:
+        return convert.from_clock(_deserialize(data, Clock, "clock"))  # type: ignore[arg-type]
+
+
+def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`msv_ros.convert.from_odometry` of serialized bytes (or of a message): ``(t, eta, nu, P)``."""
+    if not is_serialized(data):
+        return convert.from_odometry(data)  # type: ignore[arg-type]
+    try:
+        r = _Reader(data, "odometry")  # type: ignore[arg-type]
+    except _BigEndian:
+        return convert.from_odometry(_deserialize(data, Odometry, "odometry"))  # type: ignore[arg-type]
+    _, t = r.time_ns()
+    r.string()  # frame_id, child_frame_id: not checked (as convert.from_odometry)
+    r.string()
+    v = r.doubles(85)  # pose, its covariance, twist, its covariance; scalars as Python floats (faster math)
+    eta, nu, P = convert.odometry_from_fields(v[0:7].tolist(), v[7:43], v[43:49].tolist(), v[49:85])
+    return t, eta, nu, P
+
+
+def decode_pose_measurement(data: object) -> tuple[float, np.ndarray, np.ndarray]:
+    """:func:`msv_ros.convert.from_pose_measurement` of serialized bytes (or of a message): ``(t, eta, R)``."""
+    if not is_serialized(data):
+        return convert.from_pose_measurement(data)  # type: ignore[arg-type]
+    try:
+        r = _Reader(data, "pose_measurement")  # type: ignore[arg-type]
+    except _BigEndian:
+        msg = _deserialize(data, PoseWithCovarianceStamped, "pose_measurement")
+        return convert.from_pose_measurement(msg)
+    _, t = r.time_ns()
+    r.string()
+    v = r.doubles(43)
+    eta, R = convert.pose_with_cov_from_fields("pose_measurement", v[0:7].tolist(), v[7:43])
+    return t, eta, R
+
+
+def decode_wrench(data: object, expected: Frame | None = None) -> tuple[float, np.ndarray, Frame]:
+    """:func:`msv_ros.convert.from_wrench` of serialized bytes (or of a message): ``(t, tau, frame)``."""
+    if not is_serialized(data):
+        return convert.from_wrench(data, expected)  # type: ignore[arg-type]
+    try:
+        r = _Reader(data, "wrench")  # type: ignore[arg-type]
+    except _BigEndian:
+        return convert.from_wrench(_deserialize(data, WrenchStamped, "wrench"), expected)
+    _, t = r.time_ns()
+    frame_id = r.string()
+    tau, frame = convert.wrench_from_fields(frame_id, r.doubles(6).tolist(), expected)
+    return t, tau, frame
+
+
+def decode_vector3_stamped(data: object, expected: Frame | None = None) -> tuple[float, np.ndarray, Frame]:
+    """:func:`msv_ros.convert.from_vector3_stamped` of serialized bytes (or of a message)."""
+    if not is_serialized(data):
+        return convert.from_vector3_stamped(data, expected)  # type: ignore[arg-type]
+    try:
+        r = _Reader(data, "vector3")  # type: ignore[arg-type]
+    except _BigEndian:
+        return convert.from_vector3_stamped(_deserialize(data, Vector3Stamped, "vector3"), expected)
+    _, t = r.time_ns()
+    frame_id = r.string()
+    vec, frame = convert.vector3_from_fields(frame_id, r.doubles(3).tolist(), expected)
+    return t, vec, frame
+
+
+def decode_actuators(data: object, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS) -> tuple[float, np.ndarray]:
+    """:func:`msv_ros.convert.from_actuators` of serialized bytes (or of a message): ``(t, u)``."""
+    if not is_serialized(data):
+        return convert.from_actuators(data, layout)  # type: ignore[arg-type]
+    try:
+        r = _Reader(data, "actuators")  # type: ignore[arg-type]
+    except _BigEndian:
+        return convert.from_actuators(_deserialize(data, JointState, "actuators"), layout)
+    _, t = r.time_ns()
+    r.string()
+    names = r.string_seq()
+    position = r.double_seq()
+    velocity = r.double_seq()
+    return t, convert.actuators_from_fields(names, position, velocity, layout)
