@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline
+from scipy.interpolate import CubicHermiteSpline, make_interp_spline
 from scipy.linalg import expm
 
 
@@ -163,9 +163,13 @@ class ReferenceTrajectory:
             if a.shape != (n, 3) or not np.all(np.isfinite(a)):
                 raise ValueError(f"reference: {name} must be finite with shape ({n}, 3), got {a.shape}")
         if n > 1:
-            # eta by cubic Hermite on (eta, eta_dot), eta_dot on (eta_dot, eta_ddot): C1 and consistent
-            object.__setattr__(self, "_eta", CubicHermiteSpline(self.t, self.eta, self.eta_dot, axis=0))
-            object.__setattr__(self, "_eta_dot", CubicHermiteSpline(self.t, self.eta_dot, self.eta_ddot, axis=0))
+            # eta by cubic Hermite on (eta, eta_dot), eta_dot on (eta_dot, eta_ddot): C1 and consistent; one
+            # spline of the 6 columns [eta, eta_dot] (one evaluation per call: the controller's every step),
+            # and eta_ddot linear (a degree-1 spline of the 3 columns)
+            y = np.hstack((self.eta, self.eta_dot))
+            dy = np.hstack((self.eta_dot, self.eta_ddot))
+            object.__setattr__(self, "_hermite", CubicHermiteSpline(self.t, y, dy, axis=0))
+            object.__setattr__(self, "_linear", make_interp_spline(self.t, self.eta_ddot, k=1, axis=0))
 
     @property
     def t_start(self) -> float:
@@ -187,10 +191,8 @@ class ReferenceTrajectory:
             return self.eta[k].copy(), np.zeros(3), np.zeros(3)
         if t >= self.t[-1]:
             return self.eta[-1].copy(), np.zeros(3), np.zeros(3)
-        eta = np.asarray(self._eta(t))  # type: ignore[attr-defined]
-        eta_dot = np.asarray(self._eta_dot(t))  # type: ignore[attr-defined]
-        eta_ddot = np.array([np.interp(t, self.t, self.eta_ddot[:, i]) for i in range(3)])
-        return eta, eta_dot, eta_ddot
+        y = self._hermite(t)  # type: ignore[attr-defined]
+        return y[:3].copy(), y[3:].copy(), np.asarray(self._linear(t), dtype=float)  # type: ignore[attr-defined]
 
 
 def sample_reference(

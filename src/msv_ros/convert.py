@@ -19,6 +19,7 @@ Conventions
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -480,6 +481,11 @@ class ActuatorLayout:
     def size(self) -> int:
         return len(self.names)
 
+    @functools.cached_property
+    def velocity_mask(self) -> np.ndarray:
+        """True where u_i is a speed (``velocity``), False for an angle (``position``)."""
+        return np.array([k is JointKind.VELOCITY for k in self.kinds])
+
 
 # u = [ω_pr,l, δ_pr,l, ω_pr,r, δ_pr,r, ω_tt] (docs/INTERFACES.md, allocation/actuators)
 CYBERSHIP2_ACTUATORS = ActuatorLayout(
@@ -509,11 +515,8 @@ def actuators_msg(t: float, u: np.ndarray, layout: ActuatorLayout = CYBERSHIP2_A
 def actuator_fields(u: np.ndarray, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS) -> tuple[np.ndarray, np.ndarray]:
     """``(position, velocity)`` of :func:`actuators_msg`'s joints, in ``layout.names`` order (validated)."""
     u = _vec("actuators u", u, layout.size)
-    pos = np.zeros(layout.size)
-    vel = np.zeros(layout.size)
-    for i, kind in enumerate(layout.kinds):
-        (vel if kind is JointKind.VELOCITY else pos)[i] = u[i]
-    return pos, vel
+    mask = layout.velocity_mask
+    return np.where(mask, 0.0, u), np.where(mask, u, 0.0)
 
 
 def from_actuators(
@@ -528,20 +531,24 @@ def actuators_from_fields(
 ) -> np.ndarray:
     """Inverse of :func:`actuator_fields` (validated, as :func:`from_actuators`): u in thesis order, the joints
     in any order."""
-    names = list(names)
-    if sorted(names) != sorted(layout.names):
-        raise MessageError(f"actuators: joints {names}, expected {list(layout.names)}")
+    names = tuple(names)
+    in_order = names == layout.names  # what our nodes send: no reordering needed
+    if not in_order and sorted(names) != sorted(layout.names):
+        raise MessageError(f"actuators: joints {list(names)}, expected {list(layout.names)}")
     n = len(names)
     pos = np.asarray(position, dtype=float)
     vel = np.asarray(velocity, dtype=float)
     for field, arr in (("position", pos), ("velocity", vel)):
         if arr.shape != (n,):
             raise MessageError(f"actuators: {field} has {arr.size} values for {n} joints")
-    index = {name: i for i, name in enumerate(names)}
-    u = np.empty(layout.size)
-    for k, (name, kind) in enumerate(zip(layout.names, layout.kinds, strict=True)):
-        u[k] = (vel if kind is JointKind.VELOCITY else pos)[index[name]]
-    if not np.all(np.isfinite(u)):
+    if in_order:
+        u = np.where(layout.velocity_mask, vel, pos)
+    else:
+        index = {name: i for i, name in enumerate(names)}
+        u = np.empty(layout.size)
+        for k, (name, kind) in enumerate(zip(layout.names, layout.kinds, strict=True)):
+            u[k] = (vel if kind is JointKind.VELOCITY else pos)[index[name]]
+    if not np.isfinite(u).all():
         raise MessageError(f"actuators: non-finite value in {u.tolist()}")
     return u
 

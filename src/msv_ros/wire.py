@@ -27,6 +27,7 @@ length past the end) raise :class:`msv_ros.convert.MessageError` like any other 
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from collections.abc import Sequence
@@ -256,11 +257,28 @@ class _Reader:
             raise self.fail(f"sequence of {n} values past the end")
         return self.doubles(n) if n else np.empty(0)
 
+    def match(self, blob: bytes) -> bool:
+        """Skip ``blob`` (4-aligned, e.g. :func:`_names_blob`) if the data continue with exactly it."""
+        self._align(4)
+        end = self.pos + len(blob)
+        if self.data[self.pos : end] != blob:
+            return False
+        self.pos = end
+        return True
+
     def string_seq(self) -> list[str]:
         n = self._u32()
         if 4 * n > len(self.data) - self.pos:
             raise self.fail(f"sequence of {n} strings past the end")
         return [self.string() for _ in range(n)]
+
+
+@functools.lru_cache(maxsize=16)
+def _names_blob(names: tuple[str, ...]) -> bytes:
+    """The CDR of the string sequence ``names`` as :class:`_Writer` writes it (from a 4-aligned offset)."""
+    w = _Writer()
+    w.string_seq(names)
+    return bytes(w.buf[4:])
 
 
 def _deserialize(data: bytes, cls: type, name: str):
@@ -373,7 +391,8 @@ def decode_actuators(data: object, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS
         return convert.from_actuators(_deserialize(data, JointState, "actuators"), layout)
     _, t = r.time_ns()
     r.string()
-    names = r.string_seq()
+    # the joints as our nodes write them (zero padding): no string to decode; else read them one by one
+    names = layout.names if r.match(_names_blob(layout.names)) else r.string_seq()
     position = r.double_seq()
     velocity = r.double_seq()
     return t, convert.actuators_from_fields(names, position, velocity, layout)
