@@ -307,8 +307,8 @@ class Allocator(_AllocatorBase):
             if lin_err > cfg.linearization_tol:
                 reason |= FallbackReason.LINEARIZATION_ERROR
             tangent = B * du  # column j: B_j du_j
-            moved = np.linalg.norm(tangent, axis=0) > 1e-12
-            if np.any(moved & (np.einsum("ij,i,ij->j", S, self.W_tau, tangent) < 0.0)):
+            moved = (tangent * tangent).sum(axis=0) > 1e-24  # ‖B_j du_j‖ > 1e-12
+            if np.any(moved & (self.W_tau @ (S * tangent) < 0.0)):  # S_jᵀ W_τ B_j du_j < 0
                 reason |= FallbackReason.NON_MONOTONIC
             if self._wnorm(tau_star - g_star) > cfg.slack_tol * scale:
                 nudged = self._nudge_stationary(x, tau_star, u_qp, B, lb, ub)

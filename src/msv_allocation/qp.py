@@ -25,6 +25,7 @@ import osqp
 import scipy.sparse as sp
 
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+_SOLVED_VALUES = frozenset(int(s) for s in _SOLVED)
 
 
 @dataclass(frozen=True)
@@ -153,7 +154,7 @@ class LinearizedQP:
             self._solver.warm_start(x=np.concatenate((w0[: self.n_u] / r, w0[self.n_u :])))
         res = self._solver.solve(raise_error=False)
         info = res.info
-        solved = info.status_val in (int(s) for s in _SOLVED) and res.x is not None and np.all(np.isfinite(res.x))
+        solved = info.status_val in _SOLVED_VALUES and res.x is not None and np.isfinite(res.x).all()
         if solved:
             u = np.clip(res.x[: self.n_u] * r, lb, ub)
             s = v_star - B @ u
