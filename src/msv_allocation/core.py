@@ -159,7 +159,7 @@ class _AllocatorBase:
     def reset(self, u0: np.ndarray | None = None) -> None:
         """Set the previous command u₋₁ (default the configured u_0 of Tab. 9.2)."""
         u = np.asarray(self.config.u0 if u0 is None else u0, dtype=float)
-        if u.shape != (self.n_u,) or not np.all(np.isfinite(u)):
+        if u.shape != (self.n_u,) or not np.isfinite(u).all():
             raise AllocationInputError(f"u0: expected {self.n_u} finite values, got {u.tolist()}")
         self.u_prev = self.clip_to_bounds(u)
 
@@ -209,9 +209,9 @@ class _AllocatorBase:
             raise AllocationInputError(f"tau_star: expected shape (3,), got {tau_star.shape}")
         if x.shape != (6,):
             raise AllocationInputError(f"x: expected shape (6,), got {x.shape}")
-        if not np.all(np.isfinite(tau_star)):
+        if not np.isfinite(tau_star).all():
             raise AllocationInputError(f"tau_star: non-finite value in {tau_star.tolist()}")
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise AllocationInputError(f"x: non-finite value in {x.tolist()}")
         return tau_star, x
 
@@ -288,7 +288,7 @@ class Allocator(_AllocatorBase):
         u_ref = self.u_ref(u_prev)
         g0, B, n_bad = self.linearize(x, u_prev)  # (6.20)
         notes = []
-        if not np.all(np.isfinite(g0)):
+        if not np.isfinite(g0).all():
             return self._held(x, tau_star, u_prev, t_start, "g(x, u_prev) is not finite", n_bad)
         v_star = tau_star - g0 + B @ u_prev  # (6.22)
         qp = self.qp.solve(B, v_star, lb, ub, u_ref)  # (6.24)
@@ -428,7 +428,7 @@ class Allocator(_AllocatorBase):
         qp_time: float = 0.0,
         nlp_time: float = 0.0,
     ) -> AllocationResult:
-        tau = self.propulsion(x, u_prev) if np.all(np.isfinite(u_prev)) else np.full(3, np.nan)
+        tau = self.propulsion(x, u_prev) if np.isfinite(u_prev).all() else np.full(3, np.nan)
         return AllocationResult(
             u=u_prev.copy(), tau=tau, tau_star=tau_star, slack=tau_star - tau, status=Status.HELD,
             solver=Solver.NONE, fallback_used=fallback_used, fallback_reason=reason,

@@ -306,7 +306,7 @@ class FeedbackLinearizationController:
         if self.config.wind_feedforward and x_w_hat is not None:
             tau_w = self.wind_feedforward(x_hat, _finite("x_w_hat", x_w_hat, (2,)))
         tau_c = tau_fb + tau_d + tau_w
-        if not np.all(np.isfinite(tau_c)):
+        if not np.isfinite(tau_c).all():
             raise ValueError(f"tau*_c is not finite: {tau_c.tolist()}")
         return ControlOutput(tau_fb=tau_fb, tau_c=tau_c, tau_d=tau_d, tau_w=tau_w, error=e, error_dot=ed)
 
@@ -328,6 +328,6 @@ def _finite(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError(f"{name}: non-finite value in {a.tolist()}")
     return a

@@ -288,7 +288,7 @@ class ExtendedKalmanFilter:
         if y.shape != rows.shape:
             raise ValueError(f"measurement of {[c.name for c in channels]} must have {rows.size} values, "
                              f"got shape {y.shape}")
-        if not np.all(np.isfinite(y)):
+        if not np.isfinite(y).all():
             raise ValueError(f"non-finite measurement {y.tolist()}")
         model = self.model
 

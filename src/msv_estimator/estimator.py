@@ -281,7 +281,7 @@ class Estimator:
         if a.shape != (self.model.n_u,):
             self.counters["malformed_inputs"] += 1
             return False
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             self.counters["non_finite_inputs"] += 1
             return False
         self.u = a.copy()
@@ -297,7 +297,7 @@ class Estimator:
         if a.shape != (self.model.channels[channel].size,):
             self.counters["malformed_measurements"] += 1
             return MeasurementStatus.MALFORMED
-        if not (math.isfinite(t) and np.all(np.isfinite(a))):
+        if not (math.isfinite(t) and np.isfinite(a).all()):
             self.counters["non_finite_measurements"] += 1
             return MeasurementStatus.NON_FINITE
         t_ns = to_ns(t)
@@ -363,7 +363,7 @@ class Estimator:
             try:
                 with np.errstate(over="ignore", invalid="ignore"):  # checked right below
                     f.predict(self.u, dt_ns / NS)
-                ok = bool(np.all(np.isfinite(f.x)) and np.all(np.isfinite(f.P)))
+                ok = bool(np.isfinite(f.x).all() and np.isfinite(f.P).all())
             except (np.linalg.LinAlgError, RuntimeError, ValueError):
                 ok = False
             if not ok:  # keep the last finite estimate, let time advance
@@ -392,7 +392,7 @@ class Estimator:
             self.counters["numerical_failures"] += 1
             f.x, f.P = x_old, P_old
             return
-        if not (np.all(np.isfinite(f.x)) and np.all(np.isfinite(f.P))):
+        if not (np.isfinite(f.x).all() and np.isfinite(f.P).all()):
             self.counters["numerical_failures"] += 1
             f.x, f.P = x_old, P_old
             return

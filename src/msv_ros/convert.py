@@ -600,12 +600,12 @@ def reference_msg(
     n = times.size
     if times.shape != (n,) or n == 0:
         raise MessageError("reference: times must be a non-empty 1-D array")
-    if not np.all(np.isfinite(times)) or np.any(times < 0) or np.any(np.diff(times) <= 0):
+    if not np.isfinite(times).all() or np.any(times < 0) or np.any(np.diff(times) <= 0):
         raise MessageError("reference: times must be finite, >= 0 and strictly increasing")
 
     def block(name: str, a: np.ndarray | None) -> np.ndarray:
         b = np.zeros((n, 3)) if a is None else np.asarray(a, dtype=float)
-        if b.shape != (n, 3) or not np.all(np.isfinite(b)):
+        if b.shape != (n, 3) or not np.isfinite(b).all():
             raise MessageError(f"reference: {name} must be finite with shape ({n}, 3), got {b.shape}")
         return b
 
@@ -689,7 +689,7 @@ def path_msg(
         raise MessageError(f"path: expected shape (N, 2) or (N, 3), got {a.shape}")
     if a.shape[1] == 2:
         a = np.column_stack([a, np.zeros(len(a))])
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise MessageError("path: non-finite pose")
     n = len(a)
     ts = np.full(n, float(t)) if times is None else np.asarray(times, dtype=float)

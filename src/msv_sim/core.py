@@ -115,7 +115,7 @@ class Plant:
     def set_command(self, u_cmd: np.ndarray) -> None:
         """Commanded actuators; applied through saturation and rate limits at the next step."""
         u_cmd = np.asarray(u_cmd, dtype=float)
-        if u_cmd.shape != (self.model.n_u,) or not np.all(np.isfinite(u_cmd)):
+        if u_cmd.shape != (self.model.n_u,) or not np.isfinite(u_cmd).all():
             raise ValueError(f"command must be {self.model.n_u} finite values, got {u_cmd!r}")
         self.u_cmd = u_cmd
 
@@ -154,7 +154,7 @@ class Plant:
         self.u = np.clip(self.u + du, m.u_min, m.u_max)
         tau_ext = self.tau_wind() + rotation(self.x[2]).T @ self.extra_disturbance_ned(self.t)
         x_next = self._step.first(self.x, self.u, tau_ext)
-        if not np.all(np.isfinite(x_next)):
+        if not np.isfinite(x_next).all():
             raise FloatingPointError(f"plant state became non-finite at t = {self.t:.3f} s: {x_next}")
         x_next[2] = wrap_angle(x_next[2])
         self.x = x_next
