@@ -32,8 +32,8 @@ from msv_ais_bridge.decode import Report
 from msv_ais_bridge.msg import marker_array
 from msv_ais_bridge.sources import SourceType, TimeBase
 from msv_ais_bridge.tracks import TrackerConfig
-from msv_ros import qos
-from msv_ros.convert import Level, MessageError, diagnostics_msg, from_clock, from_odometry
+from msv_ros import qos, wire
+from msv_ros.convert import Level, MessageError, diagnostics_msg, from_clock
 from msv_ros.node_utils import declare_dataclass_parameters, now_s, run_node
 
 PACKAGE_DATA = Path(__file__).resolve().parent / "data"
@@ -125,7 +125,7 @@ class AisBridgeNode(Node):
         self.last_k: int | None = None
         self.pub = self.create_publisher(MarkerArray, "ais/obstacles", qos.COMMAND)
         self.pub_diag = self.create_publisher(DiagnosticArray, "ais_bridge/diagnostics", qos.COMMAND)
-        self.create_subscription(Odometry, c.own_pose_topic, self.on_odometry, qos.COMMAND)
+        self.create_subscription(Odometry, c.own_pose_topic, self.on_odometry, qos.COMMAND, raw=True)  # msv_ros.wire
         if self.sim_time:
             self.create_subscription(ClockMsg, "/clock", self.on_clock, qos.CLOCK)
         else:
@@ -140,9 +140,9 @@ class AisBridgeNode(Node):
             f"({c.origin_lat}, {c.origin_lon}), radar range {c.radar_range} m, publishing at {c.publish_rate} Hz")
 
     # -- inputs --------------------------------------------------------------------------------------
-    def on_odometry(self, msg: Odometry) -> None:
+    def on_odometry(self, msg: bytes | Odometry) -> None:
         try:
-            _, eta, _, _ = from_odometry(msg)
+            _, eta, _, _ = wire.decode_odometry(msg)
         except MessageError as e:
             self.bad_pose += 1
             self.get_logger().warning(f"own pose rejected: {e}", throttle_duration_sec=5.0)

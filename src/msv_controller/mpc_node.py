@@ -54,7 +54,7 @@ from msv_controller.nmpc import MPCResult, NMPCConfig, PathFollowingNMPC, next_m
 from msv_controller.obstacle_memory import ObstacleMemory
 from msv_guidance.path import WaypointPath
 from msv_model.mariner import Mariner
-from msv_ros import convert, qos
+from msv_ros import convert, qos, wire
 from msv_ros.convert import MARINER_ACTUATORS, MessageError
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
 
@@ -122,8 +122,8 @@ class MPCNode(Node):
         self._last_answered: float | None = None
         self._last_odom_t: float | None = None
         self._x_hat: np.ndarray | None = None
-        self._last_msg: JointState | None = None  # the last answer (re-sent for a re-sent step)
-        self._pending: tuple[Any, float, float] | None = None  # (stamp, t, wall time) of an unanswered tick
+        self._last_msg: bytes | None = None  # the last answer, serialized (re-sent for a re-sent step)
+        self._pending: tuple[int, float, float] | None = None  # (stamp ns, t, wall time) of an unanswered tick
         # background solves (solve_in_background): one worker; the solve in flight and its MPC time
         self._worker = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="mpc_solve")
                         if np_.solve_in_background else None)
@@ -138,7 +138,8 @@ class MPCNode(Node):
         self.pub_pred = self.create_publisher(Path, "controller/prediction", qos.COMMAND)
         self.create_subscription(Path, "guidance/path", self.on_path, qos.LATCHED)
         self.create_subscription(MarkerArray, "ais/obstacles", self.on_obstacles, qos.COMMAND)
-        self.create_subscription(Odometry, "estimator/odometry", self.on_odometry, qos.COMMAND)
+        # (raw: the serialized bytes, read by msv_ros.wire, as the DP nodes do)
+        self.create_subscription(Odometry, "estimator/odometry", self.on_odometry, qos.COMMAND, raw=True)
         self.create_subscription(Clock, "/clock", self.on_clock, qos.CLOCK)
         steady = RosClock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(max(0.01, 0.25 * np_.odometry_timeout), self.on_tick_timer, clock=steady)
@@ -185,11 +186,14 @@ class MPCNode(Node):
             self.diag.problem("rejected_targets", f"{bad} target(s) with non-finite or too small footprints")
         self.diag.set("targets", len(self.obstacles))
 
-    def on_odometry(self, msg: Odometry) -> None:
-        stamp = msg.header.stamp
-        t = convert.from_stamp(stamp)
+    def on_odometry(self, msg: bytes | Odometry) -> None:
         try:
-            _, eta, nu, _ = convert.from_odometry(msg)
+            stamp, t = wire.stamp_ns(msg), wire.stamp_s(msg)
+        except MessageError as e:  # not even a stamp to answer with: the tick timer answers the step
+            self.diag.problem("rejected_odometry", f"{e}; no stamp to answer")
+            return
+        try:
+            _, eta, nu, _ = wire.decode_odometry(msg)
             self._x_hat = np.r_[eta, nu]
         except MessageError as e:
             self.diag.problem("rejected_odometry", f"{e}; answering with the current plan")
@@ -212,7 +216,7 @@ class MPCNode(Node):
         t = convert.from_clock(msg)
         if self._last_answered is not None and t <= self._last_answered:
             return  # already answered (its odometry came first)
-        self._pending = (msg.clock, t, time.monotonic())
+        self._pending = (convert.stamp_ns(msg.clock), t, time.monotonic())
 
     def on_tick_timer(self) -> None:
         """Answer a tick whose odometry did not come in time (wall clock); collect a finished background solve."""
@@ -279,7 +283,7 @@ class MPCNode(Node):
             except MessageError:
                 pass
 
-    def _answer(self, stamp: Any, t: float, resend: bool = False) -> None:
+    def _answer(self, stamp: int, t: float, resend: bool = False) -> None:
         """Publish the command of step ``t``; a step already answered is answered again only with ``resend``
         (its odometry came again: the lockstep simulator re-sent the step because it missed the answer, e.g.
         its subscription had not matched this publisher yet), with the same message."""
@@ -293,8 +297,7 @@ class MPCNode(Node):
         u = self.mpc.current_command(t)
         if not np.all(np.isfinite(u)):
             u = np.zeros(1)
-        m = convert.actuators_msg(t, u, MARINER_ACTUATORS)
-        m.header.stamp = stamp  # exactly the stamp of the step (lockstep)
+        m = wire.encode_actuators(t, u, MARINER_ACTUATORS, stamp_ns=stamp)  # exactly the step's stamp (lockstep)
         self.pub_u.publish(m)
         self._last_msg = m
         self._last_answered = t
