@@ -189,8 +189,8 @@ def encode_actuators(
 # ------------------------------------------------------------------------------------------ reading
 
 
-class _BigEndian(Exception):
-    """Not little-endian plain CDR: rclpy deserializes it."""
+class _OtherEncoding(Exception):
+    """Not little-endian plain CDR (big endian, or CDR2 from a publisher that chose it): rclpy deserializes it."""
 
 
 class _Reader:
@@ -203,7 +203,7 @@ class _Reader:
         if len(data) < 4 or data[0] != 0:
             raise MessageError(f"{name}: not a CDR message ({len(data)} bytes)")
         if data[1] != 0x01:
-            raise _BigEndian
+            raise _OtherEncoding
         self.data = data
         self.pos = 4
 
@@ -294,10 +294,12 @@ def stamp_ns(data: object) -> int:
         return convert.stamp_ns(data.header.stamp)  # type: ignore[attr-defined]
     try:
         return _Reader(data, "stamp").time_ns()[0]  # type: ignore[arg-type]
-    except _BigEndian:
+    except _OtherEncoding:  # plain CDR / CDR2 big endian (00 00, 00 06) or CDR2 little endian (00 07)
+        if data[1] not in (0x00, 0x06, 0x07):  # type: ignore[index]
+            raise MessageError(f"stamp: unsupported CDR encapsulation {bytes(data[:2]).hex()}") from None  # type: ignore[index]
         if len(data) < 12:  # type: ignore[arg-type]
             raise MessageError(f"stamp: truncated message ({len(data)} bytes)") from None  # type: ignore[arg-type]
-        sec, nanosec = struct.unpack_from(">iI", data, 4)  # type: ignore[arg-type]
+        sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)  # type: ignore[arg-type,index]
         return sec * _NS + nanosec
 
 
@@ -317,7 +319,7 @@ def decode_clock(data: object) -> float:
         return convert.from_clock(data)  # type: ignore[arg-type]
     try:
         return _Reader(data, "clock").time_ns()[1]  # type: ignore[arg-type]
-    except _BigEndian:
+    except _OtherEncoding:
         return convert.from_clock(_deserialize(data, Clock, "clock"))  # type: ignore[arg-type]
 
 
@@ -327,7 +329,7 @@ def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.nda
         return convert.from_odometry(data)  # type: ignore[arg-type]
     try:
         r = _Reader(data, "odometry")  # type: ignore[arg-type]
-    except _BigEndian:
+    except _OtherEncoding:
         return convert.from_odometry(_deserialize(data, Odometry, "odometry"))  # type: ignore[arg-type]
     _, t = r.time_ns()
     r.string()  # frame_id, child_frame_id: not checked (as convert.from_odometry)
@@ -343,7 +345,7 @@ def decode_pose_measurement(data: object) -> tuple[float, np.ndarray, np.ndarray
         return convert.from_pose_measurement(data)  # type: ignore[arg-type]
     try:
         r = _Reader(data, "pose_measurement")  # type: ignore[arg-type]
-    except _BigEndian:
+    except _OtherEncoding:
         msg = _deserialize(data, PoseWithCovarianceStamped, "pose_measurement")
         return convert.from_pose_measurement(msg)
     _, t = r.time_ns()
@@ -359,7 +361,7 @@ def decode_wrench(data: object, expected: Frame | None = None) -> tuple[float, n
         return convert.from_wrench(data, expected)  # type: ignore[arg-type]
     try:
         r = _Reader(data, "wrench")  # type: ignore[arg-type]
-    except _BigEndian:
+    except _OtherEncoding:
         return convert.from_wrench(_deserialize(data, WrenchStamped, "wrench"), expected)
     _, t = r.time_ns()
     frame_id = r.string()
@@ -373,7 +375,7 @@ def decode_vector3_stamped(data: object, expected: Frame | None = None) -> tuple
         return convert.from_vector3_stamped(data, expected)  # type: ignore[arg-type]
     try:
         r = _Reader(data, "vector3")  # type: ignore[arg-type]
-    except _BigEndian:
+    except _OtherEncoding:
         return convert.from_vector3_stamped(_deserialize(data, Vector3Stamped, "vector3"), expected)
     _, t = r.time_ns()
     frame_id = r.string()
@@ -387,7 +389,7 @@ def decode_actuators(data: object, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS
         return convert.from_actuators(data, layout)  # type: ignore[arg-type]
     try:
         r = _Reader(data, "actuators")  # type: ignore[arg-type]
-    except _BigEndian:
+    except _OtherEncoding:
         return convert.from_actuators(_deserialize(data, JointState, "actuators"), layout)
     _, t = r.time_ns()
     r.string()

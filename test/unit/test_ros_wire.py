@@ -249,6 +249,10 @@ def test_message_objects_and_big_endian_take_rclpys_path():
     assert deserialize_message(be, Clock).clock.sec == 5  # rclpy reads it ...
     assert wire.decode_clock(be) == 5.25  # ... and so does wire, through rclpy
     assert wire.stamp_ns(be) == 5_250_000_000
+    cdr2_le = b"\x00\x07\x00\x00" + (5).to_bytes(4, "little", signed=True) + (250_000_000).to_bytes(4, "little")
+    assert wire.stamp_ns(cdr2_le) == 5_250_000_000  # a CDR2 publisher: the stamp is still the first field
+    with pytest.raises(MessageError, match="unsupported CDR encapsulation"):
+        wire.stamp_ns(b"\x00\x03\x00\x00" + bytes(8))  # parameter-list CDR: no fixed offset
 
 
 @pytest.mark.parametrize("cls, raw", [
