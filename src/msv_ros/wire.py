@@ -281,9 +281,23 @@ def _names_blob(names: tuple[str, ...]) -> bytes:
     return bytes(w.buf[4:])
 
 
-def _deserialize(data: bytes, cls: type, name: str):
+def _reader(data: object, name: str) -> _Reader | None:
+    """A reader of little-endian plain CDR bytes; None for a message object or another encoding, which take
+    rclpy's path (:func:`_message` and the ``convert.from_*`` reader)."""
+    if not is_serialized(data):
+        return None
     try:
-        return deserialize_message(bytes(data), cls)
+        return _Reader(data, name)  # type: ignore[arg-type]
+    except _OtherEncoding:
+        return None
+
+
+def _message(data: object, cls: type, name: str):
+    """``data`` as a message of ``cls``: itself if it is one, else deserialized by rclpy."""
+    if not is_serialized(data):
+        return data
+    try:
+        return deserialize_message(bytes(data), cls)  # type: ignore[arg-type]
     except Exception as e:  # noqa: BLE001 - rclpy raises several types for bad bytes
         raise MessageError(f"{name}: cannot deserialize: {e}") from None
 
@@ -315,22 +329,17 @@ def stamp_s(data: object) -> float:
 
 def decode_clock(data: object) -> float:
     """:func:`msv_ros.convert.from_clock` of serialized bytes (or of a message)."""
-    if not is_serialized(data):
-        return convert.from_clock(data)  # type: ignore[arg-type]
-    try:
-        return _Reader(data, "clock").time_ns()[1]  # type: ignore[arg-type]
-    except _OtherEncoding:
-        return convert.from_clock(_deserialize(data, Clock, "clock"))  # type: ignore[arg-type]
+    r = _reader(data, "clock")
+    if r is None:
+        return convert.from_clock(_message(data, Clock, "clock"))
+    return r.time_ns()[1]
 
 
 def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`msv_ros.convert.from_odometry` of serialized bytes (or of a message): ``(t, eta, nu, P)``."""
-    if not is_serialized(data):
-        return convert.from_odometry(data)  # type: ignore[arg-type]
-    try:
-        r = _Reader(data, "odometry")  # type: ignore[arg-type]
-    except _OtherEncoding:
-        return convert.from_odometry(_deserialize(data, Odometry, "odometry"))  # type: ignore[arg-type]
+    r = _reader(data, "odometry")
+    if r is None:
+        return convert.from_odometry(_message(data, Odometry, "odometry"))
     _, t = r.time_ns()
     r.string()  # frame_id, child_frame_id: not checked (as convert.from_odometry)
     r.string()
@@ -341,13 +350,9 @@ def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.nda
 
 def decode_pose_measurement(data: object) -> tuple[float, np.ndarray, np.ndarray]:
     """:func:`msv_ros.convert.from_pose_measurement` of serialized bytes (or of a message): ``(t, eta, R)``."""
-    if not is_serialized(data):
-        return convert.from_pose_measurement(data)  # type: ignore[arg-type]
-    try:
-        r = _Reader(data, "pose_measurement")  # type: ignore[arg-type]
-    except _OtherEncoding:
-        msg = _deserialize(data, PoseWithCovarianceStamped, "pose_measurement")
-        return convert.from_pose_measurement(msg)
+    r = _reader(data, "pose_measurement")
+    if r is None:
+        return convert.from_pose_measurement(_message(data, PoseWithCovarianceStamped, "pose_measurement"))
     _, t = r.time_ns()
     r.string()
     v = r.doubles(43)
@@ -357,12 +362,9 @@ def decode_pose_measurement(data: object) -> tuple[float, np.ndarray, np.ndarray
 
 def decode_wrench(data: object, expected: Frame | None = None) -> tuple[float, np.ndarray, Frame]:
     """:func:`msv_ros.convert.from_wrench` of serialized bytes (or of a message): ``(t, tau, frame)``."""
-    if not is_serialized(data):
-        return convert.from_wrench(data, expected)  # type: ignore[arg-type]
-    try:
-        r = _Reader(data, "wrench")  # type: ignore[arg-type]
-    except _OtherEncoding:
-        return convert.from_wrench(_deserialize(data, WrenchStamped, "wrench"), expected)
+    r = _reader(data, "wrench")
+    if r is None:
+        return convert.from_wrench(_message(data, WrenchStamped, "wrench"), expected)
     _, t = r.time_ns()
     frame_id = r.string()
     tau, frame = convert.wrench_from_fields(frame_id, r.doubles(6).tolist(), expected)
@@ -371,12 +373,9 @@ def decode_wrench(data: object, expected: Frame | None = None) -> tuple[float, n
 
 def decode_vector3_stamped(data: object, expected: Frame | None = None) -> tuple[float, np.ndarray, Frame]:
     """:func:`msv_ros.convert.from_vector3_stamped` of serialized bytes (or of a message)."""
-    if not is_serialized(data):
-        return convert.from_vector3_stamped(data, expected)  # type: ignore[arg-type]
-    try:
-        r = _Reader(data, "vector3")  # type: ignore[arg-type]
-    except _OtherEncoding:
-        return convert.from_vector3_stamped(_deserialize(data, Vector3Stamped, "vector3"), expected)
+    r = _reader(data, "vector3")
+    if r is None:
+        return convert.from_vector3_stamped(_message(data, Vector3Stamped, "vector3"), expected)
     _, t = r.time_ns()
     frame_id = r.string()
     vec, frame = convert.vector3_from_fields(frame_id, r.doubles(3).tolist(), expected)
@@ -385,12 +384,9 @@ def decode_vector3_stamped(data: object, expected: Frame | None = None) -> tuple
 
 def decode_actuators(data: object, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS) -> tuple[float, np.ndarray]:
     """:func:`msv_ros.convert.from_actuators` of serialized bytes (or of a message): ``(t, u)``."""
-    if not is_serialized(data):
-        return convert.from_actuators(data, layout)  # type: ignore[arg-type]
-    try:
-        r = _Reader(data, "actuators")  # type: ignore[arg-type]
-    except _OtherEncoding:
-        return convert.from_actuators(_deserialize(data, JointState, "actuators"), layout)
+    r = _reader(data, "actuators")
+    if r is None:
+        return convert.from_actuators(_message(data, JointState, "actuators"), layout)
     _, t = r.time_ns()
     r.string()
     # the joints as our nodes write them (zero padding): no string to decode; else read them one by one
