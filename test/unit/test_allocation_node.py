@@ -16,7 +16,7 @@ from msv_allocation.core import Allocator
 from msv_allocation.node import AllocationNode
 from msv_model import frames
 from msv_model.cybership2 import CyberShip2
-from msv_ros import convert, qos
+from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame
 
 NAMES = ["propeller_port", "rudder_port", "propeller_starboard", "rudder_starboard", "tunnel_bow"]
@@ -102,6 +102,28 @@ def test_wrong_frame_and_nan_odometry_rejected(harness):
     held = harness.send_tau(0.02, np.array([1.6, 0.0, 0.0]), frame=Frame.WORLD)  # τ* must be in base_link
     assert convert.stamp_ns(held.header.stamp) == 20_000_000
     assert harness.node.diag.counters["rejected_tau"] == 1
+
+
+def test_malformed_serialized_inputs_are_counted_and_the_node_keeps_allocating(harness):
+    """tau* and x_hat are read raw (msv_ros.wire). Truncated odometry and garbage bytes are counted and dropped.
+    A tau* whose stamp is readable but whose wrench is cut off is answered with the last safe command, stamped as
+    it was. A tau* without even a stamp gets no answer, is counted, and the next good one is allocated."""
+    h = harness
+    first = h.send_tau(0.01, np.array([1.6, 0.0, 0.0]))
+    _, u_safe = convert.from_actuators(first)
+    h.pub_odom.publish(wire.encode_odometry(0.02, np.zeros(3), np.zeros(3))[:100])
+    h.pub_odom.publish(wire.ENCAPSULATION_LE + bytes(200))
+    h.spin_until(lambda: h.node.diag.counters.get("rejected_odometry", 0) == 2)
+    held = h.publish_and_wait(h.pub_tau, wire.encode_wrench(0.02, np.ones(3), Frame.BODY)[:40], h.u)
+    assert convert.stamp_ns(held.header.stamp) == 20_000_000
+    np.testing.assert_array_equal(convert.from_actuators(held)[1], u_safe)
+    n = len(h.u)
+    h.pub_tau.publish(b"\x00\x01\x00\x00\x01")
+    h.spin_until(lambda: h.node.diag.counters.get("rejected_tau", 0) == 2)
+    h.settle(0.1)
+    assert len(h.u) == n  # nothing to answer it with
+    after = h.send_tau(0.03, np.array([1.6, 0.0, 0.0]))
+    assert convert.stamp_ns(after.header.stamp) == 30_000_000
 
 
 def test_demand_beyond_capacity_reported_saturated(harness):

@@ -21,7 +21,7 @@ from msv_estimator.models import Channel
 from msv_estimator.node import EstimatorNode
 from msv_estimator.synthetic import simulate
 from msv_model.cybership2 import CyberShip2
-from msv_ros import convert, qos
+from msv_ros import convert, qos, wire
 
 SEED = 7
 
@@ -141,6 +141,21 @@ def test_node_reports_bad_input_and_keeps_running(harness):
     # parameters are fixed while running
     r = harness.node.set_parameters([Parameter("n_iekf", value=3)])[0]
     assert not r.successful and "restart the node" in r.reason
+
+
+def test_node_drops_malformed_serialized_input_and_keeps_running(harness):
+    """The estimator reads its inputs raw (msv_ros.wire): a cut-off pose, garbage actuators and a clock of 5
+    bytes, published as bytes, are counted and dropped; the filter ticks on as if they never came."""
+    harness.tick(0.0)
+    pose = wire.encode_pose_measurement(0.05, np.array([-1.0, -1.0, 0.5]), np.eye(3) * 0.05**2)
+    harness.pub_pose.publish(pose[:60])
+    harness.pub_u.publish(wire.ENCAPSULATION_LE + bytes(range(40)))
+    harness.pub_clock.publish(b"\x00\x01\x00\x00\x07")
+    c = harness.node.diag.counters
+    harness.spin_until(lambda: c.get("rejected_pose", 0) == 1 and c.get("rejected_actuators", 0) == 1
+                       and c.get("rejected_clock", 0) == 1)
+    harness.tick(0.05)
+    assert round(harness.events[-1][1], 6) == 0.05 and harness.node.est.t == pytest.approx(0.05)
 
 
 @pytest.mark.parametrize(("model", "expect"), [

@@ -9,7 +9,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from msv_ros import convert, qos
+from msv_ros import convert, qos, wire
 from msv_sim.node import SimNode
 
 U = np.array([15.0, 0.0, 15.0, 0.0, -10.0])
@@ -60,6 +60,19 @@ def test_bad_command_is_rejected_and_the_node_keeps_waiting(harness):
     h.settle(0.1)
     assert h.node.plant.k == 0 and h.node.diag.counters["rejected_command"] == 1
     h.answer(0.0)
+    h.spin_until(lambda: h.node.plant.k == 1)
+
+
+def test_malformed_serialized_command_is_rejected_and_the_node_keeps_waiting(harness):
+    """The sim reads allocation/actuators raw (msv_ros.wire): truncated CDR and garbage after a valid header,
+    published as bytes by another node, are counted and dropped; the next good answer steps the plant."""
+    h = harness
+    good = wire.encode_actuators(0.0, U)
+    h.pub_u.publish(good[:30])
+    h.pub_u.publish(wire.ENCAPSULATION_LE + bytes(range(7, 47)))
+    h.spin_until(lambda: h.node.diag.counters.get("rejected_command", 0) == 2)
+    assert h.node.plant.k == 0
+    h.pub_u.publish(good)
     h.spin_until(lambda: h.node.plant.k == 1)
 
 
