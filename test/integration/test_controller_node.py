@@ -266,6 +266,16 @@ def test_controller_follows_guidance_and_handles_bad_input(ros_env, tmp_path, ha
         np.testing.assert_allclose(tau, exp, atol=1e-9)
         harness.spin_until(lambda: int(harness.diag.get("saturated", "0")) >= 1, 3.0, "saturated in diagnostics")
 
+        # malformed bytes (the controller reads estimator/odometry raw, msv_ros.wire): a message cut after its
+        # stamp is answered with the last safe tau at that stamp and reported; the node keeps running
+        from msv_ros import wire
+
+        rejected_before = int(harness.diag.get("rejected_odometry", "0"))
+        harness.pub_odom.publish(wire.encode_odometry(6.0, x_far[:3], x_far[3:])[:80])
+        np.testing.assert_array_equal(harness.tau_at(6_000_000_000), tau)
+        harness.spin_until(lambda: int(harness.diag.get("rejected_odometry", "0")) > rejected_before, 3.0,
+                           "rejected_odometry for the cut-off message")
+
         # after the end of the reference: the last point is held
         harness.disturbance(20.0, np.zeros(3))
         x = np.array([1.1, -0.4, 0.3, 0.0, 0.0, 0.0])
