@@ -14,8 +14,9 @@ encapsulation header (``00 01`` = little endian, then 2 option bytes), then the 
 each primitive aligned to its size counted from the end of the header; a string is a uint32 length (with the
 terminating NUL) and its bytes; a sequence a uint32 count and its elements. Only the standard types of the
 loop are handled (``rosgraph_msgs/Clock``, ``nav_msgs/Odometry``, ``geometry_msgs/PoseWithCovarianceStamped``,
-``WrenchStamped``, ``Vector3Stamped``, ``sensor_msgs/JointState``); big-endian data (another machine's
-publisher) and message objects go through rclpy's own deserialization instead.
+``WrenchStamped``, ``Vector3Stamped``, ``sensor_msgs/JointState``); other encodings (big endian from another
+machine's publisher, CDR2 from one configured for it) and message objects go through rclpy's own
+deserialization instead.
 
 The meaning of every field (frames, covariance blocks, joint names, validation) is not repeated here: each
 function places the values of the ``*_fields`` helpers of :mod:`msv_ros.convert` into the byte layout, or
