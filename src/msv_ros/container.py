@@ -5,7 +5,8 @@ Each node keeps its own name, parameters, topics and diagnostics; the nodes stil
 participant, so Fast DDS delivers between them in-process, without the transport and without waking another
 process), and they are spun by one thread (:func:`msv_ros.node_utils.spin_lean`), in the order given. For a
 serial loop such as the lockstep step sim -> estimator -> controller -> allocation -> sim this removes the
-process-to-process hops that dominate its wall time (docs/BENCHMARKS.md, DP node graph). The price is the
+process-to-process hops that dominate its wall time (docs/BENCHMARKS.md, DP node graph); the sim-time nodes
+also share one ``/clock`` subscription (:func:`share_clock_subscription`). The price is the
 isolation of processes: a node that raises takes the container down (the traceback names the node), and the
 nodes share one core.
 
@@ -39,6 +40,7 @@ from typing import Any
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.time_source import TimeSource
 
 from msv_ros.node_utils import MatchReporter, RCLError, spin_lean
 
@@ -102,6 +104,29 @@ def build_nodes(specs: Sequence[ComponentSpec], **node_kwargs: Any) -> list[Node
     return nodes
 
 
+def share_clock_subscription(nodes: Sequence[Node]) -> int:
+    """Let the sim-time nodes of one process follow ``/clock`` through one subscription instead of one each.
+
+    Every rclpy node with ``use_sim_time`` has a TimeSource with its own ``/clock`` subscription, so in a
+    container each tick is delivered and taken once per node (about 5 % of a lockstep ``dp_lumped`` step with
+    four sim-time nodes: ``scripts/bench_dp_ab.py``, 2026-12-17). Here the first sim-time node's TimeSource
+    keeps its subscription and drives the clocks of the others (``TimeSource.attach_clock``); theirs are
+    detached from their nodes (``TimeSource.detach_node``: the subscription is destroyed). Their
+    ``use_sim_time`` stays true and still works: set to false, a node's clock goes back to system time.
+    rclpy has no public accessor for a node's TimeSource (``Node._time_source``); if it is not there (another
+    rclpy), nothing is changed. Returns the number of subscriptions removed.
+    """
+    sim = [n for n in nodes if n.get_parameter("use_sim_time").value is True]
+    sources = [getattr(n, "_time_source", None) for n in sim]
+    if len(sim) < 2 or any(not isinstance(ts, TimeSource) for ts in sources):
+        return 0
+    primary = sources[0]
+    for node, ts in zip(sim[1:], sources[1:], strict=True):
+        ts.detach_node()
+        primary.attach_clock(node.get_clock())
+    return len(sim) - 1
+
+
 def run_container(specs: Sequence[ComponentSpec], ros_args: Sequence[str] | None = None,
                   busy_poll: bool = False) -> int:
     """Build the nodes and spin them until shutdown or until the run's owner is done; the exit code.
@@ -110,6 +135,7 @@ def run_container(specs: Sequence[ComponentSpec], ros_args: Sequence[str] | None
     nodes: list[Node] = []
     try:
         nodes = build_nodes(specs)
+        share_clock_subscription(nodes)
         for node in nodes:
             if hasattr(node, "on_done") and hasattr(node, "exit_code"):
                 node.on_done = rclpy.try_shutdown  # the simulator ends the run at its final time

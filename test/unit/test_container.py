@@ -78,6 +78,49 @@ def test_components_are_renamed_and_get_their_own_sim_time(rclpy_context):
         b.destroy_node()
 
 
+def test_sim_time_nodes_share_one_clock_subscription(rclpy_context):
+    """share_clock_subscription: one /clock subscription for the container's sim-time nodes; every one of their
+    clocks still follows /clock, a wall-time node is untouched, and use_sim_time := false still works."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from msv_ros.container import share_clock_subscription
+
+    specs = [ComponentSpec("g_a", "msv-guidance", True), ComponentSpec("g_b", "msv-guidance", False),
+             ComponentSpec("g_c", "msv-guidance", True), ComponentSpec("g_d", "msv-guidance", True)]
+    nodes = build_nodes(specs, context=rclpy_context)
+    talker = Node("clock_talker", context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    try:
+        def clock_subs() -> int:
+            return sum(1 for n in nodes for s in n.subscriptions if s.topic_name == "/clock")
+
+        assert clock_subs() == 3
+        assert share_clock_subscription(nodes) == 2
+        assert clock_subs() == 1
+        pub = talker.create_publisher(type(cv.clock_msg(0.0)), "/clock", qos.CLOCK)
+        for n in (*nodes, talker):
+            ex.add_node(n)
+        sim = [nodes[0], nodes[2], nodes[3]]
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.01)
+        for t in (12.5, 13.25):
+            pub.publish(cv.clock_msg(t))
+            while (any(n.get_clock().now().nanoseconds != round(t * 1e9) for n in sim)
+                   and time.monotonic() < deadline):
+                ex.spin_once(timeout_sec=0.01)
+            assert [n.get_clock().now().nanoseconds for n in sim] == [round(t * 1e9)] * 3
+        assert nodes[1].get_clock().now().nanoseconds > 1e18  # system time (ns since 1970)
+        nodes[3].set_parameters([Parameter("use_sim_time", value=False)])
+        assert nodes[3].get_clock().now().nanoseconds > 1e18
+        assert nodes[2].get_clock().now().nanoseconds == round(13.25 * 1e9)
+    finally:
+        ex.shutdown()
+        for n in (*nodes, talker):
+            n.destroy_node()
+
+
 def test_spin_lean_serves_several_nodes_in_one_thread(rclpy_context):
     """A relay chain talker -> first -> second inside one spin: every message passes both nodes, in order."""
     from msv_ros.node_utils import spin_lean
