@@ -33,7 +33,7 @@ from sensor_msgs.msg import JointState
 from msv_allocation.config import AllocationConfig, validate
 from msv_allocation.core import AllocationInputError, AllocationResult, Allocator, Status
 from msv_model.cybership2 import CyberShip2
-from msv_ros import qos, wire
+from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
 
@@ -148,8 +148,7 @@ class AllocationNode(Node):
 
     def _allocate(self, ns: int, msg: bytes | WrenchStamped, x_hat: np.ndarray | None) -> None:
         """Allocate τ* of ``msg`` (stamped ``ns``) and publish u* with exactly that stamp."""
-        sec, nanosec = divmod(ns, 1_000_000_000)
-        t = sec + 1e-9 * nanosec
+        t = convert.from_stamp_ns(ns)
         stamp = ns
         if self._last_ns is not None and ns <= self._last_ns:
             # a second u* for the same (or an older) step would advance the rate limits (6.24d) twice

@@ -188,10 +188,11 @@ class MPCNode(Node):
 
     def on_odometry(self, msg: bytes | Odometry) -> None:
         try:
-            stamp, t = wire.stamp_ns(msg), wire.stamp_s(msg)
+            stamp = wire.stamp_ns(msg)
         except MessageError as e:  # not even a stamp to answer with: the tick timer answers the step
             self.diag.problem("rejected_odometry", f"{e}; no stamp to answer")
             return
+        t = convert.from_stamp_ns(stamp)
         try:
             _, eta, nu, _ = wire.decode_odometry(msg)
             self._x_hat = np.r_[eta, nu]

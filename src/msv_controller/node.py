@@ -219,13 +219,13 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------ trigger
     def on_odometry(self, msg: bytes | Odometry) -> None:
         try:
-            t_msg = wire.stamp_s(msg)  # the stamp of the answer, even if the rest is rejected
-        except MessageError:
-            t_msg = math.nan  # not even a stamp: answered with the last one (_publish_fallback)
-        try:
             t, eta, nu, _ = wire.decode_odometry(msg)
         except MessageError as e:
             self.diag.problem("rejected_odometry", f"{e}; republishing the last safe tau")
+            try:
+                t_msg = wire.stamp_s(msg)  # the stamp of the answer, even if the rest is rejected
+            except MessageError:
+                t_msg = math.nan  # not even a stamp: answered with the last one (_publish_fallback)
             self._publish_fallback(t_msg)
             return
         if self._last_t is not None and t < self._last_t:

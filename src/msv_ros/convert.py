@@ -188,11 +188,11 @@ def _pose_from_fields(name: str, values: Sequence[float]) -> np.ndarray:
     return np.asarray(frames.pose_enu_to_ned(np.array([px, py, yaw])), dtype=float)
 
 
-def _covariance(name: str, cov: object) -> np.ndarray:
+def _covariance(name: str, cov: object, field: str = "covariance") -> np.ndarray:
     """A ROS covariance field as 36 finite floats, else MessageError."""
     a = np.asarray(cov, dtype=float)
     if a.shape != (36,) or not np.isfinite(a).all():
-        raise MessageError(f"{name}: covariance must be 36 finite values")
+        raise MessageError(f"{name}: {field} must be 36 finite values")
     return a
 
 
@@ -215,6 +215,12 @@ def from_stamp(stamp: Time) -> float:
 def stamp_ns(stamp: Time) -> int:
     """Integer nanoseconds of a builtin_interfaces/Time (exact)."""
     return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def from_stamp_ns(ns: int) -> float:
+    """Seconds of a stamp given in integer nanoseconds, exactly as :func:`from_stamp` of its Time."""
+    sec, nanosec = divmod(ns, 1_000_000_000)
+    return sec + 1e-9 * nanosec
 
 
 def to_duration(dt: float) -> Duration:
@@ -367,12 +373,9 @@ def odometry_from_fields(
     if not all(math.isfinite(c) for c in lin):
         raise MessageError("odometry: non-finite twist")
     nu = _from_ros_vec(np.array(lin), Frame.BODY)
-    cov = np.asarray(twist_cov, dtype=float)
-    if cov.shape != (36,) or not np.isfinite(cov).all():
-        raise MessageError("odometry: twist covariance must be 36 finite values")
     P = np.zeros((6, 6))
     P[:3, :3] = P_eta
-    P[3:, 3:] = _cov_from_ros(cov, _TWIST_COV)
+    P[3:, 3:] = _cov_from_ros(_covariance("odometry", twist_cov, "twist covariance"), _TWIST_COV)
     return eta, nu, P
 
 

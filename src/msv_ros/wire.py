@@ -229,7 +229,7 @@ class _Reader:
             raise self.fail("truncated stamp")
         sec, nanosec = _TIME.unpack_from(self.data, self.pos)
         self.pos += 8
-        return sec * _NS + nanosec, sec + 1e-9 * nanosec
+        return sec * _NS + nanosec, sec + 1e-9 * nanosec  # as convert.from_stamp
 
     def string(self) -> str:
         n = self._u32()
@@ -303,6 +303,13 @@ def _message(data: object, cls: type, name: str):
         raise MessageError(f"{name}: cannot deserialize: {e}") from None
 
 
+def _stamped_doubles(r: _Reader, n: int) -> tuple[float, str, np.ndarray]:
+    """``(t, frame_id, n float64)``: a Header followed by ``n`` consecutive float64 fields."""
+    _, t = r.time_ns()
+    frame_id = r.string()
+    return t, frame_id, r.doubles(n)
+
+
 def stamp_ns(data: object) -> int:
     """Exact header stamp (ns) of a serialized message whose first field is a Header (or of a message)."""
     if not is_serialized(data):
@@ -323,9 +330,7 @@ def stamp_s(data: object) -> float:
     message); for a reply that must carry the stamp even when the rest of the message is rejected."""
     if not is_serialized(data):
         return convert.from_stamp(data.header.stamp)  # type: ignore[attr-defined]
-    ns = stamp_ns(data)
-    sec, nanosec = divmod(ns, _NS)
-    return sec + 1e-9 * nanosec
+    return convert.from_stamp_ns(stamp_ns(data))
 
 
 def decode_clock(data: object) -> float:
@@ -354,9 +359,7 @@ def decode_pose_measurement(data: object) -> tuple[float, np.ndarray, np.ndarray
     r = _reader(data, "pose_measurement")
     if r is None:
         return convert.from_pose_measurement(_message(data, PoseWithCovarianceStamped, "pose_measurement"))
-    _, t = r.time_ns()
-    r.string()
-    v = r.doubles(43)
+    t, _, v = _stamped_doubles(r, 43)  # frame_id not checked (as convert.from_pose_measurement)
     eta, R = convert.pose_with_cov_from_fields("pose_measurement", v[0:7].tolist(), v[7:43])
     return t, eta, R
 
@@ -366,9 +369,8 @@ def decode_wrench(data: object, expected: Frame | None = None) -> tuple[float, n
     r = _reader(data, "wrench")
     if r is None:
         return convert.from_wrench(_message(data, WrenchStamped, "wrench"), expected)
-    _, t = r.time_ns()
-    frame_id = r.string()
-    tau, frame = convert.wrench_from_fields(frame_id, r.doubles(6).tolist(), expected)
+    t, frame_id, v = _stamped_doubles(r, 6)
+    tau, frame = convert.wrench_from_fields(frame_id, v.tolist(), expected)
     return t, tau, frame
 
 
@@ -377,9 +379,8 @@ def decode_vector3_stamped(data: object, expected: Frame | None = None) -> tuple
     r = _reader(data, "vector3")
     if r is None:
         return convert.from_vector3_stamped(_message(data, Vector3Stamped, "vector3"), expected)
-    _, t = r.time_ns()
-    frame_id = r.string()
-    vec, frame = convert.vector3_from_fields(frame_id, r.doubles(3).tolist(), expected)
+    t, frame_id, v = _stamped_doubles(r, 3)
+    vec, frame = convert.vector3_from_fields(frame_id, v.tolist(), expected)
     return t, vec, frame
 
 
