@@ -82,6 +82,12 @@ class AllocationConfig:
         further starting point is tried (the best solve so far, or the QP, is used). For real-time runs, where
         an answer after the step is worth nothing; lockstep runs keep 0 so that their result does not depend
         on the machine's load.
+    nlp_all_starts : bool
+        Solve from every starting point of :meth:`Allocator._starts` and keep the best (True), or stop at the
+        first one IPOPT/IPSQP solves (False, default). Measured on the 3501 recorded demands of a dp_lumped run:
+        of the 46 allocations that tried both starts (the stationary-actuator case), the second start's cost
+        was never lower than the first's by more than 2e-14 relative (equal within 1e-9 in 44, higher by up
+        to 5e-5 in 2); it doubled the fallback's time (about 6 ms per IPOPT solve on this machine).
     """
 
     dt: float = 0.01
@@ -105,6 +111,7 @@ class AllocationConfig:
     nlp_tol: float = 1e-8
     nlp_max_cpu_time: float = 0.05
     nlp_deadline: float = 0.0
+    nlp_all_starts: bool = False
 
 
 def validate(cfg: AllocationConfig, n_u: int = 5) -> None:

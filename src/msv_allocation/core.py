@@ -330,6 +330,8 @@ class Allocator(_AllocatorBase):
                 nlp_time += sol.solve_time
                 if np.isfinite(sol.cost) and (best is None or sol.cost < best.cost):
                     best = sol
+                if sol.success and np.isfinite(sol.cost) and not cfg.nlp_all_starts:
+                    break
             if best is None:
                 notes.append("nonlinear allocation failed")
             else:
@@ -394,7 +396,8 @@ class Allocator(_AllocatorBase):
         """Starting points of the nonlinear solve: the linear step and, if it helps, the linear step with the
         actuators on stationary points moved (:meth:`_nudge_stationary`), that one first (from a stationary
         point a derivative-based solve cannot leave it, so under ``nlp_deadline`` it is the start worth the
-        budget); none on a non-differentiable point."""
+        budget); none on a non-differentiable point. A start after the first is solved only if the ones before
+        it failed, unless ``nlp_all_starts``."""
         starts = [u_base]
         nudged = self._nudge_stationary(x, tau_star, u_base, B, lb, ub)
         if nudged is not None:

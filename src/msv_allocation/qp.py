@@ -13,12 +13,22 @@ need thousands of ADMM iterations, with it at most a few hundred and the polishe
 exact bounded least-squares solve to 1e-9).
 
 The sparsity of A is fixed at set-up (the 3×n_u block of B(x) is stored dense, explicit zeros included), so
-every call only updates the numbers: ``update(q=, l=, u=, Ax=)`` and a warm start from the last solution.
+every call only updates the numbers (q, l, u, the values of A) and warm-starts from the last solution.
+
+Those calls go to the solver object of OSQP's compiled extension (``OSQP._solver``: ``update_data_vec``,
+``update_data_mat``, ``warm_start``, ``solve``, ``info``, ``solution``), which ``osqp.OSQP``'s own methods
+wrap. The wrapper adds Python work around each call that this QP does not need: ``update`` clamps l and u at
+OSQP_INFTY (our bounds are finite) and caches the data for OSQP's derivatives (not used here); ``solve``
+copies every field of ``info`` and both certificates into new objects. Measured on the 2000 recorded
+dp_lumped demands of ``scripts/bench_allocation.py`` (osqp 1.1.3): update 45 -> 18 µs, solve with reading
+the result 85 -> 60 µs per call, the same iterates. If the extension object lacks one of those methods (a
+different osqp), the public methods are used.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import osqp
@@ -118,6 +128,26 @@ class LinearizedQP:
             polishing=True, warm_starting=True, verbose=False,
         )  # fmt: skip
         self._w_last: np.ndarray | None = None
+        ext = getattr(self._solver, "_solver", None)
+        needed = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution")
+        self._ext = ext if ext is not None and all(hasattr(ext, a) for a in needed) else None
+
+    def _run(self, w0: np.ndarray | None) -> tuple[Any, np.ndarray | None]:
+        """Update OSQP with the current q, l, u and A values, warm-start from ``w0`` (scaled) and solve;
+        OSQP's info and its primal solution."""
+        ext = self._ext
+        if ext is None:
+            self._solver.update(q=self._q, l=self._l, u=self._u, Ax=self._Ax)
+            if w0 is not None:
+                self._solver.warm_start(x=w0)
+            res = self._solver.solve(raise_error=False)
+            return res.info, res.x
+        ext.update_data_vec(self._q, self._l, self._u)
+        ext.update_data_mat(None, None, self._Ax, None)
+        if w0 is not None:
+            ext.warm_start(w0, None)
+        ext.solve()
+        return ext.info, ext.solution.x
 
     def solve(
         self,
@@ -148,15 +178,11 @@ class LinearizedQP:
         self._l[:3] = self._u[:3] = v_star  # (6.24b)
         self._l[3:], self._u[3:] = lb / r, ub / r  # (6.24c), (6.24d)
         self._Ax[self._B_idx] = (B * r).T.ravel()
-        self._solver.update(q=self._q, l=self._l, u=self._u, Ax=self._Ax)
         w0 = w_warm if w_warm is not None else self._w_last
-        if w0 is not None:
-            self._solver.warm_start(x=np.concatenate((w0[: self.n_u] / r, w0[self.n_u :])))
-        res = self._solver.solve(raise_error=False)
-        info = res.info
-        solved = info.status_val in _SOLVED_VALUES and res.x is not None and np.isfinite(res.x).all()
+        info, x = self._run(None if w0 is None else np.concatenate((w0[: self.n_u] / r, w0[self.n_u :])))
+        solved = info.status_val in _SOLVED_VALUES and x is not None and np.isfinite(x).all()
         if solved:
-            u = np.clip(res.x[: self.n_u] * r, lb, ub)
+            u = np.minimum(np.maximum(x[: self.n_u] * r, lb), ub)
             s = v_star - B @ u
             self._w_last = np.concatenate((u, s))
         else:

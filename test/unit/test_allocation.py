@@ -188,7 +188,7 @@ def test_nlp_deadline_stops_trying_starting_points():
     step, from which IPOPT cannot leave the stationary point). With a deadline that has passed after the first
     solve, the second is not tried and the result says so; the first solve still answers (it is bounded by
     nlp_max_cpu_time, not by the deadline) and starts the actuators as the unbounded fallback does."""
-    cfg = AllocationConfig(dt=0.1, u0=(0.0, 0.0, 0.0, 0.0, 0.0))
+    cfg = AllocationConfig(dt=0.1, u0=(0.0, 0.0, 0.0, 0.0, 0.0), nlp_all_starts=True)
     tau = np.array([0.5, -0.5, 0.1])
     a = Allocator(MODEL, cfg)
     assert len(a._starts(X0, tau, np.zeros(5), *a._lin(X0, np.zeros(5))[1:2], *a.box(a.u_prev))) == 2
@@ -201,6 +201,41 @@ def test_nlp_deadline_stops_trying_starting_points():
     assert tight.u[0] > 0 and tight.u[2] > 0 and tight.u[4] < 0
     with pytest.raises(ValueError, match="nlp_deadline"):
         validate(dataclasses.replace(cfg, nlp_deadline=-1.0))
+
+
+def test_later_starting_points_only_after_a_failed_solve(monkeypatch):
+    """By default the fallback stops at the first starting point it solves (the nudged one at ω = 0); with
+    nlp_all_starts it solves from both and keeps the better; a failed first solve goes on to the next start."""
+    from msv_allocation import nonlinear
+
+    cfg = AllocationConfig(dt=0.1, u0=(0.0, 0.0, 0.0, 0.0, 0.0))
+    tau = np.array([0.5, -0.5, 0.1])
+    solve = nonlinear.NonlinearAllocation.solve
+    calls: list[bool] = []
+
+    def counted(self, *args):
+        sol = solve(self, *args)
+        calls.append(sol.success)
+        return sol
+
+    monkeypatch.setattr(nonlinear.NonlinearAllocation, "solve", counted)
+    first = Allocator(MODEL, cfg).allocate(tau, X0)
+    assert first.fallback_used and first.solver is Solver.IPOPT and calls == [True]
+    calls.clear()
+    both = Allocator(MODEL, dataclasses.replace(cfg, nlp_all_starts=True)).allocate(tau, X0)
+    assert calls == [True, True]
+    np.testing.assert_allclose(both.u, first.u, atol=1e-6)  # here the second start ends where the first did
+
+    def failing_first(self, *args):
+        sol = solve(self, *args)
+        calls.append(sol.success)
+        return dataclasses.replace(sol, success=False, cost=float("inf")) if len(calls) == 1 else sol
+
+    calls.clear()
+    monkeypatch.setattr(nonlinear.NonlinearAllocation, "solve", failing_first)
+    retried = Allocator(MODEL, cfg).allocate(tau, X0)
+    assert len(calls) == 2  # the second start was solved (from the QP step it cannot beat the QP here)
+    assert retried.solver in (Solver.QP, Solver.IPOPT) and np.isfinite(retried.u).all()
 
 
 def test_fallback_non_monotonic_rudder_lift():
