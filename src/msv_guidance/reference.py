@@ -20,11 +20,12 @@ samples again (the controller's side).
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline, make_interp_spline
+from scipy.interpolate import CubicHermiteSpline
 from scipy.linalg import expm
 
 
@@ -163,13 +164,18 @@ class ReferenceTrajectory:
             if a.shape != (n, 3) or not np.all(np.isfinite(a)):
                 raise ValueError(f"reference: {name} must be finite with shape ({n}, 3), got {a.shape}")
         if n > 1:
-            # eta by cubic Hermite on (eta, eta_dot), eta_dot on (eta_dot, eta_ddot): C1 and consistent; one
-            # spline of the 6 columns [eta, eta_dot] (one evaluation per call: the controller's every step),
-            # and eta_ddot linear (a degree-1 spline of the 3 columns)
+            # eta by cubic Hermite on (eta, eta_dot), eta_dot on (eta_dot, eta_ddot): C1 and consistent; eta_ddot
+            # linear. scipy builds the Hermite polynomials; their coefficients and the linear pieces go into one
+            # table (4, N - 1, 9) of the columns [eta, eta_dot, eta_ddot] (eta_ddot as cubics with two zero
+            # coefficients), evaluated by evaluate() for one t at a time (see there)
             y = np.hstack((self.eta, self.eta_dot))
             dy = np.hstack((self.eta_dot, self.eta_ddot))
-            object.__setattr__(self, "_hermite", CubicHermiteSpline(self.t, y, dy, axis=0))
-            object.__setattr__(self, "_linear", make_interp_spline(self.t, self.eta_ddot, k=1, axis=0))
+            hermite = CubicHermiteSpline(self.t, y, dy, axis=0)
+            lin = np.zeros((4, n - 1, 3))  # eta_ddot_i + s (eta_ddot_i+1 - eta_ddot_i) / (t_i+1 - t_i)
+            lin[2] = np.diff(self.eta_ddot, axis=0) / np.diff(self.t)[:, None]
+            lin[3] = self.eta_ddot[:-1]
+            object.__setattr__(self, "_coef", np.ascontiguousarray(np.concatenate((hermite.c, lin), axis=2)))
+            object.__setattr__(self, "_breaks", self.t[:-1].tolist())
 
     @property
     def t_start(self) -> float:
@@ -191,8 +197,15 @@ class ReferenceTrajectory:
             return self.eta[k].copy(), np.zeros(3), np.zeros(3)
         if t >= self.t[-1]:
             return self.eta[-1].copy(), np.zeros(3), np.zeros(3)
-        y = self._hermite(t)  # type: ignore[attr-defined]
-        return y[:3].copy(), y[3:].copy(), np.asarray(self._linear(t), dtype=float)  # type: ignore[attr-defined]
+        # the piece t_i <= t < t_i+1 and its polynomial in s = t - t_i, summed in the order of scipy's PPoly
+        # evaluation (c3 + c2 s + c1 s^2 + c0 s^3; the same numbers as PPoly.__call__, which is made for arrays
+        # of t: 23 us per scalar call on a quiet core, ~100 us in the DP container, where it ran every step)
+        i = bisect.bisect_right(self._breaks, t) - 1  # type: ignore[attr-defined]
+        c = self._coef[:, i]  # type: ignore[attr-defined]
+        s = t - self._breaks[i]  # type: ignore[attr-defined]
+        s2 = s * s
+        y = c[3] + c[2] * s + c[1] * s2 + c[0] * (s2 * s)
+        return y[:3], y[3:6], y[6:]
 
 
 def sample_reference(

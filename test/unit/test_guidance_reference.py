@@ -123,3 +123,20 @@ def test_interpolation_between_samples_and_hold_after_the_end() -> None:
     assert np.all(eta_dot == 0.0) and np.all(eta_ddot == 0.0)
     with pytest.raises(ValueError, match="strictly increasing"):
         ReferenceTrajectory(np.array([0.0, 0.0]), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 3)))
+
+
+def test_evaluation_equals_scipys_hermite_spline_and_linear_interpolation() -> None:
+    # evaluate() reads scipy's piecewise-polynomial coefficients itself (one t per call); the numbers must be
+    # those of CubicHermiteSpline.__call__ (same summation order: bit-identical) and of np.interp for eta_ddot
+    from scipy.interpolate import CubicHermiteSpline
+
+    rng = np.random.default_rng(7)
+    t = np.cumsum(rng.uniform(0.01, 0.2, 60))
+    eta, eta_dot, eta_ddot = (rng.normal(size=(60, 3)) for _ in range(3))
+    traj = ReferenceTrajectory(t, eta, eta_dot, eta_ddot)
+    spline = CubicHermiteSpline(t, np.hstack((eta, eta_dot)), np.hstack((eta_dot, eta_ddot)), axis=0)
+    tq = np.r_[t[1:-1], rng.uniform(t[0], t[-1], 400)]  # every inner sample time and points between
+    got = np.array([np.concatenate(traj.evaluate(float(x))) for x in tq])
+    assert np.array_equal(got[:, :6], spline(tq))
+    linear = np.stack([np.interp(tq, t, eta_ddot[:, j]) for j in range(3)], axis=1)
+    np.testing.assert_allclose(got[:, 6:], linear, rtol=0, atol=1e-13)
