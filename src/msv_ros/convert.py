@@ -340,14 +340,37 @@ def odometry_msg(
 def odometry_fields(
     eta: np.ndarray, nu: np.ndarray, P: np.ndarray | None = None
 ) -> tuple[tuple[float, ...], np.ndarray, tuple[float, ...], np.ndarray]:
-    """The values of :func:`odometry_msg`'s pose and twist (validated; shared with :mod:`msv_ros.wire`):
+    """The values of :func:`odometry_msg`'s pose and twist (validated):
     ``(pose (7,), pose covariance (36,), twist (6,) = linear x, y, z, angular x, y, z, twist covariance (36,))``."""
+    v = odometry_values(eta, nu, P)
+    return tuple(v[0:7].tolist()), v[7:43], tuple(v[43:49].tolist()), v[49:85]
+
+
+# the 85 float64 that follow child_frame_id in an Odometry, in field order: pose (7), pose covariance (36), twist
+# (6), twist covariance (36); the (3, 3) blocks of the NED/FRD P (6, 6) are a signed gather of P's entries
+ODOMETRY_VALUES = 85
+_ODOM_TWIST = np.array([43, 44, 48])  # linear x, linear y, angular z of the twist
+# 3x3 index 3 a + b -> 6x6 index 6 a + b (pose block) and 6 (3 + a) + 3 + b (twist block) of P (6, 6).ravel()
+_ODOM_COV_SRC = np.r_[_POSE_COV[0] + 3 * (_POSE_COV[0] // 3), 21 + _TWIST_COV[0] + 3 * (_TWIST_COV[0] // 3)]
+_ODOM_COV_SGN = np.r_[_POSE_COV[1], _TWIST_COV[1]]
+_ODOM_COV_DST = np.r_[7 + _POSE_COV[2], 49 + _TWIST_COV[2]]
+# what the reader validates (as the message path): all but the twist components a 3-DOF state does not use
+_ODOM_CHECKED = np.setdiff1d(np.arange(ODOMETRY_VALUES), [45, 46, 47])
+
+
+def odometry_values(eta: np.ndarray, nu: np.ndarray, P: np.ndarray | None = None) -> np.ndarray:
+    """:func:`odometry_msg`'s pose, twist and covariances as the (85,) float64 of its field order (validated;
+    the serialized path, :mod:`msv_ros.wire`, writes them as they are)."""
     eta = _vec("odometry eta", eta, 3)
     nu = _vec("odometry nu", nu, 3)
-    P = np.zeros((6, 6)) if P is None else _mat("odometry P", P, 6)
-    u, v_flu, r_flu = _to_ros_vec(nu, Frame.BODY)
-    twist = (float(u), float(v_flu), 0.0, 0.0, 0.0, float(r_flu))
-    return _pose_fields(eta), _cov_to_ros(P[:3, :3], _POSE_COV), twist, _cov_to_ros(P[3:, 3:], _TWIST_COV)
+    out = np.zeros(ODOMETRY_VALUES)
+    x, y, yaw = _pose_to_ros(eta)
+    out[0], out[1] = x, y
+    out[3:7] = _yaw_quaternion(yaw)
+    out[_ODOM_TWIST] = _to_ros_vec(nu, Frame.BODY)
+    if P is not None:
+        out[_ODOM_COV_DST] = np.ravel(_mat("odometry P", P, 6))[_ODOM_COV_SRC] * _ODOM_COV_SGN
+    return out
 
 
 def from_odometry(msg: Odometry) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
@@ -377,6 +400,19 @@ def odometry_from_fields(
     P[:3, :3] = P_eta
     P[3:, 3:] = _cov_from_ros(_covariance("odometry", twist_cov, "twist covariance"), _TWIST_COV)
     return eta, nu, P
+
+
+def odometry_from_values(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse of :func:`odometry_values`: ``(eta, nu, P)`` from the (85,) float64 of an Odometry (validated as
+    :func:`odometry_from_fields`, which also gives the error message of a bad one)."""
+    if v.shape != (ODOMETRY_VALUES,) or not np.isfinite(v[_ODOM_CHECKED]).all():
+        return odometry_from_fields(v[0:7].tolist(), v[7:43], v[43:49].tolist(), v[49:85])  # raises, says why
+    x, y, _, qx, qy, qz, qw = v[0:7].tolist()
+    eta = np.asarray(frames.pose_enu_to_ned(np.array([x, y, _yaw_of("odometry", qx, qy, qz, qw)])), dtype=float)
+    nu = _from_ros_vec(v[_ODOM_TWIST], Frame.BODY)
+    P = np.zeros(36)
+    P[_ODOM_COV_SRC] = v[_ODOM_COV_DST] * _ODOM_COV_SGN
+    return eta, nu, P.reshape(6, 6)
 
 
 # ------------------------------------------------------------------------------------ wrench / vector3

@@ -73,11 +73,8 @@ class _Writer:
             self.buf += bytes(n - r)
 
     def time(self, ns: int) -> None:
-        sec, nanosec = divmod(ns, _NS)
-        if not -(2**31) <= sec < 2**31:
-            raise MessageError(f"stamp: {ns * 1e-9} s does not fit builtin_interfaces/Time")
         self._align(4)
-        self.buf += _TIME.pack(sec, nanosec)
+        self.buf += _time_bytes(ns)
 
     def header(self, ns: int, frame_id: str) -> None:
         self.time(ns)
@@ -111,6 +108,33 @@ class _Writer:
         return bytes(self.buf)
 
 
+def _time_bytes(ns: int) -> bytes:
+    """builtin_interfaces/Time of ``ns`` nanoseconds (sec, nanosec)."""
+    sec, nanosec = divmod(ns, _NS)
+    if not -(2**31) <= sec < 2**31:
+        raise MessageError(f"stamp: {ns * 1e-9} s does not fit builtin_interfaces/Time")
+    return _TIME.pack(sec, nanosec)
+
+
+@functools.lru_cache(maxsize=32)
+def _after_stamp(strings: tuple[str, ...]) -> bytes:
+    """The CDR of ``strings`` right after a leading Header stamp, padded to the next float64 boundary: the
+    bytes between the stamp and the first float64 of a message whose strings (frame ids) are these. Written
+    once per frame pair; a reader that finds exactly them (:meth:`_Reader.match`) skips decoding them."""
+    w = _Writer()
+    w.time(0)
+    for s in strings:
+        w.string(s)
+    w._align(8)
+    return bytes(w.buf[4 + _TIME.size :])
+
+
+def _stamped_values(ns: int, strings: tuple[str, ...], values: np.ndarray) -> bytes:
+    """A message that is a Header stamp, the strings ``strings`` and then only float64 fields (``values``)."""
+    return b"".join((ENCAPSULATION_LE, _time_bytes(ns), _after_stamp(strings),
+                     np.ascontiguousarray(values, dtype="<f8").tobytes()))
+
+
 def _stamp(t: float, stamp_ns: int | None) -> int:
     """Nanoseconds of the stamp: ``stamp_ns`` if given (an exact stamp passed on), else ``t`` rounded as
     :func:`msv_ros.convert.to_stamp` does."""
@@ -138,39 +162,24 @@ def encode_odometry(
     stamp_ns: int | None = None,
 ) -> bytes:
     """Serialized :func:`msv_ros.convert.odometry_msg` (same arguments; ``stamp_ns`` overrides ``t``'s stamp)."""
-    pose, pose_cov, twist, twist_cov = convert.odometry_fields(eta, nu, P)
-    w = _Writer()
-    w.header(_stamp(t, stamp_ns), frame_id)
-    w.string(child_frame_id)
-    w.doubles(np.concatenate((pose, pose_cov, twist, twist_cov)))  # 7 + 36 + 6 + 36 float64, contiguous
-    return w.bytes()
+    values = convert.odometry_values(eta, nu, P)  # 7 + 36 + 6 + 36 float64, contiguous after child_frame_id
+    return _stamped_values(_stamp(t, stamp_ns), (frame_id, child_frame_id), values)
 
 
 def encode_pose_measurement(t: float, eta: np.ndarray, R: np.ndarray, frame_id: str = MAP_FRAME) -> bytes:
     """Serialized :func:`msv_ros.convert.pose_measurement_msg`."""
     pose, cov = convert.pose_measurement_fields(eta, R)
-    w = _Writer()
-    w.header(_stamp(t, None), frame_id)
-    w.doubles(np.concatenate((pose, cov)))
-    return w.bytes()
+    return _stamped_values(_stamp(t, None), (frame_id,), np.concatenate((pose, cov)))
 
 
 def encode_wrench(t: float, tau: np.ndarray, frame: Frame, stamp_ns: int | None = None) -> bytes:
     """Serialized :func:`msv_ros.convert.wrench_msg`."""
-    values = convert.wrench_fields(tau, frame)
-    w = _Writer()
-    w.header(_stamp(t, stamp_ns), frame.value)
-    w.doubles(np.array(values))
-    return w.bytes()
+    return _stamped_values(_stamp(t, stamp_ns), (frame.value,), np.array(convert.wrench_fields(tau, frame)))
 
 
 def encode_vector3_stamped(t: float, vec: np.ndarray, frame: Frame) -> bytes:
     """Serialized :func:`msv_ros.convert.vector3_stamped_msg`."""
-    values = convert.vector3_fields(vec, frame)
-    w = _Writer()
-    w.header(_stamp(t, None), frame.value)
-    w.doubles(np.array(values))
-    return w.bytes()
+    return _stamped_values(_stamp(t, None), (frame.value,), np.array(convert.vector3_fields(vec, frame)))
 
 
 def encode_actuators(
@@ -179,11 +188,11 @@ def encode_actuators(
     """Serialized :func:`msv_ros.convert.actuators_msg` (``effort`` empty, ``frame_id`` empty)."""
     pos, vel = convert.actuator_fields(u, layout)
     w = _Writer()
-    w.header(_stamp(t, stamp_ns), "")
-    w.string_seq(layout.names)
+    w.buf += _time_bytes(_stamp(t, stamp_ns))
+    w.buf += _frame_and_names(layout.names)  # the empty frame_id and the joint names, written once
     w.double_seq(pos)
     w.double_seq(vel)
-    w.double_seq(np.empty(0))
+    w.double_seq(_NO_VALUES)
     return w.bytes()
 
 
@@ -274,6 +283,20 @@ class _Reader:
         return [self.string() for _ in range(n)]
 
 
+_NO_VALUES = np.empty(0)
+
+
+@functools.lru_cache(maxsize=16)
+def _frame_and_names(names: tuple[str, ...]) -> bytes:
+    """What follows the stamp of a JointState as :func:`encode_actuators` writes it: the empty frame_id and the
+    string sequence ``names``."""
+    w = _Writer()
+    w.time(0)
+    w.string("")
+    w.string_seq(names)
+    return bytes(w.buf[4 + _TIME.size :])
+
+
 @functools.lru_cache(maxsize=16)
 def _names_blob(names: tuple[str, ...]) -> bytes:
     """The CDR of the string sequence ``names`` as :class:`_Writer` writes it (from a 4-aligned offset)."""
@@ -303,10 +326,11 @@ def _message(data: object, cls: type, name: str):
         raise MessageError(f"{name}: cannot deserialize: {e}") from None
 
 
-def _stamped_doubles(r: _Reader, n: int) -> tuple[float, str, np.ndarray]:
-    """``(t, frame_id, n float64)``: a Header followed by ``n`` consecutive float64 fields."""
+def _stamped_doubles(r: _Reader, n: int, likely: str = MAP_FRAME) -> tuple[float, str, np.ndarray]:
+    """``(t, frame_id, n float64)``: a Header followed by ``n`` consecutive float64 fields. A frame_id equal
+    to ``likely`` is recognised by its bytes (:func:`_after_stamp`) instead of being decoded."""
     _, t = r.time_ns()
-    frame_id = r.string()
+    frame_id = likely if r.match(_after_stamp((likely,))) else r.string()
     return t, frame_id, r.doubles(n)
 
 
@@ -347,10 +371,10 @@ def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.nda
     if r is None:
         return convert.from_odometry(_message(data, Odometry, "odometry"))
     _, t = r.time_ns()
-    r.string()  # frame_id, child_frame_id: not checked (as convert.from_odometry)
-    r.string()
-    v = r.doubles(85)  # pose, its covariance, twist, its covariance; scalars as Python floats (faster math)
-    eta, nu, P = convert.odometry_from_fields(v[0:7].tolist(), v[7:43], v[43:49].tolist(), v[49:85])
+    if not r.match(_after_stamp((MAP_FRAME, BODY_FRAME))):  # frame ids: not checked (as convert.from_odometry)
+        r.string()
+        r.string()
+    eta, nu, P = convert.odometry_from_values(r.doubles(convert.ODOMETRY_VALUES))
     return t, eta, nu, P
 
 
@@ -369,7 +393,7 @@ def decode_wrench(data: object, expected: Frame | None = None) -> tuple[float, n
     r = _reader(data, "wrench")
     if r is None:
         return convert.from_wrench(_message(data, WrenchStamped, "wrench"), expected)
-    t, frame_id, v = _stamped_doubles(r, 6)
+    t, frame_id, v = _stamped_doubles(r, 6, (expected or Frame.BODY).value)
     tau, frame = convert.wrench_from_fields(frame_id, v.tolist(), expected)
     return t, tau, frame
 
@@ -379,7 +403,7 @@ def decode_vector3_stamped(data: object, expected: Frame | None = None) -> tuple
     r = _reader(data, "vector3")
     if r is None:
         return convert.from_vector3_stamped(_message(data, Vector3Stamped, "vector3"), expected)
-    t, frame_id, v = _stamped_doubles(r, 3)
+    t, frame_id, v = _stamped_doubles(r, 3, (expected or Frame.BODY).value)
     vec, frame = convert.vector3_from_fields(frame_id, v.tolist(), expected)
     return t, vec, frame
 
@@ -390,9 +414,12 @@ def decode_actuators(data: object, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS
     if r is None:
         return convert.from_actuators(_message(data, JointState, "actuators"), layout)
     _, t = r.time_ns()
-    r.string()
-    # the joints as our nodes write them (zero padding): no string to decode; else read them one by one
-    names = layout.names if r.match(_names_blob(layout.names)) else r.string_seq()
+    # the frame and joints as our nodes write them (zero padding): no string to decode; else one by one
+    if r.match(_frame_and_names(layout.names)):
+        names = layout.names
+    else:
+        r.string()
+        names = layout.names if r.match(_names_blob(layout.names)) else r.string_seq()
     position = r.double_seq()
     velocity = r.double_seq()
     return t, convert.actuators_from_fields(names, position, velocity, layout)
