@@ -311,7 +311,7 @@ class Allocator(_AllocatorBase):
             if np.any(moved & (self.W_tau @ (S * tangent) < 0.0)):  # S_jᵀ W_τ B_j du_j < 0
                 reason |= FallbackReason.NON_MONOTONIC
             if self._wnorm(tau_star - g_star) > cfg.slack_tol * scale:
-                nudged = self._nudge_stationary(x, tau_star, u_qp, B, lb, ub)
+                nudged = self._nudge_stationary(x, tau_star, u_qp, B, lb, ub, u_ref)
                 if nudged is not None:
                     reason |= FallbackReason.STATIONARY
         solver, u_out, iters = Solver.QP, u_qp, qp.iterations
@@ -320,7 +320,7 @@ class Allocator(_AllocatorBase):
         if reason and self.nlp is not None:
             fallback_used = True
             best = None
-            starts = self._starts(x, tau_star, u_qp if qp.solved else u_prev, B, lb, ub)
+            starts = self._starts(x, tau_star, u_qp if qp.solved else u_prev, B, lb, ub, u_ref)
             for i, start in enumerate(starts):
                 if i and cfg.nlp_deadline > 0 and time.perf_counter() - t_start > cfg.nlp_deadline:
                     notes.append(f"nlp_deadline {cfg.nlp_deadline * 1e3:g} ms passed: {len(starts) - i} of "
@@ -363,12 +363,19 @@ class Allocator(_AllocatorBase):
         B: np.ndarray,
         lb: np.ndarray,
         ub: np.ndarray,
+        u_ref: np.ndarray,
     ) -> np.ndarray | None:
         """Where an actuator sits on a stationary point of its thrust map (a zero column of B, e.g. |ω|ω at
         ω = 0: neither the QP nor a local solver started there would move it), ``u_base`` with that actuator
-        moved to the end of its box that lowers the weighted residual ‖τ* − g‖_Wτ; None if no such move helps
-        (the actuator is truly ineffective, e.g. a rudder without inflow)."""
-        stationary = np.flatnonzero((np.linalg.norm(B, axis=0) < self.config.stationary_tol) & (ub > lb))
+        moved to the end of its box that lowers the weighted residual ‖τ* − g‖_Wτ, if that move also lowers the
+        cost (6.24a) with the nonlinear slack (:meth:`true_cost`); else None (the actuator is ineffective, e.g.
+        a rudder without inflow, or moving it costs more than it gains). Without the cost test every tiny
+        residual gain counted: on the 3501 recorded demands of a dp_lumped run, 46 allocations went to IPOPT
+        (about 6 ms each) for a bow thruster resting at ω = 0 that the optimum keeps there (the move raised
+        the cost in 44 of them, and IPOPT lowered it by at most 2.6e-4 relative); from rest with a real
+        demand the move pays (Tab. 9.1 vessel at ω = 0, τ* = [0.5, −0.5, 0.1]: cost 14250 -> 14121)."""
+        tol = self.config.stationary_tol
+        stationary = np.flatnonzero(((B * B).sum(axis=0) < tol * tol) & (ub > lb))  # ‖B_j‖ < tol
         if stationary.size == 0:
             return None
         nudged = u_base.copy()
@@ -382,7 +389,11 @@ class Allocator(_AllocatorBase):
                 if r < best_res * (1.0 - 1e-6):
                     best_j, best_res = end, r
             nudged[j] = best_j
-        return nudged if best_res < res0 * (1.0 - 1e-6) else None
+        if best_res >= res0 * (1.0 - 1e-6):
+            return None
+        # with a margin, as the residual: rounding differences of the state must not switch the fallback
+        cost, cost0 = self.true_cost(x, nudged, tau_star, u_ref), self.true_cost(x, u_base, tau_star, u_ref)
+        return nudged if cost < cost0 * (1.0 - 1e-6) else None
 
     def _starts(
         self,
@@ -392,6 +403,7 @@ class Allocator(_AllocatorBase):
         B: np.ndarray,
         lb: np.ndarray,
         ub: np.ndarray,
+        u_ref: np.ndarray,
     ) -> list[np.ndarray]:
         """Starting points of the nonlinear solve: the linear step and, if it helps, the linear step with the
         actuators on stationary points moved (:meth:`_nudge_stationary`), that one first (from a stationary
@@ -399,7 +411,7 @@ class Allocator(_AllocatorBase):
         budget); none on a non-differentiable point. A start after the first is solved only if the ones before
         it failed, unless ``nlp_all_starts``."""
         starts = [u_base]
-        nudged = self._nudge_stationary(x, tau_star, u_base, B, lb, ub)
+        nudged = self._nudge_stationary(x, tau_star, u_base, B, lb, ub, u_ref)
         if nudged is not None:
             starts.insert(0, nudged)
         return [self._regular_point(x, u, lb, ub) for u in starts]

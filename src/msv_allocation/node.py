@@ -19,6 +19,7 @@ re-sent with its stamp and the event counted. A demand beyond capacity is satura
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -218,7 +219,7 @@ class AllocationNode(Node):
         d.set("total_time_us", 1e6 * res.total_time)
         d.set("iterations", res.iterations)
         d.set("slack", res.slack)
-        d.set("slack_norm", float(np.linalg.norm(res.slack)))
+        d.set("slack_norm", math.sqrt(float(res.slack @ res.slack)))  # = np.linalg.norm (the same sqrt of the dot)
         d.set("fallback_used", res.fallback_used)
         d.set("fallback_reason", str(res.fallback_reason.name or "NONE"))
         d.set("linearization_error", res.linearization_error)
@@ -227,7 +228,7 @@ class AllocationNode(Node):
         if res.fallback_used:
             d.count("fallbacks")
         if res.status is Status.SATURATED:
-            d.problem("saturated", f"demand beyond capacity, slack {np.round(res.slack, 4).tolist()} [N, N, Nm]")
+            d.problem("saturated", f"demand beyond capacity, slack {res.slack.round(4).tolist()} [N, N, Nm]")
         elif res.status is Status.HELD:
             d.error("solver_failure", f"{res.message or res.qp_status}; holding the last safe command")
         d.update(t)

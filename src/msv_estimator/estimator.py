@@ -357,23 +357,23 @@ class Estimator:
         f = self._f
         assert self._t_ns is not None
         steps = 0
-        while self._t_ns < t_ns:
-            dt_ns = min(self._dt_ns, t_ns - self._t_ns)
-            x_old, P_old = f.x.copy(), f.P.copy()
-            try:
-                with np.errstate(over="ignore", invalid="ignore"):  # checked right below
+        with np.errstate(over="ignore", invalid="ignore"):  # a non-finite prediction is checked below
+            while self._t_ns < t_ns:
+                dt_ns = min(self._dt_ns, t_ns - self._t_ns)
+                x_old, P_old = f.x, f.P  # predict() binds new arrays, it does not write into these
+                try:
                     f.predict(self.u, dt_ns / NS)
-                ok = bool(np.isfinite(f.x).all() and np.isfinite(f.P).all())
-            except (np.linalg.LinAlgError, RuntimeError, ValueError):
-                ok = False
-            if not ok:  # keep the last finite estimate, let time advance
-                self.counters["numerical_failures"] += 1
-                f.x, f.P = x_old, P_old
-            self._t_ns += dt_ns
-            steps += 1
-            if self.history is not None:
-                self.history.set_jacobian(f.A if ok else np.eye(self.model.n_x))
-                self.history.append(self._t_ns / NS, f.x, f.P)
+                    ok = bool(np.isfinite(f.x).all() and np.isfinite(f.P).all())
+                except (np.linalg.LinAlgError, RuntimeError, ValueError):
+                    ok = False
+                if not ok:  # keep the last finite estimate, let time advance
+                    self.counters["numerical_failures"] += 1
+                    f.x, f.P = x_old, P_old
+                self._t_ns += dt_ns
+                steps += 1
+                if self.history is not None:
+                    self.history.set_jacobian(f.A if ok else np.eye(self.model.n_x))
+                    self.history.append(self._t_ns / NS, f.x, f.P)
         return steps
 
     def _fuse(self, group: list[tuple[int, int, Channel, np.ndarray]], report: StepReport) -> None:

@@ -64,14 +64,16 @@ SWEEP_ENV = "MSV_SWEEP"  #: "0": a spinner of several nodes does not sweep (Lean
 # ------------------------------------------------------------------------------------------ run_node
 
 
-def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.05, busy_poll: bool = False) -> None:
+def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.2, busy_poll: bool = False) -> None:
     """Spin one node, or several nodes of one process, with less overhead per callback than rclpy's
     SingleThreadedExecutor.
 
     Subscriptions and timers of all ``nodes`` are served from one wait set, rebuilt only when their entities
     change, and every ready subscription is drained (all queued messages) per wake-up; rclpy's executor instead
     builds a new wait set and an asyncio-style task for every callback (~80 us each in Python here). Everything
-    else (parameter services, other waitables) is served by a SingleThreadedExecutor every ``other_period`` s.
+    else (parameter services, other waitables) is served by a SingleThreadedExecutor every ``other_period`` s
+    (a parameter set waits at most that long; one such round over the five nodes of the DP container took
+    0.26 ms median, 0.65 ms mean: 1.3 % of a lockstep run's wall time at the former 50 ms, 0.3 % at 200 ms).
     Callbacks run in this thread, in order (nodes in the given order); exceptions propagate, with a note naming
     the node and the topic. Returns when the context shuts down.
 
@@ -109,7 +111,7 @@ class LeanSpinner:
     default for several nodes; at most ``max_sweeps``, and not past the fallback executor's time), and runs the
     fallback executor when due. ``close()`` releases the handles and writes the trace (``MSV_TRACE``)."""
 
-    def __init__(self, nodes: Node | Sequence[Node], other_period: float = 0.05, busy_poll: bool = False,
+    def __init__(self, nodes: Node | Sequence[Node], other_period: float = 0.2, busy_poll: bool = False,
                  sweep: bool | None = None, max_sweeps: int = 32) -> None:
         self.group: list[Node] = [nodes] if isinstance(nodes, Node) else list(nodes)
         if not self.group:

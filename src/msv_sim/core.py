@@ -89,6 +89,7 @@ class Plant:
             raise ValueError(f"u0 must have {model.n_u} elements for {model.name}, got {self.u.shape}")
         self.u = np.clip(self.u, model.u_min, model.u_max)
         self.u_cmd = self.u.copy()
+        self._du_max = model.u_rate_max * config.dt  # rate limit per step
         self._tau_w_cache: tuple[int, np.ndarray] = (-1, np.zeros(3))
         self._pose_every = self._ratio(config.sensors.pose_period)
         self._wind_every = self._ratio(config.sensors.wind_period)
@@ -149,9 +150,9 @@ class Plant:
 
     def step(self) -> None:
         """Advance one dt: rate-limit and saturate the command, then RK4 with zero-order-hold inputs."""
-        m, dt = self.model, self.cfg.dt
-        du = np.clip(self.u_cmd - self.u, -m.u_rate_max * dt, m.u_rate_max * dt)
-        self.u = np.clip(self.u + du, m.u_min, m.u_max)
+        m, du_max = self.model, self._du_max
+        du = np.minimum(np.maximum(self.u_cmd - self.u, -du_max), du_max)  # np.clip, without its dispatch cost
+        self.u = np.minimum(np.maximum(self.u + du, m.u_min), m.u_max)
         tau_ext = self.tau_wind() + rotation(self.x[2]).T @ self.extra_disturbance_ned(self.t)
         x_next = self._step.first(self.x, self.u, tau_ext)
         if not np.isfinite(x_next).all():

@@ -187,11 +187,14 @@ def test_graph_equals_the_cores_in_one_process(runs: dict) -> None:
     Catches any error of the message boundary (frames, units, stamps, ordering). Not bit-identical: a pose
     travels as a quaternion, whose round trip changes the last bit, and OSQP stops its iterations where its
     1e-6 tolerances are met, which turns such differences into command differences of order 1e-6; the closed
-    loop then amplifies them (and the allocation's active set and fallback switch on them). Measured on
-    2026-12-17: the true states agree to 8e-12 over the first 2 s, 5e-6 over 5 s and 1.1e-2 over 10 s (the
-    last figure depends on the host: it stayed below 1e-3 on the machines of 2026-12-15). So the first 2 s
-    are compared tightly (1e-8: a delay of one step, a frame, sign or unit error gives far more), the 10 s to
-    0.05 (m, rad, m/s, rad/s; a frame or sign error gives errors of order 1), and the commands in RMS.
+    loop then amplifies them (and the allocation's active set and fallback switch on them). From t = 1.45 s
+    the bow thruster rests at ω = 0, a stationary point of its |ω|ω thrust, where the QP answers 1e-15 input
+    differences with 3e-9 command differences (until 2026-12-17 the nonlinear fallback ran on those steps and
+    hid that; it now runs only where moving the thruster lowers the cost). Measured on 2026-12-17: the true
+    states agree to 6e-16 over the first 1.5 s, 1.8e-6 over 2 s, 8e-6 over 5 s and 7e-3 over 10 s (the last
+    figure depends on the host). So the first 1.4 s are compared tightly (1e-8: a delay of one step, a
+    frame, sign or unit error gives far more), the 10 s to 0.05 (m, rad, m/s, rad/s; a frame or sign error
+    gives errors of order 1), and the commands in RMS.
     """
     from msv_tools.inprocess import run_inprocess
 
@@ -200,7 +203,7 @@ def test_graph_equals_the_cores_in_one_process(runs: dict) -> None:
     n = min(run.truth.t.size, ref.t.size)
     assert n > 990
     np.testing.assert_allclose(run.truth.t[:n], ref.t[:n], atol=1e-9)
-    early = int(np.searchsorted(ref.t, 2.0))
+    early = int(np.searchsorted(ref.t, 1.4))
     np.testing.assert_allclose(run.truth.v[:early], ref.x[:early], atol=1e-8)
     np.testing.assert_allclose(run.truth.v[:n], ref.x[:n], atol=0.05)
     rms = np.sqrt(np.mean((run.u_cmd.v[: n - 1] - ref.u[: n - 1]) ** 2, axis=0))
