@@ -343,7 +343,8 @@ class Allocator(_AllocatorBase):
         if solver is Solver.QP and not qp.solved:
             return self._held(x, tau_star, u_prev, t_start, "; ".join(notes), n_bad, reason, fallback_used,
                               qp.status, qp.solve_time, nlp_time)  # fmt: skip
-        tau = self.propulsion(x, u_out)
+        # g(x̂, u*): the QP's was evaluated by the accuracy check (the same expression: the same numbers)
+        tau = g_star if solver is Solver.QP else self.propulsion(x, u_out)
         slack = tau_star - tau
         self.u_prev = u_out.copy()
         return AllocationResult(

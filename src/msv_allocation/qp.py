@@ -181,7 +181,7 @@ class LinearizedQP:
         w0 = w_warm if w_warm is not None else self._w_last
         info, x = self._run(None if w0 is None else np.concatenate((w0[: self.n_u] / r, w0[self.n_u :])))
         solved = info.status_val in _SOLVED_VALUES and x is not None and np.isfinite(x).all()
-        if solved:
+        if solved and x is not None:
             u = np.minimum(np.maximum(x[: self.n_u] * r, lb), ub)
             s = v_star - B @ u
             self._w_last = np.concatenate((u, s))

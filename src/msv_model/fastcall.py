@@ -40,14 +40,23 @@ class BufferedFunction:
         # casadi writes column-major: a (m, n) C-ordered buffer transposed is the (n, m) result
         self._raw = [np.zeros((self.fun.size2_out(i), self.fun.size1_out(i))) for i in range(self.fun.n_out())]
         self._out = [r.T if keep_shape or self.fun.size2_out(i) > 1 else r.reshape(-1) for i, r in enumerate(self._raw)]
+        # inputs with more than one column take a column-major ravel of what is passed; vectors take it as it is
+        # (a 2-D (n, 1) or (1, n) array for a vector input takes the ravel too, see __call__)
+        self._matrix_in = [self.fun.size2_in(i) > 1 for i in range(self.fun.n_in())]
         for i, a in enumerate(self._in):
             self._buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
         for i, r in enumerate(self._raw):
             self._buf.set_res(i, memoryview(r.reshape(-1)))  # type: ignore[call-arg, arg-type]
 
     def __call__(self, *args: Any) -> list[np.ndarray]:
-        for dst, a in zip(self._in, args, strict=True):
-            dst[...] = np.ravel(a, order="F") if np.ndim(a) > 1 else a
+        for dst, a, matrix in zip(self._in, args, self._matrix_in, strict=True):
+            if matrix:
+                dst[...] = np.ravel(a, order="F")
+            else:
+                try:
+                    dst[...] = a  # a vector, a scalar: no np.ndim / np.ravel on the hot path
+                except ValueError:  # e.g. an (n, 1) column
+                    dst[...] = np.ravel(a, order="F")
         self._eval()
         return [o.copy() for o in self._out] if self._copy else self._out
 
