@@ -374,7 +374,9 @@ class Allocator(_AllocatorBase):
         residual gain counted: on the 3501 recorded demands of a dp_lumped run, 46 allocations went to IPOPT
         (about 6 ms each) for a bow thruster resting at ω = 0 that the optimum keeps there (the move raised
         the cost in 44 of them, and IPOPT lowered it by at most 2.6e-4 relative); from rest with a real
-        demand the move pays (Tab. 9.1 vessel at ω = 0, τ* = [0.5, −0.5, 0.1]: cost 14250 -> 14121)."""
+        demand the move pays (Tab. 9.1 vessel at ω = 0, τ* = [0.5, −0.5, 0.1]: cost 14250 -> 14121). Near ω = 0
+        the thrust of a move and its W_u penalty both grow with its square, so the full rate step stands for
+        the smaller ones."""
         tol = self.config.stationary_tol
         stationary = np.flatnonzero(((B * B).sum(axis=0) < tol * tol) & (ub > lb))  # ‖B_j‖ < tol
         if stationary.size == 0:
