@@ -339,3 +339,23 @@ def test_pseudo_inverse_baseline():
         assert np.all(res.u >= lb) and np.all(res.u <= ub)
         c_pi = qp.cost(res.u, v_star - B @ res.u, u_ref)
         assert qp.cost(sol.u, sol.s, u_ref) <= c_pi * (1 + 1e-6)
+
+
+def test_resting_bow_thruster_is_started_only_when_that_pays():
+    """ω_tt = 0 is a stationary point of |ω|ω: the QP cannot move the bow thruster. A small sway demand the
+    rudders meet does not send the allocation to the nonlinear fallback (moving the thruster would cost more
+    than it gains); a large one does, and the fallback starts the thruster and lowers the true cost."""
+    u0 = (15.0, 0.0, 15.0, 0.0, 0.0)
+    g0 = MODEL.propulsion(X0, np.array(u0))
+    small = Allocator(MODEL, AllocationConfig(u0=u0)).allocate(g0 + np.array([0.0, 0.01, 0.0]), X0)
+    assert not small.fallback_used and small.solver is Solver.QP and small.u[4] == 0.0
+    tau = g0 + np.array([0.0, 0.3, 0.0])
+    qp_only = Allocator(MODEL, AllocationConfig(u0=u0, fallback_enabled=False))
+    lin = qp_only.allocate(tau, X0)
+    assert FallbackReason.STATIONARY in lin.fallback_reason and lin.u[4] == 0.0
+    a = Allocator(MODEL, AllocationConfig(u0=u0))
+    u_ref = a.u_ref(a.u_prev)
+    big = a.allocate(tau, X0)
+    assert big.fallback_used and big.solver is Solver.IPOPT and FallbackReason.STATIONARY in big.fallback_reason
+    assert abs(big.u[4]) > 0.1  # started (the rate limit allows 0.25 per step)
+    assert a.true_cost(X0, big.u, tau, u_ref) < a.true_cost(X0, lin.u, tau, u_ref)
