@@ -382,20 +382,23 @@ class Allocator(_AllocatorBase):
         if stationary.size == 0:
             return None
         nudged = u_base.copy()
-        best_res = res0 = self._wnorm(tau_star - self.propulsion(x, u_base))
+        best_s = s0 = tau_star - self.propulsion(x, u_base)  # the slack τ* − g of u_base, then of nudged
+        best_res = res0 = self._wnorm(s0)
         for j in stationary:
             best_j = nudged[j]
             for end in (lb[j], ub[j]):
                 trial = nudged.copy()
                 trial[j] = end
-                r = self._wnorm(tau_star - self.propulsion(x, trial))
+                s = tau_star - self.propulsion(x, trial)
+                r = self._wnorm(s)
                 if r < best_res * (1.0 - 1e-6):
-                    best_j, best_res = end, r
+                    best_j, best_res, best_s = end, r, s
             nudged[j] = best_j
         if best_res >= res0 * (1.0 - 1e-6):
             return None
-        # with a margin, as the residual: rounding differences of the state must not switch the fallback
-        cost, cost0 = self.true_cost(x, nudged, tau_star, u_ref), self.true_cost(x, u_base, tau_star, u_ref)
+        # the true cost (:meth:`true_cost`) of both from their slacks; with a margin, as the residual: rounding
+        # differences of the state must not switch the fallback
+        cost, cost0 = self.qp.cost(nudged, best_s, u_ref), self.qp.cost(u_base, s0, u_ref)
         return nudged if cost < cost0 * (1.0 - 1e-6) else None
 
     def _starts(
