@@ -31,7 +31,7 @@ import numpy as np
 
 from msv_allocation.config import AllocationConfig, validate
 from msv_allocation.nonlinear import NonlinearAllocation
-from msv_allocation.qp import LinearizedQP
+from msv_allocation.qp import LinearizedQP, allocation_cost
 from msv_model.cybership2 import CyberShip2
 from msv_model.fastcall import BufferedFunction
 
@@ -192,9 +192,11 @@ class _AllocatorBase:
 
     def true_cost(self, x: np.ndarray, u: np.ndarray, tau_star: np.ndarray, u_ref: np.ndarray) -> float:
         """(6.24a) with the slack of the nonlinear model, s = τ* − g(x, u)."""
-        du = u - u_ref
-        s = tau_star - self.propulsion(x, u)
-        return 0.5 * float(du @ (self.W_u * du)) + 0.5 * self.config.gamma * float(s @ (self.W_tau * s))
+        return self._cost(u, tau_star - self.propulsion(x, u), u_ref)
+
+    def _cost(self, u: np.ndarray, s: np.ndarray, u_ref: np.ndarray) -> float:
+        """(6.24a) for the slack ``s``."""
+        return allocation_cost(u, s, u_ref, self.W_u, self.W_tau, self.config.gamma)
 
     def _wnorm(self, v: np.ndarray) -> float:
         return float(np.sqrt(v @ (self.W_tau * v)))
@@ -294,6 +296,7 @@ class Allocator(_AllocatorBase):
         qp = self.qp.solve(B, v_star, lb, ub, u_ref)  # (6.24)
         reason = FallbackReason.NONE
         lin_err = float("nan")
+        nudged, nudge_tried = None, False  # the stationary nudge of the QP step (_nudge_stationary)
         u_qp = qp.u
         if not qp.solved:
             reason |= FallbackReason.QP_FAILED
@@ -312,6 +315,7 @@ class Allocator(_AllocatorBase):
                 reason |= FallbackReason.NON_MONOTONIC
             if self._wnorm(tau_star - g_star) > cfg.slack_tol * scale:
                 nudged = self._nudge_stationary(x, tau_star, u_qp, B, lb, ub, u_ref)
+                nudge_tried = True
                 if nudged is not None:
                     reason |= FallbackReason.STATIONARY
         solver, u_out, iters = Solver.QP, u_qp, qp.iterations
@@ -320,7 +324,10 @@ class Allocator(_AllocatorBase):
         if reason and self.nlp is not None:
             fallback_used = True
             best = None
-            starts = self._starts(x, tau_star, u_qp if qp.solved else u_prev, B, lb, ub, u_ref)
+            base = u_qp if qp.solved else u_prev
+            if not nudge_tried:  # (a nudge tried above started from u_qp, the base of a solved QP)
+                nudged = self._nudge_stationary(x, tau_star, base, B, lb, ub, u_ref)
+            starts = self._starts(x, base, nudged, lb, ub)
             for i, start in enumerate(starts):
                 if i and cfg.nlp_deadline > 0 and time.perf_counter() - t_start > cfg.nlp_deadline:
                     notes.append(f"nlp_deadline {cfg.nlp_deadline * 1e3:g} ms passed: {len(starts) - i} of "
@@ -398,28 +405,17 @@ class Allocator(_AllocatorBase):
             return None
         # the true cost (:meth:`true_cost`) of both from their slacks; with a margin, as the residual: rounding
         # differences of the state must not switch the fallback
-        cost, cost0 = self.qp.cost(nudged, best_s, u_ref), self.qp.cost(u_base, s0, u_ref)
+        cost, cost0 = self._cost(nudged, best_s, u_ref), self._cost(u_base, s0, u_ref)
         return nudged if cost < cost0 * (1.0 - 1e-6) else None
 
-    def _starts(
-        self,
-        x: np.ndarray,
-        tau_star: np.ndarray,
-        u_base: np.ndarray,
-        B: np.ndarray,
-        lb: np.ndarray,
-        ub: np.ndarray,
-        u_ref: np.ndarray,
-    ) -> list[np.ndarray]:
-        """Starting points of the nonlinear solve: the linear step and, if it helps, the linear step with the
-        actuators on stationary points moved (:meth:`_nudge_stationary`), that one first (from a stationary
-        point a derivative-based solve cannot leave it, so under ``nlp_deadline`` it is the start worth the
-        budget); none on a non-differentiable point. A start after the first is solved only if the ones before
-        it failed, unless ``nlp_all_starts``."""
-        starts = [u_base]
-        nudged = self._nudge_stationary(x, tau_star, u_base, B, lb, ub, u_ref)
-        if nudged is not None:
-            starts.insert(0, nudged)
+    def _starts(self, x: np.ndarray, u_base: np.ndarray, nudged: np.ndarray | None, lb: np.ndarray,
+                ub: np.ndarray) -> list[np.ndarray]:
+        """Starting points of the nonlinear solve: the linear step ``u_base`` and, if there is one, its stationary
+        nudge (:meth:`_nudge_stationary`), that one first (from a stationary point a derivative-based solve
+        cannot leave it, so under ``nlp_deadline`` it is the start worth the budget); none on a
+        non-differentiable point. A start after the first is solved only if the ones before it failed, unless
+        ``nlp_all_starts``."""
+        starts = [u_base] if nudged is None else [nudged, u_base]
         return [self._regular_point(x, u, lb, ub) for u in starts]
 
     def _regular_point(self, x: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:

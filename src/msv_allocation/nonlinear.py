@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 
 from msv_allocation.config import FallbackSolver
+from msv_allocation.qp import allocation_cost
 
 
 @dataclass(frozen=True)
@@ -156,8 +157,7 @@ class NonlinearAllocation:
 
     def cost(self, u: np.ndarray, s: np.ndarray, u_ref: np.ndarray) -> float:
         """(6.24a)."""
-        du = u - u_ref
-        return 0.5 * float(du @ (self.W_u * du)) + 0.5 * self.gamma * float(s @ (self.W_tau * s))
+        return allocation_cost(u, s, u_ref, self.W_u, self.W_tau, self.gamma)
 
     def residual(self, x: np.ndarray, u: np.ndarray, tau_star: np.ndarray) -> np.ndarray:
         """τ* − g(x, u)."""

@@ -38,6 +38,13 @@ _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURA
 _SOLVED_VALUES = frozenset(int(s) for s in _SOLVED)
 
 
+def allocation_cost(u: np.ndarray, s: np.ndarray, u_ref: np.ndarray, W_u: np.ndarray, W_tau: np.ndarray,
+                    gamma: float) -> float:
+    """c(u, s) of (6.24a): ½ (u − u_ref)ᵀ W_u (u − u_ref) + ½ γ sᵀ W_τ s (W_u, W_τ as their diagonals)."""
+    du = u - u_ref
+    return 0.5 * float(du @ (W_u * du)) + 0.5 * gamma * float(s @ (W_tau * s))
+
+
 @dataclass(frozen=True)
 class QPSolution:
     """One OSQP solve of (6.24).
@@ -196,5 +203,4 @@ class LinearizedQP:
 
     def cost(self, u: np.ndarray, s: np.ndarray, u_ref: np.ndarray) -> float:
         """c(u, s) of (6.24a)."""
-        du = u - u_ref
-        return 0.5 * float(du @ (self.W_u * du)) + 0.5 * self.gamma * float(s @ (self.W_tau * s))
+        return allocation_cost(u, s, u_ref, self.W_u, self.W_tau, self.gamma)

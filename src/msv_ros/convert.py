@@ -23,6 +23,7 @@ import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -380,39 +381,38 @@ def from_odometry(msg: Odometry) -> tuple[float, np.ndarray, np.ndarray, np.ndar
     """
     p, o = msg.pose.pose.position, msg.pose.pose.orientation
     tw = msg.twist.twist
-    eta, nu, P = odometry_from_fields(
-        (p.x, p.y, p.z, o.x, o.y, o.z, o.w), msg.pose.covariance,
-        (tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y, tw.angular.z), msg.twist.covariance,
-    )  # fmt: skip
+    v = np.concatenate(((p.x, p.y, p.z, o.x, o.y, o.z, o.w), msg.pose.covariance,
+                        (tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y, tw.angular.z),
+                        msg.twist.covariance))  # the field order of the serialized message (odometry_values)
+    eta, nu, P = odometry_from_values(v)
     return from_stamp(msg.header.stamp), eta, nu, P
 
 
-def odometry_from_fields(
-    pose: Sequence[float], pose_cov: object, twist: Sequence[float], twist_cov: object
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Inverse of :func:`odometry_fields` (validated, as :func:`from_odometry`): ``(eta, nu, P)``."""
-    eta, P_eta = pose_with_cov_from_fields("odometry", pose, pose_cov)
-    lin = (twist[0], twist[1], twist[5])
-    if not all(math.isfinite(c) for c in lin):
-        raise MessageError("odometry: non-finite twist")
-    nu = _from_ros_vec(np.array(lin), Frame.BODY)
-    P = np.zeros((6, 6))
-    P[:3, :3] = P_eta
-    P[3:, 3:] = _cov_from_ros(_covariance("odometry", twist_cov, "twist covariance"), _TWIST_COV)
-    return eta, nu, P
-
-
 def odometry_from_values(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Inverse of :func:`odometry_values`: ``(eta, nu, P)`` from the (85,) float64 of an Odometry (validated as
-    :func:`odometry_from_fields`, which also gives the error message of a bad one)."""
+    """Inverse of :func:`odometry_values`: ``(eta, nu, P)`` from the (85,) float64 of an Odometry, validated:
+    finite pose, unit quaternion, finite covariances and linear x, y / angular z of the twist (the twist
+    components a 3-DOF state does not use are not read)."""
+    v = np.asarray(v, dtype=float)
     if v.shape != (ODOMETRY_VALUES,) or not np.isfinite(v[_ODOM_CHECKED]).all():
-        return odometry_from_fields(v[0:7].tolist(), v[7:43], v[43:49].tolist(), v[49:85])  # raises, says why
+        _odometry_error(v)
     x, y, _, qx, qy, qz, qw = v[0:7].tolist()
     eta = np.asarray(frames.pose_enu_to_ned(np.array([x, y, _yaw_of("odometry", qx, qy, qz, qw)])), dtype=float)
     nu = _from_ros_vec(v[_ODOM_TWIST], Frame.BODY)
     P = np.zeros(36)
     P[_ODOM_COV_SRC] = v[_ODOM_COV_DST] * _ODOM_COV_SGN
     return eta, nu, P.reshape(6, 6)
+
+
+def _odometry_error(v: np.ndarray) -> NoReturn:
+    """The MessageError that says what is wrong with the Odometry values ``v`` (field by field, in order)."""
+    if v.shape != (ODOMETRY_VALUES,):
+        raise MessageError(f"odometry: expected {ODOMETRY_VALUES} pose, twist and covariance values, got {v.size}")
+    _pose_from_fields("odometry", v[0:7].tolist())
+    _covariance("odometry", v[7:43])
+    if not np.isfinite(v[_ODOM_TWIST]).all():
+        raise MessageError("odometry: non-finite twist")
+    _covariance("odometry", v[49:85], "twist covariance")
+    raise MessageError("odometry: non-finite value")  # not reached: the checks above cover _ODOM_CHECKED
 
 
 # ------------------------------------------------------------------------------------ wrench / vector3

@@ -19,8 +19,9 @@ machine's publisher, CDR2 from one configured for it) and message objects go thr
 deserialization instead.
 
 The meaning of every field (frames, covariance blocks, joint names, validation) is not repeated here: each
-function places the values of the ``*_fields`` helpers of :mod:`msv_ros.convert` into the byte layout, or
-hands the values it read to the ``*_from_fields`` readers there. So ``decode_X(serialize(msg))`` returns what
+function places the values of the ``*_fields`` / ``*_values`` helpers of :mod:`msv_ros.convert` into the byte
+layout, or hands the values it read to the ``*_from_fields`` / ``*_from_values`` readers there (Odometry: its 85
+float64, which ``convert.from_odometry`` reads through the same function). So ``decode_X(serialize(msg))`` returns what
 ``convert.from_X(msg)`` returns, and ``deserialize(encode_X(...))`` is ``convert.X_msg(...)``
 (test/unit/test_ros_wire.py checks both on random values, and the errors). Malformed bytes (truncated, a
 length past the end) raise :class:`msv_ros.convert.MessageError` like any other bad message.

@@ -191,8 +191,9 @@ def test_nlp_deadline_stops_trying_starting_points():
     cfg = AllocationConfig(dt=0.1, u0=(0.0, 0.0, 0.0, 0.0, 0.0), nlp_all_starts=True)
     tau = np.array([0.5, -0.5, 0.1])
     a = Allocator(MODEL, cfg)
-    assert len(a._starts(X0, tau, np.zeros(5), *a._lin(X0, np.zeros(5))[1:2], *a.box(a.u_prev),
-                         a.u_ref(a.u_prev))) == 2
+    B = a._lin(X0, np.zeros(5))[1]
+    nudged = a._nudge_stationary(X0, tau, np.zeros(5), B, *a.box(a.u_prev), a.u_ref(a.u_prev))
+    assert len(a._starts(X0, np.zeros(5), nudged, *a.box(a.u_prev))) == 2
     unbounded = a.allocate(tau, X0)
     assert unbounded.fallback_used and "not tried" not in unbounded.message
     tight = Allocator(MODEL, dataclasses.replace(cfg, nlp_deadline=1e-9)).allocate(tau, X0)
