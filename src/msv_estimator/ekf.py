@@ -249,9 +249,18 @@ class ExtendedKalmanFilter:
     # --------------------------------------------------------------------------- predict
     def predict(self, u: np.ndarray, dt: float) -> None:
         """x- = F(x+, u) (8.3a), P- = A P+ A^T + G Q_c G^T dt (8.3b); resets the posterior to the prior."""
+        self.apply_prediction(*self.prediction(u, dt))
+
+    def prediction(self, u: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(x-, P-, A)`` of :meth:`predict` from the current estimate, without changing the filter."""
         F, A = self.model.propagate(self.x, u, dt)
+        x, P = predict(self.x, self.P, lambda _x: F, A, self.model.Q(dt))
+        return x, P, A
+
+    def apply_prediction(self, x: np.ndarray, P: np.ndarray, A: np.ndarray) -> None:
+        """Make ``(x-, P-, A)`` of :meth:`prediction` the filter's state, as :meth:`predict` does."""
         self.A = A
-        self.x, self.P = predict(self.x, self.P, lambda _x: F, A, self.model.Q(dt))
+        self.x, self.P = x, P
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
         self.x_post, self.P_post = self.x_prior, self.P_prior  # no measurement yet (Remark 5 proxy)
 

@@ -9,6 +9,12 @@ then, in stamp order, propagate (Euler steps of dt_ekf, a shorter last step if a
 each buffered stamp <= t_k and fuse it, and finally propagate to t_k. Measurements of several channels with
 the same stamp are fused in one (stacked) update. Bad input never raises: it is rejected and counted in
 :attr:`Estimator.counters`.
+
+Look-ahead (:meth:`Estimator.prepare`): the first propagation step from the filter time depends only on the
+estimate and the input, so it can be computed as soon as the command of the step is in, before the next tick
+arrives (in a node: off the closed loop's critical path). The tick then uses it if it propagates from the same
+time, over the same dt, from bit-identical x, P and u; otherwise it computes the step again. Either way the
+result is the same.
 """
 
 from __future__ import annotations
@@ -128,6 +134,19 @@ class History:
 
 
 @dataclass
+class _Ahead:
+    """One propagation step computed before its tick (:meth:`Estimator.prepare`) and what it was computed from."""
+
+    t_ns: int  # filter time it starts at
+    dt_ns: int
+    key: bytes  # x, P and u it was computed from, exactly
+    x: np.ndarray
+    P: np.ndarray
+    A: np.ndarray
+    jacobian_fallbacks: int  # finite-difference Jacobians it needed (counted when it is used)
+
+
+@dataclass
 class StepReport:
     """Result of one tick."""
 
@@ -188,7 +207,7 @@ class Estimator:
         self._timed_out: dict[Channel, bool] = dict.fromkeys(self.channels, False)
         self._u_ns: int | None = None
         self._seq = 0
-        self.last_predict_s = 0.0  # wall time of the last predict step (for diagnostics)
+        self._ahead: _Ahead | None = None  # prepare()
 
     # ----------------------------------------------------------------------- state
     @property
@@ -320,6 +339,41 @@ class Estimator:
         return MeasurementStatus.BUFFERED
 
     # ----------------------------------------------------------------------- tick
+    def prepare(self) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """Compute the propagation step of dt_ekf from the filter time now, for the next :meth:`step` to use.
+
+        Returns ``(t, x-, P-)`` of that step (what the next tick publishes if it fuses nothing), or None if the
+        filter has not started or the step cannot be computed (the tick then computes it and counts the failure).
+        The step is used only if the tick propagates from the same time, over the same dt, with bit-identical
+        x, P and u (module docstring); the results are the same with and without it.
+        """
+        self._ahead = None
+        if self._t_ns is None or self.filter is None:
+            return None
+        f, model = self.filter, self.model
+        n0 = model.jacobian_fallbacks
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                x, P, A = f.prediction(self.u, self._dt_ns / NS)
+        except (np.linalg.LinAlgError, RuntimeError, ValueError):
+            return None
+        finally:
+            fallbacks, model.jacobian_fallbacks = model.jacobian_fallbacks - n0, n0
+        self._ahead = _Ahead(self._t_ns, self._dt_ns, self._input_key(), x, P, A, fallbacks)
+        return (self._t_ns + self._dt_ns) / NS, x, P
+
+    def _input_key(self) -> bytes:
+        f = self._f
+        return f.x.tobytes() + f.P.tobytes() + self.u.tobytes()
+
+    def _prepared(self, dt_ns: int) -> _Ahead | None:
+        """The prepared step if it is the one from the current time, state and input over ``dt_ns``; consumed."""
+        a, self._ahead = self._ahead, None
+        if a is None or a.t_ns != self._t_ns or a.dt_ns != dt_ns or a.key != self._input_key():
+            return None
+        self.model.jacobian_fallbacks += a.jacobian_fallbacks
+        return a
+
     def step(self, t: float) -> StepReport:
         """Advance to the tick ``t``: propagate, fuse buffered measurements stamped <= t (module docstring)."""
         first = self._t_ns is None
@@ -362,7 +416,11 @@ class Estimator:
                 dt_ns = min(self._dt_ns, t_ns - self._t_ns)
                 x_old, P_old = f.x, f.P  # predict() binds new arrays, it does not write into these
                 try:
-                    f.predict(self.u, dt_ns / NS)
+                    a = self._prepared(dt_ns)
+                    if a is None:
+                        f.predict(self.u, dt_ns / NS)
+                    else:
+                        f.apply_prediction(a.x, a.P, a.A)
                     ok = bool(np.isfinite(f.x).all() and np.isfinite(f.P).all())
                 except (np.linalg.LinAlgError, RuntimeError, ValueError):
                     ok = False

@@ -25,6 +25,13 @@ comes late is fused at the next tick (stamp = filter time), so nothing is lost. 
 command stamped with the filter time (it drives the propagation to the tick) as long as every previous command
 arrived before its tick: in lockstep the simulator only steps after that command, but its /clock may overtake it.
 
+Look-ahead (``look_ahead``, on by default): when the command stamped with the filter time arrives, the node
+has the core compute the next tick's first propagation step (:meth:`Estimator.prepare`) and, unless a
+measurement is due at that tick, serializes the messages of the predicted estimate. The tick then publishes
+them if its estimate is bit-identical to the prediction (else it encodes as before). In real time this moves
+the propagation and the encoding from the measurement -> command chain into the idle time after the command
+(in a container, after the simulator has received it); in lockstep the work is the same, only earlier.
+
 Duplicate ticks republish the estimate without propagating; a backwards tick is ignored and reported, unless it
 is more than ``restart_threshold`` behind (a restarted simulation): then the filter starts again at that time.
 Parameters are those of :class:`msv_estimator.config.EstimatorConfig` (flat names, e.g. ``model: LUMPED``,
@@ -52,8 +59,8 @@ from sensor_msgs.msg import JointState
 
 from msv_estimator.config import EstimatorConfig, ModelKind, config_from_parameters, validate
 from msv_estimator.estimator import COUNTER_KEYS, Estimator, MeasurementStatus, StepReport, TickStatus
-from msv_estimator.models import Channel
-from msv_model.wind import apparent_wind_from_vector
+from msv_estimator.models import Channel, ObserverModel
+from msv_model.wind import apparent_wind_from_vector, true_wind_velocity
 from msv_ros import qos, wire
 from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame, MessageError
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
@@ -73,6 +80,9 @@ class EstimatorNodeConfig(EstimatorConfig):
     sync_measurements: bool = True
     sync_timeout: float = 0.05  # s of wall time a tick waits for a due measurement
     sync_give_up: int = 3  # consecutive timeouts of a channel after which its ticks no longer wait
+    # once the command of a step is in, compute the next tick's propagation step and encode its messages, so
+    # that a tick without a measurement only publishes (module docstring); the same messages either way
+    look_ahead: bool = True
 
 
 def validate_node_config(cfg: EstimatorNodeConfig) -> None:
@@ -146,6 +156,8 @@ class EstimatorNode(Node):
         self._pending_tick: tuple[float, float] | None = None  # (t, wall time it arrived)
         self._diag_t: float | None = None  # sim time the diagnostics values were last filled
         self._step_max_s = 0.0  # longest core step since then
+        # look-ahead: ((t, x bytes, P bytes), messages) of the predicted estimate of the next tick
+        self._ahead_msgs: tuple[tuple[float, bytes, bytes], tuple[bytes | None, bytes | None, bytes]] | None = None
         self._u_stamp: float | None = None  # stamp of the last accepted command
         self._u_answered = True  # commands arrive on schedule (one per step): a tick waits for the one it needs
         self._wall = RclClock(clock_type=ClockType.STEADY_TIME)
@@ -214,6 +226,25 @@ class EstimatorNode(Node):
             self._u_stamp = t
             if self._pending_tick is not None and not self._waiting_for(self._pending_tick[0]):
                 self._release_tick()
+            elif self._pending_tick is None:
+                self._prepare_next()
+
+    def _prepare_next(self) -> None:
+        """Look-ahead (module docstring): the next tick's propagation step and, if no measurement is due then,
+        the messages of its estimate."""
+        self._ahead_msgs = None
+        if not self.params.config.look_ahead:
+            return
+        nxt = self.est.prepare()
+        if nxt is None:
+            return
+        t, x, P = nxt
+        if self._missing(t):  # the tick will fuse a measurement: it publishes another estimate
+            return
+        try:
+            self._ahead_msgs = ((t, x.tobytes(), P.tobytes()), _encode_outputs(self.est.model, t, x, P))
+        except MessageError:  # a non-finite prediction: the tick keeps the last estimate and reports it
+            pass
 
     # ------------------------------------------------------------------ tick
     def on_clock(self, msg: bytes | Clock) -> None:
@@ -306,14 +337,17 @@ class EstimatorNode(Node):
         est = self.est
         t = est.t
         x, P = est.x, est.P
+        ahead, self._ahead_msgs = self._ahead_msgs, None
         try:
-            d = est.disturbance
-            if d is not None:
-                self.pub_dist.publish(wire.encode_wrench(t, d, Frame.WORLD))
-            w = est.wind_velocity_ned()
-            if w is not None:
-                self.pub_wind.publish(wire.encode_vector3_stamped(t, w, Frame.WORLD))
-            self.pub_odom.publish(wire.encode_odometry(t, x[0:3], x[3:6], P[0:6, 0:6]))
+            if ahead is not None and ahead[0] == (t, x.tobytes(), P.tobytes()):
+                dist, wind, odom = ahead[1]  # encoded by _prepare_next from this very estimate
+            else:
+                dist, wind, odom = _encode_outputs(est.model, t, x, P)
+            if dist is not None:
+                self.pub_dist.publish(dist)
+            if wind is not None:
+                self.pub_wind.publish(wind)
+            self.pub_odom.publish(odom)
         except MessageError as e:  # cannot happen with a finite estimate; reported if it does
             self.diag.error("publish_failed", str(e))
         self._report_counters()
@@ -341,6 +375,19 @@ class EstimatorNode(Node):
             if c[k] > self._reported[k]:
                 self.diag.problem(k, f"{c[k]} so far (estimator core)")
                 self._reported[k] = c[k]
+
+
+def _encode_outputs(model: ObserverModel, t: float, x: np.ndarray, P: np.ndarray
+                    ) -> tuple[bytes | None, bytes | None, bytes]:
+    """The serialized d_hat (None without a disturbance state), wind (None without a wind state) and odometry of
+    the estimate (x, P) at t, as published (module docstring)."""
+    dist = wind = None
+    if model.idx_d is not None:
+        dist = wire.encode_wrench(t, x[model.idx_d], Frame.WORLD)
+    if model.idx_wind is not None:
+        s = x[model.idx_wind]
+        wind = wire.encode_vector3_stamped(t, np.array(true_wind_velocity(float(s[0]), float(s[1]))), Frame.WORLD)
+    return dist, wind, wire.encode_odometry(t, x[0:3], x[3:6], P[0:6, 0:6])
 
 
 def main(args: list[str] | None = None) -> None:
