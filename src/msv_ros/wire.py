@@ -366,8 +366,21 @@ def decode_clock(data: object) -> float:
     return r.time_ns()[1]
 
 
+_last_odometry: tuple[bytes, tuple[float, np.ndarray, np.ndarray, np.ndarray]] | None = None
+
+
 def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`msv_ros.convert.from_odometry` of serialized bytes (or of a message): ``(t, eta, nu, P)``."""
+    """:func:`msv_ros.convert.from_odometry` of serialized bytes (or of a message): ``(t, eta, nu, P)``.
+
+    The last bytes decoded and their values are kept: in a container the controller, the allocation (and the
+    AIS bridge) receive the same odometry, and each after the first gets copies of the values instead of
+    decoding it again (a bytes comparison; the arrays returned are always the caller's own).
+    """
+    global _last_odometry
+    last = _last_odometry
+    if last is not None and isinstance(data, bytes) and data == last[0]:
+        t, eta, nu, P = last[1]
+        return t, eta.copy(), nu.copy(), P.copy()
     r = _reader(data, "odometry")
     if r is None:
         return convert.from_odometry(_message(data, Odometry, "odometry"))
@@ -376,6 +389,8 @@ def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.nda
         r.string()
         r.string()
     eta, nu, P = convert.odometry_from_values(r.doubles(convert.ODOMETRY_VALUES))
+    if isinstance(data, bytes):
+        _last_odometry = (data, (t, eta.copy(), nu.copy(), P.copy()))
     return t, eta, nu, P
 
 

@@ -149,6 +149,27 @@ def test_encode_with_an_exact_stamp():
         wire.encode_clock(0.0, 2**31 * 1_000_000_000)
 
 
+def test_odometry_decoded_again_gives_each_caller_its_own_arrays():
+    """decode_odometry keeps the last bytes' values (the nodes of a container receive the same odometry): a
+    second decode of those bytes returns the same values in new arrays, whatever the first caller did to its."""
+    rng = _rng(101)
+    m = cv.odometry_msg(2.25, rng.normal(size=3), rng.normal(size=3), _spd(rng, 6))
+    raw = serialize_message(m)
+    first = wire.decode_odometry(raw)
+    for a in first[1:]:
+        a[...] = 12345.0  # the caller's own arrays
+    second = wire.decode_odometry(bytes(bytearray(raw)))  # equal bytes, another object
+    _same(second, cv.from_odometry(m))
+    assert all(a is not b for a, b in zip(first[1:], second[1:], strict=True))
+    other = cv.odometry_msg(2.26, rng.normal(size=3), rng.normal(size=3))
+    _same(wire.decode_odometry(serialize_message(other)), cv.from_odometry(other))
+    bad = cv.odometry_msg(2.25, np.zeros(3), np.zeros(3))
+    bad.twist.twist.angular.z = float("nan")
+    for _ in range(2):  # an error is never kept: the same bytes raise again
+        with pytest.raises(MessageError, match="non-finite twist"):
+            wire.decode_odometry(serialize_message(bad))
+
+
 # ----------------------------------------------------------------------------------------- errors
 
 
