@@ -10,6 +10,9 @@ Thin: converts each message once (msv_ros.convert; FLU/ENU -> FRD/NED), calls
 - pub ``allocation/tau_realized`` (WrenchStamped, base_link): g(x̂, u*)
 - pub ``msv_allocation/diagnostics`` (DiagnosticArray): solve times, status, slack, fallback, linearization error
 
+u* goes out first; g(x̂, u*) and the diagnostics values follow through ``msv_ros.node_utils.defer`` (in a
+container: once the chain has reached the simulator, so that they do not delay its command).
+
 Bad input: τ* or x̂ with NaN/Inf or a wrong frame is rejected and reported; for a rejected τ* the last safe
 command is published again with the new stamp. A τ* whose stamp is not newer than the last one (duplicate or
 backwards) is not allocated again (that would apply the rate limits twice in one step): the last command is
@@ -36,7 +39,7 @@ from msv_allocation.core import AllocationInputError, AllocationResult, Allocato
 from msv_model.cybership2 import CyberShip2
 from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
-from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
+from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, defer, run_node
 
 
 @dataclass(frozen=True)
@@ -181,7 +184,7 @@ class AllocationNode(Node):
             self._publish_hold(stamp, t)
             return
         self._publish(stamp, t, res.u, res.tau)
-        self._report(t, res)
+        defer(self, self._report, t, res)  # after the chain: the simulator waits for u* only
 
     # ------------------------------------------------------------------ helpers
     def _maybe_rebuild(self) -> None:
@@ -196,16 +199,23 @@ class AllocationNode(Node):
         self.get_logger().info("allocation parameters changed: allocator rebuilt")
 
     def _publish(self, stamp: int, t: float, u: np.ndarray, tau: np.ndarray) -> None:
-        """u* and g(x̂, u*) stamped exactly ``stamp`` (ns, the stamp of τ*: lockstep pairs them by it)."""
+        """u* and g(x̂, u*) stamped exactly ``stamp`` (ns, the stamp of τ*: lockstep pairs them by it); g(x̂, u*),
+        which only the recorder and viewers read, after the chain (``defer``)."""
         self.pub_u.publish(wire.encode_actuators(t, u, stamp_ns=stamp))
-        if self.pub_tau.get_subscription_count() > 0 and np.isfinite(tau).all():  # for the recorder / viewers
+        defer(self, self._publish_realized, stamp, t, tau)
+
+    def _publish_realized(self, stamp: int, t: float, tau: np.ndarray) -> None:
+        if self.pub_tau.get_subscription_count() > 0 and np.isfinite(tau).all():
             self.pub_tau.publish(wire.encode_wrench(t, tau, Frame.BODY, stamp_ns=stamp))
 
     def _publish_hold(self, stamp: int, t: float) -> None:
         u = self.allocator.u_prev
         x = self._x_hat if self._x_hat is not None else np.zeros(6)
-        self.diag.count("held")
         self._publish(stamp, t, u, self.allocator.propulsion(x, u))
+        defer(self, self._report_held, t)  # in the order of the reports of the steps before
+
+    def _report_held(self, t: float) -> None:
+        self.diag.count("held")
         self.diag.set("status", Status.HELD.value)
         self.diag.update(t)
 

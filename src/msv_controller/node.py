@@ -13,6 +13,9 @@ namespace, docs/INTERFACES.md):
 - out ``controller/tau_feedback`` (WrenchStamped, base_link FLU): tau_fb before the feed-forwards.
 - out ``msv_controller/diagnostics`` (DiagnosticArray): see docs/CONTROLLER.md.
 
+tau*_c goes out first; tau_fb and the diagnostics values follow through ``msv_ros.node_utils.defer`` (in a
+container: once the chain has reached the simulator).
+
 Input pairing: when a feed-forward is on and its input has been seen before, the odometry of t_k waits until
 the d_hat (and wind) of t_k has arrived too, so the result does not depend on the order in which DDS delivers
 the estimator's messages (a second run gives the same tau). After ``sync_timeout`` seconds of wall time the
@@ -35,6 +38,7 @@ from rclpy.node import Node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from msv_controller.feedback_linearization import (
+    ControlOutput,
     FeedbackLinearizationConfig,
     FeedbackLinearizationController,
     ReferencePoint,
@@ -45,7 +49,7 @@ from msv_model import CyberShip2
 from msv_model.wind import true_wind_from_velocity
 from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
-from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
+from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, defer, run_node
 
 
 @dataclass(frozen=True)
@@ -340,6 +344,12 @@ class ControllerNode(Node):
         self._publish(t, tau, out.tau_fb)
         self._safe_tau, self._safe_tau_fb = tau, out.tau_fb
         self._last_t = t
+        d_hat_age = t - self._dist.t if self._dist.value is not None else -1.0
+        # the diagnostics values after the chain (the allocation waits for tau only); out and ref are this
+        # step's own arrays
+        defer(self, self._report, t, out, ref.eta, d_hat_age, time.perf_counter() - t0)
+
+    def _report(self, t: float, out: ControlOutput, eta_ref: np.ndarray, d_hat_age: float, compute_s: float) -> None:
         d = self.diag
         d.count("tau_published")
         d.set("t", t)
@@ -349,14 +359,18 @@ class ControllerNode(Node):
         d.set("tau_wind_ff", out.tau_w)
         d.set("error", out.error)
         d.set("error_dot", out.error_dot)
-        d.set("eta_ref", ref.eta)
-        d.set("d_hat_age", t - self._dist.t if self._dist.value is not None else -1.0)
-        d.set("compute_time_us", 1e6 * (time.perf_counter() - t0))
+        d.set("eta_ref", eta_ref)
+        d.set("d_hat_age", d_hat_age)
+        d.set("compute_time_us", 1e6 * compute_s)
         d.update(t)
 
     def _publish(self, t: float, tau: np.ndarray, tau_fb: np.ndarray) -> None:
+        """tau*_c now; tau_fb, which only the recorder and viewers read, after the chain (``defer``)."""
         self.pub_tau.publish(wire.encode_wrench(t, tau, Frame.BODY))
-        if self.pub_tau_fb.get_subscription_count() > 0:  # for the recorder / viewers only
+        defer(self, self._publish_feedback, t, tau_fb)
+
+    def _publish_feedback(self, t: float, tau_fb: np.ndarray) -> None:
+        if self.pub_tau_fb.get_subscription_count() > 0:
             self.pub_tau_fb.publish(wire.encode_wrench(t, tau_fb, Frame.BODY))
 
     def _publish_fallback(self, t: float) -> None:
@@ -364,6 +378,9 @@ class ControllerNode(Node):
         if not math.isfinite(t):
             t = self._last_t if self._last_t is not None else 0.0
         self._publish(t, self._safe_tau, self._safe_tau_fb)
+        defer(self, self._report_fallback, t)  # in the order of the reports of the steps before
+
+    def _report_fallback(self, t: float) -> None:
         self.diag.count("fallback_published")
         self.diag.update(t)
 

@@ -104,12 +104,34 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.2, busy_poll
         spinner.close()
 
 
+_DEFER_ATTR = "_msv_deferred"  # a node spun by a LeanSpinner: that spinner's queue of deferred calls
+
+
+def defer(node: Node, callback: Callable[..., Any], *args: Any) -> None:
+    """Run ``callback(*args)`` once the work that is ready now is done: for what a callback does after its
+    output is published (diagnostics, topics only the recorder reads), so that in a container it no longer
+    holds up the next node of the chain (the whole chain runs in one thread there).
+
+    Under a :class:`LeanSpinner` the call is queued and runs at the end of the spinner's wake-up, after every
+    message the wake-up's callbacks published to the process's own subscriptions has been served (in real time:
+    once the chain has reached the simulator). Under any other executor, and for a node no LeanSpinner spins
+    (tests that call callbacks directly), it runs at once. Pass the values the call needs as ``args``: by the
+    time it runs, the node may have handled further messages.
+    """
+    queue = getattr(node, _DEFER_ATTR, None)
+    if queue is None:
+        callback(*args)
+    else:
+        queue.append((node, callback, args))
+
+
 class LeanSpinner:
     """The loop of :func:`spin_lean`, one wake-up at a time (for a caller with a loop of its own, such as the
     launcher's ``/clock`` watch): ``spin_once(timeout)`` waits at most ``timeout`` s (default: until the
     fallback executor is due), serves the ready timers, drains the ready subscriptions, sweeps (``sweep``:
-    default for several nodes; at most ``max_sweeps``, and not past the fallback executor's time), and runs the
-    fallback executor when due. ``close()`` releases the handles and writes the trace (``MSV_TRACE``)."""
+    default for several nodes; at most ``max_sweeps``, and not past the fallback executor's time), runs the
+    fallback executor when due, and then the calls :func:`defer` queued. ``close()`` runs what is still queued,
+    releases the handles and writes the trace (``MSV_TRACE``)."""
 
     def __init__(self, nodes: Node | Sequence[Node], other_period: float = 0.2, busy_poll: bool = False,
                  sweep: bool | None = None, max_sweeps: int = 32) -> None:
@@ -136,6 +158,9 @@ class LeanSpinner:
         self._timers: list[tuple[Any, int, Callable[..., Any], Node]] = []
         self._wait_set: Any = None
         self._next_other = time.monotonic()
+        self._deferred: list[tuple[Node, Callable[..., Any], tuple[Any, ...]]] = []  # defer()
+        for node in self.group:
+            setattr(node, _DEFER_ATTR, self._deferred)
 
     def _refresh(self) -> None:
         """Rebuild the entity table and the wait set if the nodes' subscriptions or timers changed."""
@@ -207,6 +232,8 @@ class LeanSpinner:
             except ExternalShutdownException:  # the context went down between the check and the wait
                 return False
             self._next_other = time.monotonic() + self.other_period
+        if self._deferred and ctx.ok():
+            self._run_deferred()
         return ctx.ok()
 
     def _serve(self, entries: Sequence[tuple[Any, int, Callable[..., Any], Any, bool, bool, Node, str]],
@@ -225,7 +252,32 @@ class LeanSpinner:
                     trace.add(woke, a, time.perf_counter(), topic)
         return served
 
+    def _run_deferred(self) -> None:
+        """The calls :func:`defer` queued (and those they queue), in order."""
+        trace, queue = self.trace, self._deferred
+        i = 0
+        while i < len(queue):
+            node, callback, args = queue[i]
+            i += 1
+            a = time.perf_counter()
+            try:
+                _run(node, "a deferred call", callback, *args)
+            except BaseException:
+                del queue[:i]  # the failed call and those before it are done; the rest run at the next wake-up
+                raise
+            if trace is not None:
+                trace.add(a, a, time.perf_counter(), "deferred")
+        queue.clear()
+
     def close(self) -> None:
+        try:
+            if self._deferred and self.context.ok():
+                self._run_deferred()
+        finally:
+            for node in self.group:
+                if getattr(node, _DEFER_ATTR, None) is self._deferred:
+                    delattr(node, _DEFER_ATTR)
+            self._deferred.clear()
         if self.trace is not None:
             self.trace.dump(self.group[0].get_name() if len(self.group) == 1 else "container")
             self.trace = None

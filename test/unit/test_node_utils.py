@@ -212,6 +212,52 @@ def test_spinner_of_several_nodes_serves_a_chain_among_them_in_one_wake_up(rclpy
         spinner.close()
 
 
+def test_deferred_calls_run_after_the_chain_they_were_queued_in(rclpy_context):
+    """defer(): at once without a LeanSpinner; under one, at the end of the wake-up, after the messages its
+    callbacks published to the process's own nodes (the container's chain), in order, and at close()."""
+    import time
+
+    from std_msgs.msg import Int32
+
+    from msv_ros.node_utils import LeanSpinner, defer
+
+    first, second, talker = (Node(n, context=rclpy_context) for n in ("first_d", "second_d", "talker_d"))
+    events: list[str] = []
+    defer(first, events.append, "at once")  # not spun by a LeanSpinner yet
+    assert events == ["at once"]
+    events.clear()
+    to_b = first.create_publisher(Int32, "b_d", qos.COMMAND)
+
+    def on_a(m: Int32) -> None:
+        events.append(f"a{m.data}")
+        to_b.publish(Int32(data=m.data))
+        defer(first, events.append, f"deferred a{m.data}")
+        defer(first, lambda: defer(second, events.append, "queued by a deferred call"))
+
+    first.create_subscription(Int32, "a_d", on_a, qos.COMMAND)
+    second.create_subscription(Int32, "b_d", lambda m: events.append(f"b{m.data}"), qos.COMMAND)
+    start = talker.create_publisher(Int32, "a_d", qos.COMMAND)
+    spinner = LeanSpinner([first, second])
+    try:
+        deadline = time.monotonic() + 20
+        while min(start.get_subscription_count(), to_b.get_subscription_count()) < 1:
+            assert time.monotonic() < deadline, "no match"
+            spinner.spin_once(0.01)
+        spinner.spin_once(0.0)
+        start.publish(Int32(data=1))
+        while not events:
+            assert time.monotonic() < deadline, "not served"
+            spinner.spin_once(0.5)
+        assert events == ["a1", "b1", "deferred a1", "queued by a deferred call"]
+        events.clear()
+        defer(second, events.append, "left for close")
+    finally:
+        spinner.close()
+    assert events == ["left for close"]
+    defer(second, events.append, "after close")  # the spinner is gone: at once again
+    assert events[-1] == "after close"
+
+
 def test_match_reporter_reports_matched_publishers(rclpy_context):
     """A node's subscriptions' matched-publisher counts, latched on launcher/matched whenever they change; the
     lowest count where several subscriptions share a topic."""
