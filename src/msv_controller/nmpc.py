@@ -51,6 +51,7 @@ from msv_controller.collision import IPOPT_OPTIONS, ConstraintForm
 from msv_controller.nlp_compile import compiled_nlpsol
 from msv_controller.nmpc_collision import CollisionBlock, shift_stages
 from msv_guidance.path import SEG_PARAMS, PathWindow, WaypointPath, path_error_ca, path_point_ca, timing_law
+from msv_model.fastcall import BufferedSolver
 from msv_model.mariner import Mariner
 
 log = logging.getLogger(__name__)
@@ -421,6 +422,7 @@ class PathFollowingNMPC:
             "ipopt.max_wall_time": cfg.max_cpu_time,
             "ipopt.sb": "yes",
             "error_on_fail": False,
+            "calc_lam_p": False,  # the parameters' multipliers are not used: no extra gradient evaluation per solve
         }
         opts.update(IPOPT_OPTIONS)  # what the dual constraints need (collision.py)
         nlp = {"x": self._w, "p": self._p, "f": cost, "g": self._g}
@@ -432,7 +434,7 @@ class PathFollowingNMPC:
         self._nlp_full = nlp
         self.compiled_libraries: list[Any] = []  # the compiled NLPs in use (compiled_nlp_dir)
         self._solver = self._nlpsol("nmpc", nlp)
-        self._variants: dict[tuple[int, bool], ca.Function] = {(cfg.k_max, False): self._solver}
+        self._variants: dict[tuple[int, bool], BufferedSolver] = {(cfg.k_max, False): self._solver}
         # index helpers into w
         stride = N_XE + nu
         self._ix = np.array([[k * stride + i for i in range(N_XE)] for k in range(N + 1)])
@@ -703,8 +705,10 @@ class PathFollowingNMPC:
             solver = self._variants[k, warm] = self._nlpsol(name, nlp, warm)
         return solver
 
-    def _nlpsol(self, name: str, nlp: dict[str, Any], warm: bool = False) -> Any:
-        """IPOPT on ``nlp``: its functions compiled (``compiled_nlp_dir``), else evaluated by CasADi's SX VM.
+    def _nlpsol(self, name: str, nlp: dict[str, Any], warm: bool = False) -> BufferedSolver:
+        """IPOPT on ``nlp``: its functions compiled (``compiled_nlp_dir``), else evaluated by CasADi's SX VM;
+        called on numpy buffers (:class:`msv_model.fastcall.BufferedSolver`: the same solve without the DM
+        conversion of each argument and result, 0.5-1 ms per solve).
 
         The objective and constraints go through CasADi's common subexpression elimination first (``ca.cse``):
         the same functions with fewer operations (the Lagrangian Hessian of the NLP without obstacle slots
@@ -717,10 +721,10 @@ class PathFollowingNMPC:
             try:
                 solver, lib = compiled_nlpsol(name, nlp, opts, cfg.compiled_nlp_dir, cfg.compile_flags)
                 self.compiled_libraries.append(lib)
-                return solver
+                return BufferedSolver(solver)
             except Exception as exc:  # noqa: BLE001 - slower, not broken: the symbolic NLP solves the same
                 log.warning("compiled NLP %s unavailable (%s): CasADi evaluates it symbolically", name, exc)
-        return ca.nlpsol(name, "ipopt", nlp, opts)
+        return BufferedSolver(ca.nlpsol(name, "ipopt", nlp, opts))
 
     @property
     def n_nlps(self) -> int:

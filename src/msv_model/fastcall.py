@@ -63,3 +63,62 @@ class BufferedFunction:
     def first(self, *args: Any) -> np.ndarray:
         """The first output only (a copy: safe to keep)."""
         return self(*args)[0].copy()
+
+
+class BufferedSolver:
+    """A casadi Function with dense inputs and outputs (an ``nlpsol``), called by keyword on preallocated buffers.
+
+    ``solver(x0=..., p=..., lbx=...)`` as for the Function itself, but the arguments are copied into numpy
+    buffers and the Function evaluates on them (``casadi.Function.buffer``) instead of converting each argument
+    to a DM and each result back: for the NMPC's NLPs (8 inputs, 6 outputs of up to ~1000 values) that
+    conversion took 0.5-1 ms per solve. Inputs not given take the Function's defaults (``default_in``), as in
+    a keyword call. Returns a dict of new arrays (1-D), scalars (1x1 outputs, such as ``f``) as floats.
+    :meth:`stats` gives the statistics of the last call (those of the buffer's own memory, like
+    ``Function.stats()`` after a call). An evaluation that fails raises RuntimeError, as the call would.
+
+    Parameters
+    ----------
+    fun : casadi.Function whose inputs and outputs are all dense column vectors (nlpsol's are).
+    """
+
+    def __init__(self, fun: ca.Function) -> None:
+        for what, n, sp in (("input", fun.n_in(), fun.sparsity_in), ("output", fun.n_out(), fun.sparsity_out)):
+            for i in range(n):
+                if not (sp(i).is_dense() and sp(i).size2() == 1):
+                    raise ValueError(f"BufferedSolver: {what} {i} of {fun.name()} is not a dense column")
+        self.fun = fun
+        self._buf, self._eval = fun.buffer()
+        self._names_in = fun.name_in()
+        self._in = [np.zeros(fun.nnz_in(i)) for i in range(fun.n_in())]
+        self._defaults = [float(fun.default_in(i)) for i in range(fun.n_in())]
+        self._out = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
+        self._names_out = fun.name_out()
+        self._scalar = [fun.size1_out(i) == 1 for i in range(fun.n_out())]  # 1x1: returned as a float
+        for i, a in enumerate(self._in):
+            self._buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
+        for i, r in enumerate(self._out):
+            self._buf.set_res(i, memoryview(r))  # type: ignore[call-arg, arg-type]
+
+    def __call__(self, **kwargs: Any) -> dict[str, Any]:
+        unknown = set(kwargs) - set(self._names_in)
+        if unknown:
+            raise ValueError(f"{self.fun.name()}: no input(s) {sorted(unknown)}; inputs are {self._names_in}")
+        for name, dst, default in zip(self._names_in, self._in, self._defaults, strict=True):
+            v = kwargs.get(name)
+            if v is None:
+                dst[...] = default
+            else:
+                try:
+                    dst[...] = v
+                except ValueError:  # e.g. an (n, 1) column
+                    dst[...] = np.ravel(v, order="F")
+        self._eval()
+        ret = self._buf.ret()
+        if ret != 0:
+            raise RuntimeError(f"evaluation of {self.fun.name()} failed (return code {ret})")
+        return {name: float(r[0]) if scalar else r.copy()
+                for name, r, scalar in zip(self._names_out, self._out, self._scalar, strict=True)}
+
+    def stats(self) -> dict[str, Any]:
+        """Statistics of the last call (``return_status``, ``iter_count``, timings, ...)."""
+        return self._buf.stats()  # type: ignore[no-any-return]

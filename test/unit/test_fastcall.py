@@ -1,12 +1,13 @@
-"""BufferedFunction equals the plain casadi call, for vectors, matrices, SX and MX."""
+"""BufferedFunction equals the plain casadi call, for vectors, matrices, SX and MX; BufferedSolver the keyword call."""
 
 from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+import pytest
 
 from msv_model import CyberShip2
-from msv_model.fastcall import BufferedFunction
+from msv_model.fastcall import BufferedFunction, BufferedSolver
 
 
 def test_equals_plain_call_on_the_model() -> None:
@@ -31,3 +32,32 @@ def test_matrix_inputs_outputs_and_mx() -> None:
     y2, _ = bf(2 * a, np.zeros(3))
     np.testing.assert_allclose(y, a @ [1.0, 2.0, 3.0])  # copy=True: earlier results are kept
     np.testing.assert_allclose(y2, 0.0)
+
+
+def test_buffered_solver_equals_the_keyword_call_of_an_nlpsol() -> None:
+    """The same solve as ``nlpsol(**kwargs)``: same x, f, g, multipliers and statistics, defaults for the inputs
+    not given, new arrays per call; a bad input name or a non-dense function is refused."""
+    x = ca.MX.sym("x", 3)
+    p = ca.MX.sym("p", 2)
+    nlp = {"x": x, "p": p, "f": ca.sumsqr(x - ca.vertcat(p, 1.0)) + x[0] * x[2],
+           "g": ca.vertcat(x[0] + x[1], x[1] * x[2])}
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"}
+    plain = ca.nlpsol("s", "ipopt", nlp, opts)
+    buffered = BufferedSolver(ca.nlpsol("s", "ipopt", nlp, opts))
+    args = {"x0": np.array([0.5, 0.1, -0.2]), "p": np.array([2.0, -1.0]), "lbx": np.array([-3.0, -3.0, 0.0]),
+            "lbg": np.array([-np.inf, 0.1]), "ubg": np.array([1.0, np.inf])}
+    ref = plain(**args)
+    out = buffered(**args)
+    assert isinstance(out["f"], float) and out["f"] == float(ref["f"])
+    for key in ("x", "g", "lam_x", "lam_g"):
+        assert np.array_equal(out[key], np.asarray(ref[key]).ravel()), key
+    assert buffered.stats()["iter_count"] == plain.stats()["iter_count"] > 0
+    assert buffered.stats()["return_status"] == plain.stats()["return_status"] == "Solve_Succeeded"
+    again = buffered(**args)
+    assert again["x"] is not out["x"] and np.array_equal(again["x"], out["x"])
+    # an input not given takes its default (ubx = +inf), as in the keyword call
+    assert np.array_equal(buffered(p=args["p"])["x"], np.asarray(plain(p=args["p"])["x"]).ravel())
+    with pytest.raises(ValueError, match="no input"):
+        buffered(x_init=args["x0"])
+    with pytest.raises(ValueError, match="not a dense column"):
+        BufferedSolver(ca.Function("m", [x], [ca.reshape(ca.vertcat(x, x), 3, 2)]))
