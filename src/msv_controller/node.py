@@ -142,6 +142,8 @@ class ControllerNode(Node):
         self.pub_tau_fb = self.create_publisher(WrenchStamped, "controller/tau_feedback", qos.COMMAND)
 
         self._reference: ReferenceTrajectory | None = None
+        # the reference at the next step's expected stamp, evaluated after this step's chain (_look_ahead)
+        self._ref_ahead: tuple[ReferenceTrajectory, float, ReferencePoint] | None = None
         self._hold_eta: np.ndarray | None = None
         self._dist = _Input()
         self._wind = _Input()
@@ -313,6 +315,9 @@ class ControllerNode(Node):
 
     def _reference_at(self, t: float, x_hat: np.ndarray) -> ReferencePoint:
         if self._reference is not None:
+            ahead, self._ref_ahead = self._ref_ahead, None
+            if ahead is not None and ahead[0] is self._reference and ahead[1] == t:
+                return ahead[2]
             return ReferencePoint(*self._reference.evaluate(t))
         if self._hold_eta is None:
             self._hold_eta = x_hat[:3].copy()
@@ -343,11 +348,23 @@ class ControllerNode(Node):
             )
         self._publish(t, tau, out.tau_fb)
         self._safe_tau, self._safe_tau_fb = tau, out.tau_fb
-        self._last_t = t
+        t_prev, self._last_t = self._last_t, t
         d_hat_age = t - self._dist.t if self._dist.value is not None else -1.0
         # the diagnostics values after the chain (the allocation waits for tau only); out and ref are this
         # step's own arrays
         defer(self, self._report, t, out, ref.eta, d_hat_age, time.perf_counter() - t0)
+        if self._reference is not None and t_prev is not None and t > t_prev:
+            defer(self, self._look_ahead, self._reference, t, t_prev)
+
+    def _look_ahead(self, reference: ReferenceTrajectory, t: float, t_prev: float) -> None:
+        """Evaluate the reference at the stamp the next odometry has if the steps stay regular (in integer ns,
+        as the stamps are); the next step uses it only for exactly that reference and stamp."""
+        ns = round(t * 1e9)
+        t_next = convert.from_stamp_ns(2 * ns - round(t_prev * 1e9))
+        try:
+            self._ref_ahead = (reference, t_next, ReferencePoint(*reference.evaluate(t_next)))
+        except ValueError:  # the step evaluates it again and reports the failure
+            self._ref_ahead = None
 
     def _report(self, t: float, out: ControlOutput, eta_ref: np.ndarray, d_hat_age: float, compute_s: float) -> None:
         d = self.diag
