@@ -143,6 +143,7 @@ class _Ahead:
     x: np.ndarray
     P: np.ndarray
     A: np.ndarray
+    finite: bool  # x and P finite
     jacobian_fallbacks: int  # finite-difference Jacobians it needed (counted when it is used)
 
 
@@ -359,7 +360,8 @@ class Estimator:
             return None
         finally:
             fallbacks, model.jacobian_fallbacks = model.jacobian_fallbacks - n0, n0
-        self._ahead = _Ahead(self._t_ns, self._dt_ns, self._input_key(), x, P, A, fallbacks)
+        finite = bool(np.isfinite(x).all() and np.isfinite(P).all())
+        self._ahead = _Ahead(self._t_ns, self._dt_ns, self._input_key(), x, P, A, finite, fallbacks)
         return (self._t_ns + self._dt_ns) / NS, x, P
 
     def _input_key(self) -> bytes:
@@ -419,9 +421,10 @@ class Estimator:
                     a = self._prepared(dt_ns)
                     if a is None:
                         f.predict(self.u, dt_ns / NS)
+                        ok = bool(np.isfinite(f.x).all() and np.isfinite(f.P).all())
                     else:
                         f.apply_prediction(a.x, a.P, a.A)
-                    ok = bool(np.isfinite(f.x).all() and np.isfinite(f.P).all())
+                        ok = a.finite
                 except (np.linalg.LinAlgError, RuntimeError, ValueError):
                     ok = False
                 if not ok:  # keep the last finite estimate, let time advance
