@@ -89,10 +89,11 @@ def reference_run(duration: float) -> tuple[list[tuple[float, np.ndarray, list[O
 
 
 def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = None,
-           slot_variants: bool = True, warm_start_duals: bool | None = None) -> dict[str, float]:
-    """Re-solve the recorded situations in order with a fresh controller; the row's figures."""
+           slot_variants: bool = True, warm_start_duals: bool | None = None, **cfg_kw: object) -> dict[str, float]:
+    """Re-solve the recorded situations in order with a fresh controller (``cfg_kw``: further NMPCConfig
+    fields); the row's figures."""
     path, _ = pf_kiel_path()
-    cfg = NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants)
+    cfg = replace(NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants), **cfg_kw)
     if warm_start_duals is not None:
         cfg = replace(cfg, warm_start_duals=warm_start_duals)
     if k_max is not None:  # fewer obstacle slots than the default (k_max = 0: the NLP without collision avoidance)
@@ -119,7 +120,8 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
         "nlp_med": float(np.median(nlp)), "nlp_mean": float(np.mean(nlp)),
         "dual_before": float(dual_b[with_obs].mean()) if with_obs.any() else 0.0,
         "dual_after": float(dual_a[with_obs].mean()) if with_obs.any() else 0.0,
-        "cull_sum": float(cull.sum()), "solve_sum": float(solve.sum()), "iters_med": float(np.median(iters)),
+        "cull_sum": float(cull.sum()), "solve_sum": float(solve.sum()),
+        "solve_sum_but_max": float(solve.sum() - solve.max()), "iters_med": float(np.median(iters)),
         "iters_max": float(iters.max()), "iters_sum": float(iters.sum()), "acceptable": float(acc.sum()),
     }
 
@@ -153,6 +155,8 @@ def main() -> None:
         if form is ConstraintForm.SIGNED_DISTANCE:
             # the same with one NLP of all slots (slot_variants off), and its floors: 0 or 1 obstacle slot
             variants["single"] = dict(form=form, culling=True, slot_variants=False)
+            # culling without the vessel-face rule (7.61b)
+            variants["no_vessel_faces"] = dict(form=form, culling=True, cull_backface_vessel=False)
             for k in (0, 1):
                 variants[f"floor{k}"] = dict(form=form, culling=True, k_max=k, slot_variants=False)
             # IPOPT's dual warm start against none, with and without culling
@@ -162,6 +166,7 @@ def main() -> None:
         best = best_replays(variants, situations, args.repeats)
         if form is ConstraintForm.SIGNED_DISTANCE:
             single = best["single"]
+            no_vf = best["no_vessel_faces"]
             floor = {k: best[f"floor{k}"] for k in (0, 1)}
             wsd = {(c, w): best[f"wsd{int(w)}_{'on' if c else 'off'}"] for c in (True, False) for w in (False, True)}
         res = {True: best["on"], False: best["off"]}
@@ -223,6 +228,10 @@ def main() -> None:
     md.append(row("signed_distance, one NLP with all slots (`slot_variants` off)", "on", single, s_red,
                   single["cull_sum"] / off_sd["solve_sum"], s_nlp,
                   (single["cull_sum"] + single["solve_sum"]) / off_sd["solve_sum"]))
+    v_red = 100.0 * (1.0 - no_vf["dual_after"] / no_vf["dual_before"]) if no_vf["dual_before"] else 0.0
+    md.append(row("signed_distance, without the vessel-face rule (7.61b) (`cull_backface_vessel` off)", "on", no_vf,
+                  v_red, no_vf["cull_sum"] / off_sd["solve_sum"], no_vf["solve_sum"] / off_sd["solve_sum"],
+                  (no_vf["cull_sum"] + no_vf["solve_sum"]) / off_sd["solve_sum"]))
     md += ["", "The same situations with fewer obstacle slots (form signed_distance, culling on, one NLP; the "
            "obstacles beyond the slots are ignored, so these rows are not safe controllers, only the cost floor of "
            "the NLP):", "",
@@ -255,6 +264,8 @@ def main() -> None:
     off_med = {name: r["solve_med"] for name, c, r, *_ in rows if c == "off"}
     med_nlp = [r[2]["solve_med"] / off_med[r[0]] for r in on]
     med_it = [r[2]["it_med"] / off_med[r[0]] for r in on]
+    off_but_max = {name: r["solve_sum_but_max"] for name, c, r, *_ in rows if c == "off"}
+    but_max = [r[2]["solve_sum_but_max"] / off_but_max[r[0]] for r in on]
     # whole iterations with culling against whole iterations without (the NLP and its obstacle preparation both)
     off_it = {name: r for name, c, r, *_ in rows if c == "off"}
     it_it_med = [r[2]["it_med"] / off_it[r[0]]["it_med"] for r in on]
@@ -269,7 +280,9 @@ def main() -> None:
            "the solve time without: read as the culling's own cost (cull/solve(off) <= 0.5) met by "
            f"{sum(r[4] <= 0.5 for r in on)} of {len(on)} forms; read as the NLP with culling (solve(on)/solve(off) "
            f"<= 0.5) met by {sum(r[5] <= 0.5 for r in on)} of {len(on)} forms "
-           f"({min(r[5] for r in on):.2f}-{max(r[5] for r in on):.2f}; {s_nlp:.2f} with one NLP of all slots); read "
+           f"({min(r[5] for r in on):.2f}-{max(r[5] for r in on):.2f}; {s_nlp:.2f} with one NLP of all slots; "
+           f"{min(but_max):.2f}-{max(but_max):.2f} without each row's largest solve, which can be one solve that "
+           f"hit the 0.5 s budget); read "
            "as the whole iteration with culling (iteration(on)/solve(off) <= 0.5) met by "
            f"{sum(r[6] <= 0.5 for r in on)} of {len(on)} forms ({min(r[6] for r in on):.2f}-"
            f"{max(r[6] for r in on):.2f}). The same two readings on the medians instead of the totals (the "

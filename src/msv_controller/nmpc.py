@@ -161,6 +161,12 @@ class NMPCConfig:
     side_offset: float = 50.0
     solid_angle_min: float = 15.0
     cull_guard_margin: float = 40.0  # m, culling's proximity guard radius L_oa/2 + d_safe + this (guard_radius)
+    # the rules of Sec. 7.5, each on or off: view frustum (7.58), occlusion (7.59)-(7.60), backface culling of
+    # the obstacle faces (7.61a) and of the vessel faces (7.61b); all on, as in the thesis
+    cull_frustum: bool = True
+    cull_occlusion: bool = True
+    cull_backface_obstacle: bool = True
+    cull_backface_vessel: bool = True
     # solve an NLP with only the slots that have a free dual variable this iteration (see the module docstring);
     # False: always the NLP with all k_max slots
     slot_variants: bool = True

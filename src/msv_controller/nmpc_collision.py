@@ -147,7 +147,9 @@ class CollisionBlock:
         self.cull_guard = 0.5 * model.geometry.L_oa + cfg.d_safe + cfg.cull_guard_margin
         self.cull_cfg = CullingConfig(view_angle=float(np.deg2rad(cfg.view_angle_deg)), far_plane=cfg.far_plane,
                                       side_offset=cfg.side_offset, solid_angle_min=cfg.solid_angle_min,
-                                      guard_radius=self.cull_guard)
+                                      frustum=cfg.cull_frustum, occlusion=cfg.cull_occlusion,
+                                      backface_obstacle=cfg.cull_backface_obstacle,
+                                      backface_vessel=cfg.cull_backface_vessel, guard_radius=self.cull_guard)
         self._model = model
 
     @cached_property

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -142,6 +143,14 @@ def test_culling_reduces_dual_variables() -> None:
     # slightly different NLP may differ at the horizon end)
     np.testing.assert_allclose(res.u_plan[:7], res_off.u_plan[:7], atol=np.deg2rad(0.5))
     np.testing.assert_allclose(res.x_pred[:, :2], res_off.x_pred[:, :2], atol=1.0)
+    # each rule can be switched off (cull_* of NMPCConfig): without (7.61b) no vessel face is culled, and the
+    # other rules cull what they did
+    no_vessel = PathFollowingNMPC(replace(cfg, cull_backface_vessel=False))
+    no_vessel.set_path(STRAIGHT)
+    res_nv = no_vessel.step(0.0, no_vessel.model.initial_state(), [obs])
+    assert res_nv.culled_by["backface_vessel"] == 0
+    assert res_nv.culled_by["backface_obstacle"] == res.culled_by["backface_obstacle"]
+    assert res_nv.n_dual_lambda_after > res.n_dual_lambda_after  # the vessel faces (7.61b) culled
 
 
 WALL = np.array([[20.0, 1500.0], [20.0, -1500.0], [-20.0, -1500.0], [-20.0, 1500.0]])
