@@ -80,6 +80,7 @@ parameters:
       mpc.far_plane: 200.0
       mpc.side_offset: 50.0
       mpc.solid_angle_min: 15.0
+      mpc.cull_backface_vessel: true       # (7.61b) as in the thesis; false solved faster here (docs/MPC.md)
       mpc.max_cpu_time: 5.0                # lockstep: a solve ends on max_iter / tolerance, not on the load
 # Real-time runs (msv-launch --realtime): the MPC's CPU budget back to its default (0.5 s, a fifth of the 2.46 s
 # MPC step; the 5 s above only makes lockstep solves independent of the machine's load), and the OCP solved in
