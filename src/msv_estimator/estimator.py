@@ -35,7 +35,6 @@ from msv_estimator.models import (
     initial_mean,
     measurement_covariance,
 )
-from msv_model.wind import true_wind_velocity
 
 NS = 1_000_000_000
 
@@ -237,8 +236,7 @@ class Estimator:
     @property
     def disturbance(self) -> np.ndarray | None:
         """d_hat (NED force [N, N, N m]) or None for models without a disturbance state."""
-        s = self.model.idx_d
-        return None if s is None else self._f.x[s].copy()
+        return self.model.disturbance_of(self._f.x)
 
     @property
     def wind(self) -> tuple[float, float] | None:
@@ -248,8 +246,7 @@ class Estimator:
 
     def wind_velocity_ned(self) -> np.ndarray | None:
         """Estimated true wind velocity v_w,t (5.58) (air motion, NED [m/s, m/s]) or None."""
-        w = self.wind
-        return None if w is None else np.array(true_wind_velocity(*w), dtype=float)
+        return self.model.wind_velocity_of(self._f.x)
 
     @property
     def coasting(self) -> bool:

@@ -104,6 +104,18 @@ class ObserverModel:
     def n_y(self) -> int:
         return int(self.y_angle.size)
 
+    def disturbance_of(self, x: np.ndarray) -> np.ndarray | None:
+        """d_hat of the state ``x`` (NED force [N, N, N m], a new array), or None without a disturbance state."""
+        return None if self.idx_d is None else x[self.idx_d].copy()
+
+    def wind_velocity_of(self, x: np.ndarray) -> np.ndarray | None:
+        """True wind velocity v_w,t (5.58) (air motion, NED [m/s, m/s]) of the wind state [V_wt, beta_wt] of
+        ``x``, or None without a wind state."""
+        if self.idx_wind is None:
+            return None
+        s = x[self.idx_wind]
+        return np.array(wind.true_wind_velocity(float(s[0]), float(s[1])), dtype=float)
+
     def Q(self, dt: float) -> np.ndarray:
         """Discrete process noise covariance Q_k = G Q_c G^T dt (module docstring)."""
         return self._G_Qc_Gt * dt

@@ -60,7 +60,7 @@ from sensor_msgs.msg import JointState
 from msv_estimator.config import EstimatorConfig, ModelKind, config_from_parameters, validate
 from msv_estimator.estimator import COUNTER_KEYS, Estimator, MeasurementStatus, StepReport, TickStatus
 from msv_estimator.models import Channel, ObserverModel
-from msv_model.wind import apparent_wind_from_vector, true_wind_velocity
+from msv_model.wind import apparent_wind_from_vector
 from msv_ros import qos, wire
 from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame, MessageError
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
@@ -381,12 +381,9 @@ def _encode_outputs(model: ObserverModel, t: float, x: np.ndarray, P: np.ndarray
                     ) -> tuple[bytes | None, bytes | None, bytes]:
     """The serialized d_hat (None without a disturbance state), wind (None without a wind state) and odometry of
     the estimate (x, P) at t, as published (module docstring)."""
-    dist = wind = None
-    if model.idx_d is not None:
-        dist = wire.encode_wrench(t, x[model.idx_d], Frame.WORLD)
-    if model.idx_wind is not None:
-        s = x[model.idx_wind]
-        wind = wire.encode_vector3_stamped(t, np.array(true_wind_velocity(float(s[0]), float(s[1]))), Frame.WORLD)
+    d, w = model.disturbance_of(x), model.wind_velocity_of(x)
+    dist = None if d is None else wire.encode_wrench(t, d, Frame.WORLD)
+    wind = None if w is None else wire.encode_vector3_stamped(t, w, Frame.WORLD)
     return dist, wind, wire.encode_odometry(t, x[0:3], x[3:6], P[0:6, 0:6])
 
 
