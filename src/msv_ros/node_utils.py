@@ -51,6 +51,8 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 
 from msv_ros import qos
 from msv_ros.convert import Level, MessageError, diagnostics_msg
@@ -71,7 +73,8 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.2, busy_poll
     Subscriptions and timers of all ``nodes`` are served from one wait set, rebuilt only when their entities
     change, and every ready subscription is drained (all queued messages) per wake-up; rclpy's executor instead
     builds a new wait set and an asyncio-style task for every callback (~80 us each in Python here). Everything
-    else (parameter services, other waitables) is served by a SingleThreadedExecutor every ``other_period`` s
+    else (parameter services, other waitables; not the subscriptions and timers, which only this loop serves)
+    is served by a SingleThreadedExecutor every ``other_period`` s
     (a parameter set waits at most that long; one such round over the five nodes of the DP container took
     0.26 ms median, 0.65 ms mean: 1.3 % of a lockstep run's wall time at the former 50 ms, 0.3 % at 200 ms).
     Callbacks run in this thread, in order (nodes in the given order); exceptions propagate, with a note naming
@@ -102,6 +105,17 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.2, busy_poll
                 break
     finally:
         spinner.close()
+
+
+class _OthersExecutor(SingleThreadedExecutor):
+    """The LeanSpinner's executor for everything but subscriptions and timers (parameter services, clients,
+    guard conditions, waitables): those are the spinner's own. Without the filter a message that arrived just
+    before this executor's turn could be taken by it, outside the spinner's order and its error notes."""
+
+    def can_execute(self, entity: Any) -> bool:
+        if isinstance(entity, (Subscription, Timer)):
+            return False
+        return super().can_execute(entity)
 
 
 _DEFER_ATTR = "_msv_deferred"  # a node spun by a LeanSpinner: that spinner's queue of deferred calls
@@ -147,7 +161,7 @@ class LeanSpinner:
         if self.trace is not None:
             self.trace.trace_publishes()
         self.context = self.group[0].context
-        self._fallback = SingleThreadedExecutor(context=self.context)
+        self._fallback = _OthersExecutor(context=self.context)
         for node in self.group:
             self._fallback.add_node(node)
         self._stack = contextlib.ExitStack()

@@ -258,6 +258,39 @@ def test_deferred_calls_run_after_the_chain_they_were_queued_in(rclpy_context):
     assert events[-1] == "after close"
 
 
+def test_the_spinners_other_executor_never_takes_a_message(rclpy_context):
+    """The executor that serves parameter services every other_period leaves subscriptions (and timers) to the
+    spinner: a message pending at its turn is served by the spinner, with its error notes and in its order."""
+    import time
+
+    from std_msgs.msg import Int32
+
+    from msv_ros.node_utils import LeanSpinner
+
+    node, talker = Node("served", context=rclpy_context), Node("talker_o", context=rclpy_context)
+    got: list[int] = []
+    node.create_subscription(Int32, "o", lambda m: got.append(m.data), qos.COMMAND)
+    pub = talker.create_publisher(Int32, "o", qos.COMMAND)
+    spinner = LeanSpinner(node)
+    try:
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() < 1:
+            assert time.monotonic() < deadline, "no match"
+            spinner.spin_once(0.01)
+        pub.publish(Int32(data=5))
+        time.sleep(0.3)  # delivered by now
+        spinner._fallback.spin_once(timeout_sec=0.2)
+        assert got == []  # not the other executor's
+        while not got:
+            assert time.monotonic() < deadline, "not served"
+            spinner.spin_once(0.5)
+        assert got == [5]
+    finally:
+        spinner.close()
+        node.destroy_node()
+        talker.destroy_node()
+
+
 def test_match_reporter_reports_matched_publishers(rclpy_context):
     """A node's subscriptions' matched-publisher counts, latched on launcher/matched whenever they change; the
     lowest count where several subscriptions share a topic."""
