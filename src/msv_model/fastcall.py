@@ -74,7 +74,9 @@ class BufferedSolver:
     conversion took 0.5-1 ms per solve. Inputs not given take the Function's defaults (``default_in``), as in
     a keyword call. Returns a dict of new arrays (1-D), scalars (1x1 outputs, such as ``f``) as floats.
     :meth:`stats` gives the statistics of the last call (those of the buffer's own memory, like
-    ``Function.stats()`` after a call). An evaluation that fails raises RuntimeError, as the call would.
+    ``Function.stats()`` after a call). An evaluation that fails raises RuntimeError, as the call would. One
+    instance has one set of buffers: call it from one thread at a time (the NMPC node's solves run one at a
+    time, in line or in its single worker thread).
 
     Parameters
     ----------
