@@ -359,8 +359,8 @@ class ControllerNode(Node):
     def _look_ahead(self, reference: ReferenceTrajectory, t: float, t_prev: float) -> None:
         """Evaluate the reference at the stamp the next odometry has if the steps stay regular (in integer ns,
         as the stamps are); the next step uses it only for exactly that reference and stamp."""
-        ns = round(t * 1e9)
-        t_next = convert.from_stamp_ns(2 * ns - round(t_prev * 1e9))
+        ns = convert.stamp_ns(convert.to_stamp(t))
+        t_next = convert.from_stamp_ns(2 * ns - convert.stamp_ns(convert.to_stamp(t_prev)))
         try:
             self._ref_ahead = (reference, t_next, ReferencePoint(*reference.evaluate(t_next)))
         except ValueError:  # the step evaluates it again and reports the failure

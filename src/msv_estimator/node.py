@@ -242,7 +242,7 @@ class EstimatorNode(Node):
         if self._missing(t):  # the tick will fuse a measurement: it publishes another estimate
             return
         try:
-            self._ahead_msgs = ((t, x.tobytes(), P.tobytes()), _encode_outputs(self.est.model, t, x, P))
+            self._ahead_msgs = (_estimate_key(t, x, P), _encode_outputs(self.est.model, t, x, P))
         except MessageError:  # a non-finite prediction: the tick keeps the last estimate and reports it
             pass
 
@@ -339,7 +339,7 @@ class EstimatorNode(Node):
         x, P = est.x, est.P
         ahead, self._ahead_msgs = self._ahead_msgs, None
         try:
-            if ahead is not None and ahead[0] == (t, x.tobytes(), P.tobytes()):
+            if ahead is not None and ahead[0] == _estimate_key(t, x, P):
                 dist, wind, odom = ahead[1]  # encoded by _prepare_next from this very estimate
             else:
                 dist, wind, odom = _encode_outputs(est.model, t, x, P)
@@ -375,6 +375,11 @@ class EstimatorNode(Node):
             if c[k] > self._reported[k]:
                 self.diag.problem(k, f"{c[k]} so far (estimator core)")
                 self._reported[k] = c[k]
+
+
+def _estimate_key(t: float, x: np.ndarray, P: np.ndarray) -> tuple[float, bytes, bytes]:
+    """What identifies an estimate's messages exactly (the look-ahead's test for reusing them)."""
+    return t, x.tobytes(), P.tobytes()
 
 
 def _encode_outputs(model: ObserverModel, t: float, x: np.ndarray, P: np.ndarray

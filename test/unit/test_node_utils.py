@@ -45,6 +45,17 @@ def _validate(cfg: Cfg) -> None:
         raise ValueError(f"dt must be > 0, got {cfg.dt}")
 
 
+def _spin_until(spinner, done, what: str, step: float = 0.5, timeout: float = 20.0) -> None:
+    """Wake the LeanSpinner (at most ``step`` s each) until ``done()``; AssertionError naming ``what`` after
+    ``timeout`` s."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not done():
+        assert time.monotonic() < deadline, what
+        spinner.spin_once(step)
+
+
 def test_parameters_defaults_overrides_and_validation(rclpy_context):
     overrides = [Parameter("dt", value=1), Parameter("model", value="WIND"), Parameter("wind.speed", value=3)]
     node = Node("p", context=rclpy_context, parameter_overrides=overrides)
@@ -171,7 +182,6 @@ def test_spin_lean_serves_subscriptions_timers_and_sim_time(rclpy_context):
 def test_spinner_of_several_nodes_serves_a_chain_among_them_in_one_wake_up(rclpy_context, sweep):
     """A container's lockstep step is a chain of messages among its own nodes: with sweeps (the default for
     several nodes) one wake-up serves it to the end; without, every hop waits for the next wake-up."""
-    import time
 
     from std_msgs.msg import Int32
 
@@ -193,20 +203,14 @@ def test_spinner_of_several_nodes_serves_a_chain_among_them_in_one_wake_up(rclpy
     start = talker.create_publisher(Int32, "a", qos.COMMAND)
     spinner = LeanSpinner([first, second], sweep=sweep)
     try:
-        deadline = time.monotonic() + 20
-        while min(start.get_subscription_count(), to_b.get_subscription_count(), to_c.get_subscription_count()) < 1:
-            assert time.monotonic() < deadline, "no match"
-            spinner.spin_once(0.01)
+        pubs = (start, to_b, to_c)
+        _spin_until(spinner, lambda: min(p.get_subscription_count() for p in pubs) >= 1, "no match", 0.01)
         spinner.spin_once(0.0)  # anything pending from the start-up
         start.publish(Int32(data=1))
-        while not got_a:
-            assert time.monotonic() < deadline, "first hop not served"
-            spinner.spin_once(0.5)
+        _spin_until(spinner, lambda: bool(got_a), "first hop not served")
         # the wake-up that served the first hop: with sweeps it served the whole chain
         assert ends == ([3] if sweep else [])
-        while not ends:
-            assert time.monotonic() < deadline, "chain not served"
-            spinner.spin_once(0.5)
+        _spin_until(spinner, lambda: bool(ends), "chain not served")
         assert ends == [3]
     finally:
         spinner.close()
@@ -215,7 +219,6 @@ def test_spinner_of_several_nodes_serves_a_chain_among_them_in_one_wake_up(rclpy
 def test_deferred_calls_run_after_the_chain_they_were_queued_in(rclpy_context):
     """defer(): at once without a LeanSpinner; under one, at the end of the wake-up, after the messages its
     callbacks published to the process's own nodes (the container's chain), in order, and at close()."""
-    import time
 
     from std_msgs.msg import Int32
 
@@ -239,15 +242,11 @@ def test_deferred_calls_run_after_the_chain_they_were_queued_in(rclpy_context):
     start = talker.create_publisher(Int32, "a_d", qos.COMMAND)
     spinner = LeanSpinner([first, second])
     try:
-        deadline = time.monotonic() + 20
-        while min(start.get_subscription_count(), to_b.get_subscription_count()) < 1:
-            assert time.monotonic() < deadline, "no match"
-            spinner.spin_once(0.01)
+        _spin_until(spinner, lambda: min(start.get_subscription_count(), to_b.get_subscription_count()) >= 1,
+                    "no match", 0.01)
         spinner.spin_once(0.0)
         start.publish(Int32(data=1))
-        while not events:
-            assert time.monotonic() < deadline, "not served"
-            spinner.spin_once(0.5)
+        _spin_until(spinner, lambda: bool(events), "not served")
         assert events == ["a1", "b1", "deferred a1", "queued by a deferred call"]
         events.clear()
         defer(second, events.append, "left for close")
@@ -273,17 +272,12 @@ def test_the_spinners_other_executor_never_takes_a_message(rclpy_context):
     pub = talker.create_publisher(Int32, "o", qos.COMMAND)
     spinner = LeanSpinner(node)
     try:
-        deadline = time.monotonic() + 20
-        while pub.get_subscription_count() < 1:
-            assert time.monotonic() < deadline, "no match"
-            spinner.spin_once(0.01)
+        _spin_until(spinner, lambda: pub.get_subscription_count() >= 1, "no match", 0.01)
         pub.publish(Int32(data=5))
         time.sleep(0.3)  # delivered by now
         spinner._fallback.spin_once(timeout_sec=0.2)
         assert got == []  # not the other executor's
-        while not got:
-            assert time.monotonic() < deadline, "not served"
-            spinner.spin_once(0.5)
+        _spin_until(spinner, lambda: bool(got), "not served")
         assert got == [5]
     finally:
         spinner.close()
