@@ -16,8 +16,9 @@ Per call, with the previous command u₋₁ and the state estimate x̂ (g depend
 5. where 4 fails: the nonlinear allocation (same cost, g itself; IPOPT or IPSQP), accepted if its cost with
    the true g is lower than the linear step's.
 
-B's entries are NaN at ω = 0 with zero surge (√ of (5.70) at 0 times a zero derivative); the limit is 0 and
-they are replaced by 0 (counted in ``AllocationResult.nonfinite_jacobian``).
+Where a √ of the thrust map sits at 0, an entry of B is 0 · ∞ = NaN; its limit is 0. The shared model clips the
+slipstream root of (5.70) so that its Jacobian stays finite, but the allocator does not rely on that: non-finite
+entries are replaced by 0 and counted (``AllocationResult.nonfinite_jacobian``).
 """
 
 from __future__ import annotations
@@ -141,19 +142,48 @@ class _AllocatorBase:
         self._ref_fixed = np.asarray(cfg.ref_fixed, dtype=float)
         x = ca.SX.sym("x", 6)
         u = ca.SX.sym("u", n_u)
-        u1 = ca.SX.sym("u_prev", n_u)
-        tau = self.model.propulsion_ca(x, u)
-        # (6.20): g(x, u_prev) and B(x) = dg/du(x, u_prev) in one call
-        self._lin = BufferedFunction(ca.Function("alloc_lin", [x, u], [tau, ca.jacobian(tau, u)]))
-        self._g = BufferedFunction(ca.Function("alloc_g", [x, u], [tau]))
-        # realized g(x, u*) and the secant changes g(x, u_prev + du_j e_j) - g(x, u_prev), column j
-        g0 = self.model.propulsion_ca(x, u1)
-        cols = []
-        for j in range(n_u):
-            uj = ca.vertcat(*[u[i] if i == j else u1[i] for i in range(n_u)])
-            cols.append(self.model.propulsion_ca(x, uj) - g0)
-        self._check = BufferedFunction(ca.Function("alloc_check", [x, u1, u], [tau, ca.horzcat(*cols)]))
+        # (6.20): g(x, u_prev), B(x) = dg/du(x, u_prev) and B's non-finite entries in one call
+        self._lin = BufferedFunction(ca.Function("alloc_lin", [x, u], self._linearize_ca(x, u)))
+        self._g = BufferedFunction(ca.Function("alloc_g", [x, u], [self.model.propulsion_ca(x, u)]))
+        self._box_fn = BufferedFunction(ca.Function("alloc_box", [u], [*self._box_ca(u), self._u_ref_ca(u)]))
+        ts, tau_o, lb, ub = ca.SX.sym("tau_star", 3), ca.SX.sym("tau", 3), ca.SX.sym("lb", n_u), ca.SX.sym("ub", n_u)
+        self._status_fn = BufferedFunction(
+            ca.Function("alloc_status", [ts, tau_o, u, lb, ub], self._status_ca(ts, tau_o, u, lb, ub))
+        )
         self.u_prev = self.clip_to_bounds(np.asarray(cfg.u0, dtype=float))
+
+    # ------------------------------------------------------------------ expressions (casadi), evaluated compiled
+    def _linearize_ca(self, x: ca.SX, u_prev: ca.SX) -> list[ca.SX]:
+        """[g(x, u₋₁), B(x) (6.20) with its non-finite entries replaced by 0, 1 where an entry was not finite].
+
+        (the module doc: a √ of the thrust map at 0 gives 0 · ∞ = NaN, whose limit is 0)."""
+        g0 = self.model.propulsion_ca(x, u_prev)
+        B_raw = ca.jacobian(g0, u_prev)
+        finite = ca.fabs(B_raw) < ca.inf
+        return [g0, ca.if_else(finite, B_raw, 0.0), 1 - finite]
+
+    def _box_ca(self, u_prev: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """Bounds (6.24c) ∩ rate limits (6.24d) about u₋₁: lb, ub (inside [u⁻, u⁺]; lb <= ub)."""
+        step = ca.DM(self.rate_step)
+        return ca.fmax(ca.DM(self.u_min), u_prev - step), ca.fmin(ca.DM(self.u_max), u_prev + step)
+
+    def _u_ref_ca(self, u_prev: ca.SX) -> ca.SX:
+        """u_ref,k of Tab. 9.2: the previous value where ``ref_tracks_previous``, else ``ref_fixed``."""
+        return ca.vertcat(*[u_prev[i] if self._track[i] else float(self._ref_fixed[i]) for i in range(self.n_u)])
+
+    def _wnorm_ca(self, v: ca.SX) -> ca.SX:
+        """‖v‖_Wτ."""
+        return ca.sqrt(ca.dot(v, ca.DM(self.W_tau) * v))
+
+    def _scale_ca(self, tau_star: ca.SX) -> ca.SX:
+        """max(‖τ*‖_Wτ, τ_floor): the scale of the relative errors."""
+        return ca.fmax(self._wnorm_ca(tau_star), self.config.tau_floor)
+
+    def _status_ca(self, tau_star: ca.SX, tau: ca.SX, u: ca.SX, lb: ca.SX, ub: ca.SX) -> list[ca.SX]:
+        """[relative slack ‖τ* − τ‖_Wτ / scale, 1 if an actuator is at a limit of its box] (see :meth:`_status`)."""
+        margin = 1e-9 * ca.fmax(ub - lb, 1.0)
+        at_limit = ca.logic_or(u <= lb + margin, u >= ub - margin)
+        return [self._wnorm_ca(tau_star - tau) / self._scale_ca(tau_star), ca.sum1(at_limit) > 0]
 
     # ------------------------------------------------------------------ helpers
     def reset(self, u0: np.ndarray | None = None) -> None:
@@ -169,22 +199,17 @@ class _AllocatorBase:
 
     def box(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds (6.24c) ∩ rate limits (6.24d) about ``u_prev`` (inside [u⁻, u⁺]); lb <= ub."""
-        lb = np.maximum(self.u_min, u_prev - self.rate_step)
-        ub = np.minimum(self.u_max, u_prev + self.rate_step)
-        return lb, ub
+        lb, ub, _ = self._box_fn(u_prev)
+        return lb.copy(), ub.copy()
 
     def u_ref(self, u_prev: np.ndarray) -> np.ndarray:
         """u_ref,k of Tab. 9.2: [ω_pr,l,k−1, 0, ω_pr,r,k−1, 0, ω_tt,k−1] by default."""
-        return np.where(self._track, u_prev, self._ref_fixed)
+        return self._box_fn(u_prev)[2].copy()
 
     def linearize(self, x: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         """g(x, u₋₁), B(x) (6.20) and the number of non-finite entries of B replaced by 0."""
-        g0, B = (r.copy() for r in self._lin(x, u_prev))
-        bad = ~np.isfinite(B)
-        n_bad = int(bad.sum())
-        if n_bad:
-            B = np.where(bad, 0.0, B)
-        return g0, B, n_bad
+        g0, B, bad = self._lin(x, u_prev)
+        return g0.copy(), B.copy(), int(bad.sum())
 
     def propulsion(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """g(x, u) (6.17), shape (3,) (a new array)."""
@@ -201,9 +226,6 @@ class _AllocatorBase:
     def _wnorm(self, v: np.ndarray) -> float:
         return float(np.sqrt(v @ (self.W_tau * v)))
 
-    def _scale(self, tau_star: np.ndarray) -> float:
-        return max(self._wnorm(tau_star), self.config.tau_floor)
-
     def _check_input(self, tau_star: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         tau_star = np.asarray(tau_star, dtype=float)
         x = np.asarray(x, dtype=float)
@@ -211,17 +233,19 @@ class _AllocatorBase:
             raise AllocationInputError(f"tau_star: expected shape (3,), got {tau_star.shape}")
         if x.shape != (6,):
             raise AllocationInputError(f"x: expected shape (6,), got {x.shape}")
-        if not np.isfinite(tau_star).all():
-            raise AllocationInputError(f"tau_star: non-finite value in {tau_star.tolist()}")
-        if not np.isfinite(x).all():
-            raise AllocationInputError(f"x: non-finite value in {x.tolist()}")
+        if not np.isfinite(tau_star.sum() + x.sum()):  # one test on the hot path; any NaN/Inf makes the sum so
+            for name, v in (("tau_star", tau_star), ("x", x)):
+                if not np.isfinite(v).all():
+                    raise AllocationInputError(f"{name}: non-finite value in {v.tolist()}")
         return tau_star, x
 
-    def _status(self, slack: np.ndarray, tau_star: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> Status:
-        """SATURATED if the residual is above ``slack_tol`` with a limit active, or above ``slack_tol_free``."""
-        rel = self._wnorm(slack) / self._scale(tau_star)
-        margin = 1e-9 * np.maximum(ub - lb, 1.0)
-        limited = bool(np.any((u <= lb + margin) | (u >= ub - margin)))
+    def _status(self, tau_star: np.ndarray, tau: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> Status:
+        """Status of realizing τ of τ* with u in [lb, ub] (:meth:`_status_ca`, :meth:`_classify`)."""
+        rel, limited = self._status_fn(tau_star, tau, u, lb, ub)
+        return self._classify(float(rel[0]), bool(limited[0]))
+
+    def _classify(self, rel: float, limited: bool) -> Status:
+        """SATURATED if the relative slack is above ``slack_tol`` with a limit active, or above ``slack_tol_free``."""
         if rel > self.config.slack_tol_free or (limited and rel > self.config.slack_tol):
             return Status.SATURATED
         return Status.OK
@@ -261,6 +285,52 @@ class Allocator(_AllocatorBase):
                 cfg.nlp_max_iter, cfg.nlp_tol, cfg.nlp_max_cpu_time,
             )  # fmt: skip
         self._nl_solver = Solver(cfg.fallback_solver.value)
+        self._pre, self._post = self._compile()
+
+    def _compile(self) -> tuple[BufferedFunction, BufferedFunction]:
+        """Steps 1-2 and 4 of the module doc as two compiled functions, the QP's data and result included
+        (:meth:`LinearizedQP.data_ca`, :meth:`LinearizedQP.result_ca`): one call before OSQP and one after
+        instead of some fifty numpy operations (0.23 -> 0.10 ms per allocation on the recorded dp_lumped
+        demands, ``scripts/bench_allocation.py``).
+
+        pre(x̂, u₋₁, τ*) -> [q, l, u, A values, g₀, B, non-finite entries of B, stationary actuators (1/0),
+        lb, ub, u_ref, v*]
+        post(x̂, u₋₁, τ*, w, g₀, B, lb, ub, v*) -> [u*, s*, OSQP warm start, g(x̂, u*), e, non-monotonic,
+        relative slack, at a limit] for OSQP's solution w."""
+        n_u, model = self.n_u, self.model
+        x, u_prev, tau_star = ca.SX.sym("x", 6), ca.SX.sym("u_prev", n_u), ca.SX.sym("tau_star", 3)
+        g0, B, bad = self._linearize_ca(x, u_prev)  # (6.20)
+        lb, ub = self._box_ca(u_prev)
+        u_ref = self._u_ref_ca(u_prev)
+        v_star = tau_star - g0 + B @ u_prev  # (6.22)
+        n_bad = ca.sum1(ca.sum2(bad))
+        tol = self.config.stationary_tol
+        stationary = ca.logic_and(ca.sum1(B * B).T < tol * tol, ub > lb)  # ‖B_j‖ < tol, free to move
+        pre = ca.Function(
+            "alloc_pre", [x, u_prev, tau_star],
+            [*self.qp.data_ca(B, v_star, lb, ub, u_ref), g0, B, n_bad, stationary, lb, ub, u_ref, v_star],
+        )  # fmt: skip
+        w = ca.SX.sym("w", n_u + 3)
+        g0, B, v_star = ca.SX.sym("g0", 3), ca.SX.sym("B", 3, n_u), ca.SX.sym("v_star", 3)
+        lb, ub = ca.SX.sym("lb", n_u), ca.SX.sym("ub", n_u)
+        u, s, w_next = self.qp.result_ca(w, B, v_star, lb, ub)
+        g_star = model.propulsion_ca(x, u)
+        du = u - u_prev
+        lin_err = self._wnorm_ca(g_star - (g0 + B @ du)) / self._scale_ca(tau_star)  # step 4: e
+        # non-monotonic: the secant change S_j = g(x, u₋₁ + du_j e_j) − g₀ against the tangent's B_j du_j
+        S = ca.horzcat(*[
+            model.propulsion_ca(x, ca.vertcat(*[u[i] if i == j else u_prev[i] for i in range(n_u)])) - g0
+            for j in range(n_u)
+        ])  # fmt: skip
+        tangent = B @ ca.diag(du)  # column j: B_j du_j
+        moved = ca.sum1(tangent * tangent) > 1e-24  # ‖B_j du_j‖ > 1e-12
+        against = ca.DM(self.W_tau).T @ (S * tangent) < 0.0  # S_jᵀ W_τ B_j du_j < 0
+        non_monotonic = ca.sum2(ca.logic_and(moved, against)) > 0
+        post = ca.Function(
+            "alloc_post", [x, u_prev, tau_star, w, g0, B, lb, ub, v_star],
+            [u, s, w_next, g_star, lin_err, non_monotonic, *self._status_ca(tau_star, g_star, u, lb, ub)],
+        )  # fmt: skip
+        return BufferedFunction(pre), BufferedFunction(post)
 
     def allocate(self, tau_star: np.ndarray, x: np.ndarray) -> AllocationResult:
         """Allocate τ* for the state x̂ and make u* the previous command of the next call.
@@ -286,47 +356,46 @@ class Allocator(_AllocatorBase):
         tau_star, x = self._check_input(tau_star, x)
         cfg = self.config
         u_prev = self.u_prev
-        lb, ub = self.box(u_prev)
-        u_ref = self.u_ref(u_prev)
-        g0, B, n_bad = self.linearize(x, u_prev)  # (6.20)
+        # the pre/post buffers stay valid until the next allocate: nothing below calls those functions again
+        q, lo, hi, Ax, g0, B, n_bad_, stationary, lb, ub, u_ref, v_star = self._pre(x, u_prev, tau_star)
+        n_bad = int(n_bad_[0])
         notes = []
         if not np.isfinite(g0).all():
             return self._held(x, tau_star, u_prev, t_start, "g(x, u_prev) is not finite", n_bad)
-        v_star = tau_star - g0 + B @ u_prev  # (6.22)
-        qp = self.qp.solve(B, v_star, lb, ub, u_ref)  # (6.24)
+        info, w, qp_solved = self.qp.run(q, lo, hi, Ax)  # (6.24)
         reason = FallbackReason.NONE
         lin_err = float("nan")
         nudged, nudge_tried = None, False  # the stationary nudge of the QP step (_nudge_stationary)
-        u_qp = qp.u
-        if not qp.solved:
+        u_qp = np.full(self.n_u, np.nan)
+        rel_qp, limited_qp = float("nan"), False
+        if not qp_solved:
+            self.qp.keep(None)
             reason |= FallbackReason.QP_FAILED
-            notes.append(f"QP failed: {qp.status}")
+            notes.append(f"QP failed: {info.status}")
         else:
-            g_star, S = (r.copy() for r in self._check(x, u_prev, u_qp))
-            du = u_qp - u_prev
-            tau_lin = g0 + B @ du  # (6.20) at u*
-            scale = self._scale(tau_star)
-            lin_err = self._wnorm(g_star - tau_lin) / scale
+            u_qp, _, w_next, g_star, e, non_monotonic, rel, limited = self._post(
+                x, u_prev, tau_star, w, g0, B, lb, ub, v_star
+            )
+            self.qp.keep(w_next)
+            lin_err, rel_qp, limited_qp = float(e[0]), float(rel[0]), bool(limited[0])
             if lin_err > cfg.linearization_tol:
                 reason |= FallbackReason.LINEARIZATION_ERROR
-            tangent = B * du  # column j: B_j du_j
-            moved = (tangent * tangent).sum(axis=0) > 1e-24  # ‖B_j du_j‖ > 1e-12
-            if np.any(moved & (self.W_tau @ (S * tangent) < 0.0)):  # S_jᵀ W_τ B_j du_j < 0
+            if non_monotonic[0]:
                 reason |= FallbackReason.NON_MONOTONIC
-            if self._wnorm(tau_star - g_star) > cfg.slack_tol * scale:
-                nudged = self._nudge_stationary(x, tau_star, u_qp, B, lb, ub, u_ref)
+            if rel_qp > cfg.slack_tol:
+                nudged = self._nudge_stationary(x, tau_star, u_qp, stationary, lb, ub, u_ref)
                 nudge_tried = True
                 if nudged is not None:
                     reason |= FallbackReason.STATIONARY
-        solver, u_out, iters = Solver.QP, u_qp, qp.iterations
+        solver, u_out, iters = Solver.QP, u_qp, int(info.iter)
         nlp_time = 0.0
         fallback_used = False
         if reason and self.nlp is not None:
             fallback_used = True
             best = None
-            base = u_qp if qp.solved else u_prev
+            base = u_qp if qp_solved else u_prev
             if not nudge_tried:  # (a nudge tried above started from u_qp, the base of a solved QP)
-                nudged = self._nudge_stationary(x, tau_star, base, B, lb, ub, u_ref)
+                nudged = self._nudge_stationary(x, tau_star, base, stationary, lb, ub, u_ref)
             starts = self._starts(x, base, nudged, lb, ub)
             for i, start in enumerate(starts):
                 if i and cfg.nlp_deadline > 0 and time.perf_counter() - t_start > cfg.nlp_deadline:
@@ -342,23 +411,26 @@ class Allocator(_AllocatorBase):
             if best is None:
                 notes.append("nonlinear allocation failed")
             else:
-                qp_cost = self.true_cost(x, u_qp, tau_star, u_ref) if qp.solved else float("inf")
+                qp_cost = self.true_cost(x, u_qp, tau_star, u_ref) if qp_solved else float("inf")
                 if best.cost < qp_cost:
                     solver, u_out, iters = self._nl_solver, best.u, best.iterations
                     if not best.success:
                         notes.append(f"nonlinear allocation: {best.status} (best iterate applied)")
-        if solver is Solver.QP and not qp.solved:
+        qp_status, qp_time = str(info.status), float(info.solve_time)
+        if solver is Solver.QP and not qp_solved:
             return self._held(x, tau_star, u_prev, t_start, "; ".join(notes), n_bad, reason, fallback_used,
-                              qp.status, qp.solve_time, nlp_time)  # fmt: skip
-        # g(x̂, u*): the QP's was evaluated by the accuracy check (the same expression: the same numbers)
-        tau = g_star if solver is Solver.QP else self.propulsion(x, u_out)
-        slack = tau_star - tau
+                              qp_status, qp_time, nlp_time)  # fmt: skip
+        if solver is Solver.QP:  # g(x̂, u*) and the status: evaluated by post (the same numbers)
+            tau = g_star.copy()
+            status = self._classify(rel_qp, limited_qp)
+        else:
+            tau = self.propulsion(x, u_out)
+            status = self._status(tau_star, tau, u_out, lb, ub)
         self.u_prev = u_out.copy()
         return AllocationResult(
-            u=u_out.copy(), tau=tau, tau_star=tau_star, slack=slack,
-            status=self._status(slack, tau_star, u_out, lb, ub), solver=solver, fallback_used=fallback_used,
-            fallback_reason=reason, linearization_error=lin_err,
-            qp_status=qp.status, qp_solve_time=qp.solve_time, nlp_solve_time=nlp_time,
+            u=u_out.copy(), tau=tau, tau_star=tau_star, slack=tau_star - tau, status=status, solver=solver,
+            fallback_used=fallback_used, fallback_reason=reason, linearization_error=lin_err,
+            qp_status=qp_status, qp_solve_time=qp_time, nlp_solve_time=nlp_time,
             total_time=time.perf_counter() - t_start, iterations=iters, nonfinite_jacobian=n_bad,
             message="; ".join(notes),
         )  # fmt: skip
@@ -368,7 +440,7 @@ class Allocator(_AllocatorBase):
         x: np.ndarray,
         tau_star: np.ndarray,
         u_base: np.ndarray,
-        B: np.ndarray,
+        stationary: np.ndarray,
         lb: np.ndarray,
         ub: np.ndarray,
         u_ref: np.ndarray,
@@ -383,15 +455,15 @@ class Allocator(_AllocatorBase):
         the cost in 44 of them, and IPOPT lowered it by at most 2.6e-4 relative); from rest with a real
         demand the move pays (Tab. 9.1 vessel at ω = 0, τ* = [0.5, −0.5, 0.1]: cost 14250 -> 14121). Near ω = 0
         the thrust of a move and its W_u penalty both grow with its square, so the full rate step stands for
-        the smaller ones."""
-        tol = self.config.stationary_tol
-        stationary = np.flatnonzero(((B * B).sum(axis=0) < tol * tol) & (ub > lb))  # ‖B_j‖ < tol
-        if stationary.size == 0:
+        the smaller ones. ``stationary`` marks those actuators (1/0, from the allocator's pre function: ‖B_j‖
+        below ``stationary_tol`` and a box that is not a point)."""
+        movable = np.flatnonzero(stationary)
+        if movable.size == 0:
             return None
         nudged = u_base.copy()
         best_s = s0 = tau_star - self.propulsion(x, u_base)  # the slack τ* − g of u_base, then of nudged
         best_res = res0 = self._wnorm(s0)
-        for j in stationary:
+        for j in movable:
             best_j = nudged[j]
             for end in (lb[j], ub[j]):
                 trial = nudged.copy()
@@ -421,8 +493,7 @@ class Allocator(_AllocatorBase):
     def _regular_point(self, x: np.ndarray, u: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
         """``u`` moved by a tiny step inside the box where B(x, u) has non-finite entries (√ of (5.70) at 0):
         a derivative-based solver cannot start on such a point."""
-        B = self._lin(x, u)[1]
-        bad = ~np.all(np.isfinite(B), axis=0)
+        bad = self._lin(x, u)[2].any(axis=0)
         if not np.any(bad):
             return u
         out = u.copy()
@@ -479,7 +550,7 @@ class PseudoInverseAllocator(_AllocatorBase):
         slack = tau_star - tau
         self.u_prev = u.copy()
         return AllocationResult(
-            u=u, tau=tau, tau_star=tau_star, slack=slack, status=self._status(slack, tau_star, u, lb, ub),
+            u=u, tau=tau, tau_star=tau_star, slack=slack, status=self._status(tau_star, tau, u, lb, ub),
             solver=Solver.PSEUDO_INVERSE, fallback_used=False, fallback_reason=FallbackReason.NONE,
             linearization_error=float("nan"), qp_status="n/a", qp_solve_time=solve_time, nlp_solve_time=0.0,
             total_time=time.perf_counter() - t_start, iterations=1, nonfinite_jacobian=n_bad,

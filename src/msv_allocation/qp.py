@@ -15,6 +15,12 @@ exact bounded least-squares solve to 1e-9).
 The sparsity of A is fixed at set-up (the 3×n_u block of B(x) is stored dense, explicit zeros included), so
 every call only updates the numbers (q, l, u, the values of A) and warm-starts from the last solution.
 
+Those numbers, and u*, s* from OSQP's solution, are written once, as casadi expressions
+(:meth:`LinearizedQP.data_ca`, :meth:`LinearizedQP.result_ca`): :meth:`LinearizedQP.solve` evaluates them
+compiled on their own, and the allocator builds them into its own two functions around :meth:`LinearizedQP.run`
+with the linearization and the accuracy checks, so that an allocation is two function calls and the solve
+rather than some fifty numpy operations.
+
 Those calls go to the solver object of OSQP's compiled extension (``OSQP._solver``: ``update_data_vec``,
 ``update_data_mat``, ``warm_start``, ``solve``, ``info``, ``solution``), which ``osqp.OSQP``'s own methods
 wrap. The wrapper adds Python work around each call that this QP does not need: ``update`` clamps l and u at
@@ -30,9 +36,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import casadi as ca
 import numpy as np
 import osqp
 import scipy.sparse as sp
+
+from msv_model.fastcall import BufferedFunction
 
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 _SOLVED_VALUES = frozenset(int(s) for s in _SOLVED)
@@ -120,52 +129,72 @@ class LinearizedQP:
         # column n_u + i holds row i (slack).
         indptr = np.r_[np.arange(0, 4 * n_u + 1, 4), 4 * n_u + np.arange(1, 4)]
         indices = np.r_[np.concatenate([[0, 1, 2, 3 + j] for j in range(n_u)]), np.arange(3)]
-        self._Ax = np.ones(4 * n_u + 3)
-        self._B_idx = np.concatenate([np.arange(4 * j, 4 * j + 3) for j in range(n_u)])  # B.T.ravel() order
-        self._Ax[self._B_idx] = 1.0  # placeholder nonzeros; overwritten by the first update
-        self.A = sp.csc_matrix((self._Ax.copy(), indices, indptr), shape=(m, n))
-        self._q = np.zeros(n)
-        self._l = np.zeros(m)
-        self._u = np.zeros(m)
-        self._l[3:], self._u[3:] = -1.0, 1.0
+        self.A = sp.csc_matrix((np.ones(4 * n_u + 3), indices, indptr), shape=(m, n))  # values: data_ca
+        lo, hi = np.r_[np.zeros(3), -np.ones(n_u)], np.r_[np.zeros(3), np.ones(n_u)]
         self._solver = osqp.OSQP()
         self._solver.setup(
-            P=self.P, q=self._q, A=self.A, l=self._l, u=self._u,
+            P=self.P, q=np.zeros(n), A=self.A, l=lo, u=hi,
             eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter,
             polishing=True, warm_starting=True, verbose=False,
         )  # fmt: skip
-        self._w_last: np.ndarray | None = None
+        self._w_next: np.ndarray | None = None  # OSQP's warm start (scaled) for the next run
         ext = getattr(self._solver, "_solver", None)
         needed = ("update_data_vec", "update_data_mat", "warm_start", "solve", "info", "solution")
         self._ext = ext if ext is not None and all(hasattr(ext, a) for a in needed) else None
+        # the numeric form of data_ca / result_ca for solve()
+        Bs, vs = ca.SX.sym("B", 3, n_u), ca.SX.sym("v_star", 3)
+        lbs, ubs, urs, ws = ca.SX.sym("lb", n_u), ca.SX.sym("ub", n_u), ca.SX.sym("u_ref", n_u), ca.SX.sym("w", n)
+        data_in, result_in = [Bs, vs, lbs, ubs, urs], [ws, Bs, vs, lbs, ubs]
+        self._data = BufferedFunction(ca.Function("qp_data", data_in, self.data_ca(*data_in)))
+        self._result = BufferedFunction(ca.Function("qp_result", result_in, self.result_ca(*result_in)))
 
-    def _run(self, w0: np.ndarray | None) -> tuple[Any, np.ndarray | None]:
-        """Update OSQP with the current q, l, u and A values, warm-start from ``w0`` (scaled) and solve;
-        OSQP's info and its primal solution."""
-        ext = self._ext
+    # ------------------------------------------------------------------ the QP's data and result as expressions
+    def data_ca(self, B: Any, v_star: Any, lb: Any, ub: Any, u_ref: Any) -> list[Any]:
+        """OSQP's data of (6.24) in ũ = u / r for B(x), v*, the box and u_ref (casadi expressions of the
+        arguments of :meth:`solve`): [q, l, u, A's values in its fixed CSC order]. The allocator builds them into
+        its own compiled function (:class:`~msv_allocation.core.Allocator`); :meth:`solve` evaluates them alone."""
+        r = ca.DM(self.r)
+        q = ca.vertcat(-ca.DM(self.W_u) * r * u_ref, ca.DM.zeros(3))  # (6.24a)
+        lo = ca.vertcat(v_star, lb / r)  # (6.24b) as l = u = v*; (6.24c) ∩ (6.24d)
+        hi = ca.vertcat(v_star, ub / r)
+        Ax = ca.vertcat(ca.vec(ca.vertcat(B @ ca.diag(r), ca.DM.ones(1, self.n_u))), ca.DM.ones(3))
+        return [q, lo, hi, Ax]
+
+    def result_ca(self, w: Any, B: Any, v_star: Any, lb: Any, ub: Any) -> list[Any]:
+        """u*, s* and the next warm start from OSQP's (scaled) solution w (casadi expressions): u* clipped into
+        the box (OSQP meets the bounds only to its tolerance), s* = v* − B u* (6.24b) after clipping, and
+        [u*/r, s*]."""
+        u = ca.fmin(ca.fmax(w[: self.n_u] * ca.DM(self.r), lb), ub)
+        s = v_star - B @ u
+        return [u, s, ca.vertcat(u / ca.DM(self.r), s)]
+
+    # ------------------------------------------------------------------ solving
+    def run(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, Ax: np.ndarray) -> tuple[Any, np.ndarray | None, bool]:
+        """One OSQP solve on data from :meth:`data_ca`, warm-started from the last :meth:`keep`: OSQP's info, its
+        (scaled) primal solution and whether it solved (SOLVED or SOLVED_INACCURATE with a finite solution)."""
+        ext, w0 = self._ext, self._w_next
         if ext is None:
-            self._solver.update(q=self._q, l=self._l, u=self._u, Ax=self._Ax)
+            self._solver.update(q=q, l=lo, u=hi, Ax=Ax)
             if w0 is not None:
                 self._solver.warm_start(x=w0)
             res = self._solver.solve(raise_error=False)
-            return res.info, res.x
-        ext.update_data_vec(self._q, self._l, self._u)
-        ext.update_data_mat(None, None, self._Ax, None)
-        if w0 is not None:
-            ext.warm_start(w0, None)
-        ext.solve()
-        return ext.info, ext.solution.x
+            info, x = res.info, res.x
+        else:
+            ext.update_data_vec(q, lo, hi)
+            ext.update_data_mat(None, None, Ax, None)
+            if w0 is not None:
+                ext.warm_start(w0, None)
+            ext.solve()
+            info, x = ext.info, ext.solution.x
+        solved = info.status_val in _SOLVED_VALUES and x is not None and bool(np.isfinite(x).all())
+        return info, x, solved
 
-    def solve(
-        self,
-        B: np.ndarray,
-        v_star: np.ndarray,
-        lb: np.ndarray,
-        ub: np.ndarray,
-        u_ref: np.ndarray,
-        w_warm: np.ndarray | None = None,
-    ) -> QPSolution:
-        """Solve (6.24) for one linearization.
+    def keep(self, w_next: np.ndarray | None) -> None:
+        """Warm start of the next :meth:`run` (the third result of :meth:`result_ca`; None: OSQP's own)."""
+        self._w_next = None if w_next is None else np.array(w_next, dtype=float)
+
+    def solve(self, B: np.ndarray, v_star: np.ndarray, lb: np.ndarray, ub: np.ndarray, u_ref: np.ndarray) -> QPSolution:
+        """Solve (6.24) for one linearization, warm-started from the last solution.
 
         Parameters
         ----------
@@ -177,27 +206,16 @@ class LinearizedQP:
             Box of (6.24c) ∩ (6.24d), lb <= ub.
         u_ref : ndarray, shape (n_u,)
             u_ref of (6.24a).
-        w_warm : ndarray, shape (n_u + 3,), optional
-            Primal warm start [u, s]; default the last solution.
         """
-        r = self.r
-        self._q[: self.n_u] = -self.W_u * r * u_ref  # (6.24a) in ũ
-        self._l[:3] = self._u[:3] = v_star  # (6.24b)
-        self._l[3:], self._u[3:] = lb / r, ub / r  # (6.24c), (6.24d)
-        self._Ax[self._B_idx] = (B * r).T.ravel()
-        w0 = w_warm if w_warm is not None else self._w_last
-        info, x = self._run(None if w0 is None else np.concatenate((w0[: self.n_u] / r, w0[self.n_u :])))
-        solved = info.status_val in _SOLVED_VALUES and x is not None and np.isfinite(x).all()
-        if solved and x is not None:
-            u = np.minimum(np.maximum(x[: self.n_u] * r, lb), ub)
-            s = v_star - B @ u
-            self._w_last = np.concatenate((u, s))
+        info, x, solved = self.run(*self._data(B, v_star, lb, ub, u_ref))
+        if solved:
+            u, s, w_next = (r.copy() for r in self._result(x, B, v_star, lb, ub))
+            self.keep(w_next)
         else:
-            u = np.full(self.n_u, np.nan)
-            s = np.full(3, np.nan)
-            self._w_last = None
+            u, s = np.full(self.n_u, np.nan), np.full(3, np.nan)
+            self.keep(None)
         return QPSolution(
-            u=u, s=s, solved=bool(solved), status=str(info.status), iterations=int(info.iter),
+            u=u, s=s, solved=solved, status=str(info.status), iterations=int(info.iter),
             solve_time=float(info.solve_time), update_time=float(info.update_time),
         )  # fmt: skip
 

@@ -183,6 +183,29 @@ def test_fallback_at_stationary_point_omega_zero():
     np.testing.assert_allclose(res.tau, tau, atol=1e-3)
 
 
+def test_nonfinite_jacobian_entries_are_replaced_by_their_limit_zero():
+    """A thrust map whose derivative is 0 · ∞ at a point (a √ at 0, as (5.70) has unclipped): B's NaN entries
+    are counted and taken as 0, the limit; the QP still allocates, within the box, what the other actuators
+    can give."""
+    import casadi as ca
+
+    class RootAtZero(CyberShip2):
+        def propulsion_ca(self, x, u):  # noqa: ANN001, ANN201
+            return super().propulsion_ca(x, u) + ca.sqrt(ca.fabs(u[4])) * ca.DM([0.0, 1e-3, 1e-3])
+
+    model = RootAtZero()
+    cfg = AllocationConfig(dt=0.1, u0=(10.0, 0.0, 10.0, 0.0, 0.0), fallback_enabled=False)
+    a = Allocator(model, cfg)
+    tau = model.propulsion(X0, np.array(cfg.u0)) + np.array([0.05, 0.0, 0.0])
+    B_raw = np.asarray(ca.Function("J", [u := ca.SX.sym("u", 5)], [ca.jacobian(model.propulsion_ca(X0, u), u)])(cfg.u0))
+    assert np.isnan(B_raw).sum() == 2
+    res = a.allocate(tau, X0)
+    assert res.nonfinite_jacobian == 2 and res.solver is Solver.QP and res.status is Status.OK
+    lb, ub = Allocator(model, cfg).box(np.array(cfg.u0))
+    assert np.all(res.u >= lb) and np.all(res.u <= ub) and np.isfinite(res.tau).all()
+    np.testing.assert_allclose(res.tau, tau, atol=1e-3)
+
+
 def test_nlp_deadline_stops_trying_starting_points():
     """At the ω = 0 stationary point the fallback has two starting points (the nudged one first, then the QP
     step, from which IPOPT cannot leave the stationary point). With a deadline that has passed after the first
@@ -191,8 +214,9 @@ def test_nlp_deadline_stops_trying_starting_points():
     cfg = AllocationConfig(dt=0.1, u0=(0.0, 0.0, 0.0, 0.0, 0.0), nlp_all_starts=True)
     tau = np.array([0.5, -0.5, 0.1])
     a = Allocator(MODEL, cfg)
-    B = a._lin(X0, np.zeros(5))[1]
-    nudged = a._nudge_stationary(X0, tau, np.zeros(5), B, *a.box(a.u_prev), a.u_ref(a.u_prev))
+    stationary = a._pre(X0, np.zeros(5), tau)[7]
+    assert stationary.tolist() == [1, 1, 1, 1, 1]  # from rest at ω = 0: |ω|ω is flat, the rudders have no inflow
+    nudged = a._nudge_stationary(X0, tau, np.zeros(5), stationary, *a.box(a.u_prev), a.u_ref(a.u_prev))
     assert len(a._starts(X0, np.zeros(5), nudged, *a.box(a.u_prev))) == 2
     unbounded = a.allocate(tau, X0)
     assert unbounded.fallback_used and "not tried" not in unbounded.message
