@@ -290,7 +290,7 @@ class Allocator(_AllocatorBase):
     def _compile(self) -> tuple[BufferedFunction, BufferedFunction]:
         """Steps 1-2 and 4 of the module doc as two compiled functions, the QP's data and result included
         (:meth:`LinearizedQP.data_ca`, :meth:`LinearizedQP.result_ca`): one call before OSQP and one after
-        instead of some fifty numpy operations (0.23 -> 0.10 ms per allocation on the recorded dp_lumped
+        instead of some fifty numpy operations (0.21-0.26 -> 0.10 ms per allocation on the benchmark's dp_lumped
         demands, ``scripts/bench_allocation.py``).
 
         pre(x̂, u₋₁, τ*) -> [q, l, u, A values, g₀, B, non-finite entries of B, stationary actuators (1/0),

@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from msv_model.base import rotation, rotation_ca
+from msv_model.base import rotation_ca
 from msv_model.cybership2 import CyberShip2
 from msv_model.fastcall import BufferedFunction
 
@@ -184,6 +184,7 @@ class FeedbackLinearizationController:
     def __init__(self, model: CyberShip2, config: FeedbackLinearizationConfig | None = None) -> None:
         self.model = model
         self.config = config if config is not None else FeedbackLinearizationConfig()
+        self._zeros3, self._zeros2 = np.zeros(3), np.zeros(2)
         self._build()
 
     # ---------------------------------------------------------------- symbolic
@@ -227,10 +228,19 @@ class FeedbackLinearizationController:
         self.feedback_flatness_function = ca.Function(
             "tau_fb_flat", [x, ref, gains], [tau_flat], ["x", "ref", "gains"], ["tau_fb"]
         )
-        # one call per control step (each casadi call from Python costs tens of microseconds)
-        outs = ["tau_fb", "e", "e_dot"]
-        self._step_fl = ca.Function("fl_step", [x, ref, gains], [tau_fl, e, e_dot], ["x", "ref", "gains"], outs)
-        self._step_flat = ca.Function("flat_step", [x, ref, gains], [tau_flat, e, e_dot], ["x", "ref", "gains"], outs)
+        # Sec. 9.1.4, Fig. 9.7a: tau*_c = tau_fb - R^T d_hat - tau_w(x_hat, x_w_hat); each term switched by a 0/1
+        # input (off, or no estimate yet)
+        d_hat, x_w, use = ca.SX.sym("d_hat", 3), ca.SX.sym("x_w_hat", 2), ca.SX.sym("use", 2)
+        tau_d = ca.if_else(use[0] > 0, -ca.mtimes(R.T, d_hat), ca.DM.zeros(3))
+        tau_w = ca.if_else(use[1] > 0, -self.model.wind_force_ca(x, x_w[0], x_w[1]), ca.DM.zeros(3))
+        # one call per control step (each casadi call from Python costs microseconds, each numpy operation ~1)
+        ins = [x, ref, gains, d_hat, x_w, use]
+        names_in = ["x", "ref", "gains", "d_hat", "x_w_hat", "use"]
+        names_out = ["tau_fb", "e", "e_dot", "tau_d", "tau_w", "tau_c"]
+        self._step_fl, self._step_flat = (
+            ca.Function(name, ins, [fb, e, e_dot, tau_d, tau_w, fb + tau_d + tau_w], names_in, names_out)
+            for name, fb in (("fl_step", tau_fl), ("flat_step", tau_flat))
+        )
         self._num_fl = BufferedFunction(self._step_fl, copy=True)
         self._num_flat = BufferedFunction(self._step_flat, copy=True)
 
@@ -260,14 +270,6 @@ class FeedbackLinearizationController:
         e, ed = self.error_function(np.asarray(x, dtype=float), ref.stacked())
         return np.asarray(e).ravel(), np.asarray(ed).ravel()
 
-    def disturbance_feedforward(self, psi: float, d_hat: np.ndarray) -> np.ndarray:
-        """-R(psi)^T d_hat (Sec. 9.1.4): body-frame compensation of the NED lumped disturbance (9.4b)."""
-        return -rotation(psi).T @ np.asarray(d_hat, dtype=float)
-
-    def wind_feedforward(self, x: np.ndarray, x_w: np.ndarray) -> np.ndarray:
-        """-tau_w(x_hat, x_hat_w) (5.56)/(9.12) for the estimated true wind x_w = [V_wt m/s, beta_wt rad]."""
-        return -self.model.wind_force(np.asarray(x, dtype=float), float(x_w[0]), float(x_w[1]))
-
     def compute(
         self,
         x_hat: np.ndarray,
@@ -294,18 +296,24 @@ class FeedbackLinearizationController:
         ValueError
             If an input has the wrong shape or is not finite.
         """
-        x_hat = _finite("x_hat", x_hat, (6,))
-        for name, a in (("eta*", ref.eta), ("eta_dot*", ref.eta_dot), ("eta_ddot*", ref.eta_ddot)):
-            _finite(name, a, (3,))
-        step = self._num_flat if self.config.flatness_feedforward else self._num_fl
-        tau_fb, e, ed = step(x_hat, ref.stacked(), self.gains)
-        tau_d = np.zeros(3)
-        if self.config.disturbance_feedforward and d_hat is not None:
-            tau_d = self.disturbance_feedforward(float(x_hat[2]), _finite("d_hat", d_hat, (3,)))
-        tau_w = np.zeros(3)
-        if self.config.wind_feedforward and x_w_hat is not None:
-            tau_w = self.wind_feedforward(x_hat, _finite("x_w_hat", x_w_hat, (2,)))
-        tau_c = tau_fb + tau_d + tau_w
+        cfg = self.config
+        use_d = cfg.disturbance_feedforward and d_hat is not None
+        use_w = cfg.wind_feedforward and x_w_hat is not None
+        inputs = [("x_hat", x_hat, (6,)), ("eta*", ref.eta, (3,)), ("eta_dot*", ref.eta_dot, (3,)),
+                  ("eta_ddot*", ref.eta_ddot, (3,))]  # fmt: skip
+        if use_d:
+            inputs.append(("d_hat", d_hat, (3,)))
+        if use_w:
+            inputs.append(("x_w_hat", x_w_hat, (2,)))
+        arrays = [_shaped(name, a, shape) for name, a, shape in inputs]
+        if not np.isfinite(sum(float(a.sum()) for a in arrays)):  # a NaN or Inf anywhere: name it
+            for (name, _, shape), a in zip(inputs, arrays, strict=True):
+                _finite(name, a, shape)
+        step = self._num_flat if cfg.flatness_feedforward else self._num_fl
+        tau_fb, e, ed, tau_d, tau_w, tau_c = step(
+            arrays[0], ref.stacked(), self.gains, d_hat if use_d else self._zeros3, x_w_hat if use_w else self._zeros2,
+            (float(use_d), float(use_w)),
+        )  # fmt: skip
         if not np.isfinite(tau_c).all():
             raise ValueError(f"tau*_c is not finite: {tau_c.tolist()}")
         return ControlOutput(tau_fb=tau_fb, tau_c=tau_c, tau_d=tau_d, tau_w=tau_w, error=e, error_dot=ed)
@@ -320,14 +328,19 @@ def saturate(tau: np.ndarray, tau_min: np.ndarray, tau_max: np.ndarray) -> tuple
     saturated : (3,) bool, True where a limit was active.
     """
     tau = np.asarray(tau, dtype=float)
-    tau_sat = np.clip(tau, tau_min, tau_max)
+    tau_sat = np.minimum(np.maximum(tau, tau_min), tau_max)  # = np.clip, at a third of its cost on 3 values
     return tau_sat, tau_sat != tau
 
 
-def _finite(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
+def _shaped(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
+    return a
+
+
+def _finite(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
+    a = _shaped(name, value, shape)
     if not np.isfinite(a).all():
         raise ValueError(f"{name}: non-finite value in {a.tolist()}")
     return a
