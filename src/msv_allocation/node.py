@@ -39,7 +39,7 @@ from msv_allocation.core import AllocationInputError, AllocationResult, Allocato
 from msv_model.cybership2 import CyberShip2
 from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
-from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, defer, run_node
+from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, defer, run_node
 
 
 @dataclass(frozen=True)
@@ -86,6 +86,7 @@ class AllocationNode(Node):
         self.diag = Diagnostics(self, period=self.node_params.config.diagnostics_period)
         self.pub_u = self.create_publisher(JointState, "allocation/actuators", qos.COMMAND)
         self.pub_tau = self.create_publisher(WrenchStamped, "allocation/tau_realized", qos.COMMAND)
+        self._tau_subscribed = Subscribed(self.pub_tau)  # recorder / viewers only
         self._x_by_stamp: dict[int, np.ndarray] = {}
         self._pending: tuple[int, bytes | WrenchStamped] | None = None  # (stamp ns, tau*) waiting for its x̂
         self._pending_since = 0.0
@@ -205,7 +206,7 @@ class AllocationNode(Node):
         defer(self, self._publish_realized, stamp, t, tau)
 
     def _publish_realized(self, stamp: int, t: float, tau: np.ndarray) -> None:
-        if self.pub_tau.get_subscription_count() > 0 and np.isfinite(tau).all():
+        if self._tau_subscribed.wanted() and np.isfinite(tau).all():
             self.pub_tau.publish(wire.encode_wrench(t, tau, Frame.BODY, stamp_ns=stamp))
 
     def _publish_hold(self, stamp: int, t: float) -> None:

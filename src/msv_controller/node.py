@@ -49,7 +49,7 @@ from msv_model import CyberShip2
 from msv_model.wind import true_wind_from_velocity
 from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
-from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, defer, run_node
+from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, defer, run_node
 
 
 @dataclass(frozen=True)
@@ -140,6 +140,7 @@ class ControllerNode(Node):
 
         self.pub_tau = self.create_publisher(WrenchStamped, "controller/tau", qos.COMMAND)
         self.pub_tau_fb = self.create_publisher(WrenchStamped, "controller/tau_feedback", qos.COMMAND)
+        self._tau_fb_subscribed = Subscribed(self.pub_tau_fb)  # recorder / viewers only
 
         self._reference: ReferenceTrajectory | None = None
         # the reference at the next step's expected stamp, evaluated after this step's chain (_look_ahead)
@@ -387,7 +388,7 @@ class ControllerNode(Node):
         defer(self, self._publish_feedback, t, tau_fb)
 
     def _publish_feedback(self, t: float, tau_fb: np.ndarray) -> None:
-        if self.pub_tau_fb.get_subscription_count() > 0:
+        if self._tau_fb_subscribed.wanted():
             self.pub_tau_fb.publish(wire.encode_wrench(t, tau_fb, Frame.BODY))
 
     def _publish_fallback(self, t: float) -> None:

@@ -332,6 +332,27 @@ def _take(handle: Any, msg_type: Any, raw: bool, ctx: Any) -> Any:
 MATCH_TOPIC = "launcher/matched"
 
 
+class Subscribed:
+    """``wanted()``: whether any of ``publishers`` has a subscriber, asked of the middleware at most every
+    ``period`` s of wall time. For topics only the recorder or a viewer reads (a node builds and publishes them
+    only then): ``get_subscription_count`` costs a few µs per publisher and call, on every step of the loop.
+    A subscriber that appears is served from the next query on, within ``period`` (the launcher starts the
+    simulated time only once the recorder matches every topic, so a recorded run misses nothing)."""
+
+    def __init__(self, *publishers: Any, period: float = 0.2) -> None:
+        self.publishers = publishers
+        self.period = float(period)
+        self._next = -math.inf
+        self._wanted = False
+
+    def wanted(self) -> bool:
+        now = time.monotonic()
+        if now >= self._next:
+            self._wanted = any(p.get_subscription_count() > 0 for p in self.publishers)
+            self._next = now + self.period
+        return self._wanted
+
+
 class MatchReporter:
     """Reports, latched on :data:`MATCH_TOPIC`, how many publishers each subscription of ``node`` has matched.
 

@@ -33,6 +33,7 @@ import functools
 import math
 import struct
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped, Vector3Stamped, WrenchStamped
@@ -366,21 +367,45 @@ def decode_clock(data: object) -> float:
     return r.time_ns()[1]
 
 
-_last_odometry: tuple[bytes, tuple[float, np.ndarray, np.ndarray, np.ndarray]] | None = None
+class _LastDecoded:
+    """The last serialized message one decoder read and its values. In a container several nodes receive the
+    same message (odometry: controller, allocation, AIS bridge; actuators: simulator, estimator); each after
+    the first gets copies of the values instead of decoding it again (a bytes comparison; the arrays returned
+    are always the caller's own). A decode that fails is never kept."""
+
+    __slots__ = ("data", "extra", "values")
+
+    def __init__(self) -> None:
+        self.data: bytes | None = None
+        self.extra: object = None
+        self.values: tuple[Any, ...] = ()
+
+    def get(self, data: object, extra: object = None) -> tuple[Any, ...] | None:
+        """Copies of the values of ``data`` (decoded with ``extra``, e.g. a layout) if they are the last kept."""
+        if self.data is not None and extra is self.extra and isinstance(data, bytes) and data == self.data:
+            return _copies(self.values)
+        return None
+
+    def keep(self, data: object, values: tuple[Any, ...], extra: object = None) -> None:
+        if isinstance(data, bytes):
+            self.data, self.extra, self.values = data, extra, _copies(values)
+
+
+def _copies(values: tuple[Any, ...]) -> tuple[Any, ...]:
+    return tuple(v.copy() if isinstance(v, np.ndarray) else v for v in values)
+
+
+_last_odometry = _LastDecoded()
 
 
 def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`msv_ros.convert.from_odometry` of serialized bytes (or of a message): ``(t, eta, nu, P)``.
 
-    The last bytes decoded and their values are kept: in a container the controller, the allocation (and the
-    AIS bridge) receive the same odometry, and each after the first gets copies of the values instead of
-    decoding it again (a bytes comparison; the arrays returned are always the caller's own).
+    The last bytes decoded and their values are kept (:class:`_LastDecoded`).
     """
-    global _last_odometry
-    last = _last_odometry
-    if last is not None and isinstance(data, bytes) and data == last[0]:
-        t, eta, nu, P = last[1]
-        return t, eta.copy(), nu.copy(), P.copy()
+    kept = _last_odometry.get(data)
+    if kept is not None:
+        return kept  # type: ignore[return-value]
     r = _reader(data, "odometry")
     if r is None:
         return convert.from_odometry(_message(data, Odometry, "odometry"))
@@ -389,8 +414,7 @@ def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.nda
         r.string()
         r.string()
     eta, nu, P = convert.odometry_from_values(r.doubles(convert.ODOMETRY_VALUES))
-    if isinstance(data, bytes):
-        _last_odometry = (data, (t, eta.copy(), nu.copy(), P.copy()))
+    _last_odometry.keep(data, (t, eta, nu, P))
     return t, eta, nu, P
 
 
@@ -424,8 +448,15 @@ def decode_vector3_stamped(data: object, expected: Frame | None = None) -> tuple
     return t, vec, frame
 
 
+_last_actuators = _LastDecoded()  # the simulator and the estimator of a container read the same command
+
+
 def decode_actuators(data: object, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS) -> tuple[float, np.ndarray]:
-    """:func:`msv_ros.convert.from_actuators` of serialized bytes (or of a message): ``(t, u)``."""
+    """:func:`msv_ros.convert.from_actuators` of serialized bytes (or of a message): ``(t, u)``. The last bytes
+    decoded with ``layout`` and their values are kept (:class:`_LastDecoded`)."""
+    kept = _last_actuators.get(data, layout)
+    if kept is not None:
+        return kept  # type: ignore[return-value]
     r = _reader(data, "actuators")
     if r is None:
         return convert.from_actuators(_message(data, JointState, "actuators"), layout)
@@ -438,4 +469,6 @@ def decode_actuators(data: object, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS
         names = layout.names if r.match(_names_blob(layout.names)) else r.string_seq()
     position = r.double_seq()
     velocity = r.double_seq()
-    return t, convert.actuators_from_fields(names, position, velocity, layout)
+    u = convert.actuators_from_fields(names, position, velocity, layout)
+    _last_actuators.keep(data, (t, u), layout)
+    return t, u

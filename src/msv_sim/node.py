@@ -31,7 +31,7 @@ from std_msgs.msg import Empty
 from msv_model.wind import apparent_wind_vector_body, true_wind_velocity
 from msv_ros import convert, qos, wire
 from msv_ros.convert import ActuatorLayout, Frame, JointKind, MessageError
-from msv_ros.node_utils import Diagnostics, MatchReporter, declare_dataclass_parameters, spin_lean
+from msv_ros.node_utils import Diagnostics, MatchReporter, Subscribed, declare_dataclass_parameters, spin_lean
 from msv_sim.config import Mode, SimNodeConfig, build_plant, validate_sim_config
 from msv_sim.core import StepOutput
 
@@ -61,6 +61,8 @@ class SimNode(Node):
         self.pub_wind_force = self.create_publisher(WrenchStamped, "sim/wind_force", qos.COMMAND)
         self.pub_wind_true = self.create_publisher(Vector3Stamped, "sim/wind_true", qos.COMMAND)
         self.pub_applied = self.create_publisher(JointState, "sim/actuators_applied", qos.COMMAND)
+        self._evaluation_subscribed = Subscribed(self.pub_truth, self.pub_dist, self.pub_wind_force, self.pub_wind_true,
+                                                 self.pub_applied)
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", qos.CLOCK)
         self.diag = Diagnostics(self, period=1.0)
         self.create_subscription(JointState, "allocation/actuators", self.on_actuators, qos.COMMAND, raw=True)
@@ -149,8 +151,7 @@ class SimNode(Node):
     def _evaluation_wanted(self) -> bool:
         """Someone (the recorder, a viewer) subscribes to an evaluation topic: only then are they built (a
         ``--no-record`` lockstep run saves their construction and publishing on every step)."""
-        return any(p.get_subscription_count() > 0 for p in (self.pub_truth, self.pub_dist, self.pub_wind_force,
-                                                             self.pub_wind_true, self.pub_applied))
+        return self._evaluation_subscribed.wanted()
 
     def flush_evaluation(self) -> None:
         """Publish the queued evaluation topics of the last published step (if anyone subscribes to them)."""

@@ -319,3 +319,32 @@ def test_match_reporter_reports_matched_publishers(rclpy_context):
     ex.shutdown()
     for n in (node, launcher, talker):
         n.destroy_node()
+
+
+def test_subscribed_asks_the_middleware_at_most_once_per_period(monkeypatch):
+    """Subscribed.wanted() queries get_subscription_count only when its period has passed: a subscriber that
+    appears is seen at the next query, one that leaves likewise; the publishers are asked in order, any one
+    with a subscriber is enough."""
+    from msv_ros import node_utils
+
+    class Pub:
+        def __init__(self) -> None:
+            self.count, self.asked = 0, 0
+
+        def get_subscription_count(self) -> int:
+            self.asked += 1
+            return self.count
+
+    now = [100.0]
+    monkeypatch.setattr(node_utils.time, "monotonic", lambda: now[0])
+    a, b = Pub(), Pub()
+    s = node_utils.Subscribed(a, b, period=0.25)
+    assert not s.wanted() and (a.asked, b.asked) == (1, 1)
+    b.count = 1
+    now[0] += 0.125
+    assert not s.wanted() and (a.asked, b.asked) == (1, 1)  # within the period: the last answer
+    now[0] += 0.125
+    assert s.wanted() and (a.asked, b.asked) == (2, 2)
+    b.count = 0
+    now[0] += 0.375
+    assert not s.wanted()

@@ -170,6 +170,29 @@ def test_odometry_decoded_again_gives_each_caller_its_own_arrays():
             wire.decode_odometry(serialize_message(bad))
 
 
+def test_actuators_decoded_again_give_each_caller_its_own_array(monkeypatch):
+    """decode_actuators keeps the last bytes' values too (the simulator and the estimator of a container get the
+    same command), per layout: the same bytes read with another layout are decoded with it."""
+    reads: list[str] = []
+    reader = wire._reader
+    monkeypatch.setattr(wire, "_reader", lambda data, name: reads.append(name) or reader(data, name))
+    u = np.array([12.0, 0.1, -3.0, -0.2, 40.0])
+    raw = wire.encode_actuators(1.5, u, stamp_ns=1_500_000_000)
+    t, first = wire.decode_actuators(raw)
+    first[...] = 0.0  # the caller's own array
+    t2, second = wire.decode_actuators(bytes(bytearray(raw)))
+    assert t2 == t == 1.5 and second is not first and len(reads) == 1  # the second: the kept values
+    np.testing.assert_array_equal(second, u)
+    with pytest.raises(MessageError, match="joints"):  # not the kept answer: decoded with this layout
+        wire.decode_actuators(raw, MARINER_ACTUATORS)
+    assert len(reads) == 2
+    bad = wire.encode_actuators(1.6, u, stamp_ns=1_600_000_000).replace(
+        np.float64(u[0]).tobytes(), np.float64(np.nan).tobytes())
+    for _ in range(2):  # an error is never kept
+        with pytest.raises(MessageError, match="non-finite"):
+            wire.decode_actuators(bad)
+
+
 # ----------------------------------------------------------------------------------------- errors
 
 
