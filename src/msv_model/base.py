@@ -42,6 +42,10 @@ class VesselModel(Protocol):
         """Wind force (5.56) on the vessel in state ``x`` for a true wind (V_wt, beta_wt)."""
         ...
 
+    def wind_force_ca(self, x: Any, V_wt: Any, beta_wt: Any) -> Any:
+        """:meth:`wind_force` for casadi symbols."""
+        ...
+
 
 def rotation(psi: float) -> np.ndarray:
     """R_z,psi of (5.41a): body FRD -> NED."""

@@ -10,9 +10,10 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
-from msv_model.base import VesselModel, rotation
+from msv_model.base import VesselModel, rotation_ca
 from msv_model.fastcall import BufferedFunction
 from msv_model.frames import wrap_angle
 from msv_model.integrators import rk4_step
@@ -79,7 +80,6 @@ class Plant:
         self.model = model
         self.cfg = config
         self.rng = np.random.default_rng(config.seed)
-        self._step = BufferedFunction(rk4_step(model.casadi_dynamics(), config.dt))
         self.k = 0
         self.x = np.asarray(config.x0, dtype=float).copy()
         if self.x.shape != (6,):
@@ -90,13 +90,42 @@ class Plant:
         self.u = np.clip(self.u, model.u_min, model.u_max)
         self.u_cmd = self.u.copy()
         self._du_max = model.u_rate_max * config.dt  # rate limit per step
-        self._tau_w_cache: tuple[int, np.ndarray] = (-1, np.zeros(3))
+        self._forces_fn, self._step_fn = self._compile()
+        self._forces_cache: tuple[int, tuple[np.ndarray, ...]] = (-1, ())
         self._pose_every = self._ratio(config.sensors.pose_period)
         self._wind_every = self._ratio(config.sensors.wind_period)
         self._wind_every_resample = self._ratio(config.wind.resample_period)
         self.wind_true = (config.wind.speed, config.wind.direction)
         if config.wind.mode is WindMode.RANDOM:
             self.wind_true = self._sample_wind()
+
+    def _compile(self) -> tuple[BufferedFunction, BufferedFunction]:
+        """The forces at a state and one step as compiled casadi functions (one call each per step):
+
+        forces(x, V_wt, beta_wt, t) -> [tau_w (5.56) body, d = R(psi) tau_w + tau_extra,NED (the lumped d of
+        (9.4), NED), tau_w + R(psi)^T tau_extra,NED (the external force of the dynamics, body)]
+        step(x, u, u_cmd, tau_ext) -> [u applied (rate limit, then saturation), x after RK4 with zero-order hold]
+        """
+        m, c = self.model, self.cfg
+        x, V_w, beta_w, t = ca.SX.sym("x", 6), ca.SX.sym("V_wt"), ca.SX.sym("beta_wt"), ca.SX.sym("t")
+        tau_w = m.wind_force_ca(x, V_w, beta_w)
+        extra = ca.DM(c.extra_disturbance_ned) + ca.DM(c.extra_disturbance_amplitude) * ca.sin(
+            2 * np.pi * t / c.extra_disturbance_period
+        )
+        R = rotation_ca(x[2])
+        forces = ca.Function("plant_forces", [x, V_w, beta_w, t], [tau_w, R @ tau_w + extra, tau_w + R.T @ extra])
+        u, u_cmd, tau = ca.SX.sym("u", m.n_u), ca.SX.sym("u_cmd", m.n_u), ca.SX.sym("tau_ext", 3)
+        du_max = ca.DM(self._du_max)
+        u_new = ca.fmin(ca.fmax(u + ca.fmin(ca.fmax(u_cmd - u, -du_max), du_max), ca.DM(m.u_min)), ca.DM(m.u_max))
+        rk4 = rk4_step(m.casadi_dynamics(), c.dt)
+        step = ca.Function("plant_step", [x, u, u_cmd, tau], [u_new, rk4(x, u_new, tau)])
+        return BufferedFunction(forces, copy=True), BufferedFunction(step)
+
+    def _forces(self) -> tuple[np.ndarray, ...]:
+        """(tau_w, d_NED, tau_ext) at the current state (computed once per step)."""
+        if self._forces_cache[0] != self.k:
+            self._forces_cache = (self.k, tuple(self._forces_fn(self.x, *self.wind_true, self.t)))
+        return self._forces_cache[1]
 
     def _ratio(self, period: float) -> int:
         n = int(round(period / self.cfg.dt))
@@ -120,23 +149,14 @@ class Plant:
             raise ValueError(f"command must be {self.model.n_u} finite values, got {u_cmd!r}")
         self.u_cmd = u_cmd
 
-    def extra_disturbance_ned(self, t: float) -> np.ndarray:
-        c = self.cfg
-        return np.asarray(c.extra_disturbance_ned) + np.asarray(c.extra_disturbance_amplitude) * np.sin(
-            2 * np.pi * t / c.extra_disturbance_period
-        )
-
     def tau_wind(self) -> np.ndarray:
         """Wind force (5.56) at the current state (computed once per step)."""
-        if self._tau_w_cache[0] != self.k:
-            self._tau_w_cache = (self.k, self.model.wind_force(self.x, *self.wind_true))
-        return self._tau_w_cache[1]
+        return self._forces()[0]
 
     def output(self) -> StepOutput:
         """The sample at the current time t_k (draws sensor noise when a measurement is due)."""
         x = self.x
-        tau_w = self.tau_wind()
-        d_ned = rotation(x[2]) @ tau_w + self.extra_disturbance_ned(self.t)
+        tau_w, d_ned, _ = self._forces()
         pose = wind = None
         s = self.cfg.sensors
         if self.k % self._pose_every == 0:
@@ -150,11 +170,8 @@ class Plant:
 
     def step(self) -> None:
         """Advance one dt: rate-limit and saturate the command, then RK4 with zero-order-hold inputs."""
-        m, du_max = self.model, self._du_max
-        du = np.minimum(np.maximum(self.u_cmd - self.u, -du_max), du_max)  # np.clip, without its dispatch cost
-        self.u = np.minimum(np.maximum(self.u + du, m.u_min), m.u_max)
-        tau_ext = self.tau_wind() + rotation(self.x[2]).T @ self.extra_disturbance_ned(self.t)
-        x_next = self._step.first(self.x, self.u, tau_ext)
+        u, x_next = (a.copy() for a in self._step_fn(self.x, self.u, self.u_cmd, self._forces()[2]))
+        self.u = u
         if not np.isfinite(x_next).all():
             raise FloatingPointError(f"plant state became non-finite at t = {self.t:.3f} s: {x_next}")
         x_next[2] = wrap_angle(x_next[2])
