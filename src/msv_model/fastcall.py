@@ -7,10 +7,18 @@ estimator, controller, allocation, NLP solver) call their model functions throug
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import casadi as ca
 import numpy as np
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()`` for the small float arrays of the per-message checks, at a fraction of its cost
+    (0.25 against 2 µs for 3 values): the sum of finite values is finite unless it overflows, and only a sum
+    that is not finite (a NaN or an Inf in ``a``, or that overflow) takes the element-wise test."""
+    return math.isfinite(sum(a.ravel().tolist())) or bool(np.isfinite(a).all())
 
 
 class BufferedFunction:

@@ -17,6 +17,10 @@ import pymap3d
 T_WORLD = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 # Linear map of a body vector [u, v, r] (FRD) -> FLU [u, -v, -r]; also forces [X, Y, N] -> [X, -Y, -N].
 T_BODY = np.diag([1.0, -1.0, -1.0])
+# the same maps applied as a signed permutation of a 3-vector: T v = v[perm] * sign (exactly; a 3x3 product
+# costs about twice as much per call, and these run on every message of every node)
+_WORLD_PERM, _WORLD_SIGN = np.abs(T_WORLD).argmax(axis=1), T_WORLD.sum(axis=1)
+_BODY_SIGN = np.diag(T_BODY).copy()
 
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
@@ -39,23 +43,23 @@ def pose_enu_to_ned(pose: np.ndarray) -> np.ndarray:
 
 
 def world_ned_to_enu(vec: np.ndarray) -> np.ndarray:
-    """World-frame rate/force vector [n, e, rot_down] -> [e, n, rot_up] (e.g. eta_dot, disturbance d)."""
-    return T_WORLD @ np.asarray(vec, dtype=float)
+    """World-frame rate/force 3-vector [n, e, rot_down] -> [e, n, rot_up] (e.g. eta_dot, disturbance d)."""
+    return np.asarray(vec, dtype=float)[_WORLD_PERM] * _WORLD_SIGN  # = T_WORLD @ vec
 
 
 def world_enu_to_ned(vec: np.ndarray) -> np.ndarray:
     """Inverse of :func:`world_ned_to_enu` (the map is an involution)."""
-    return T_WORLD @ np.asarray(vec, dtype=float)
+    return np.asarray(vec, dtype=float)[_WORLD_PERM] * _WORLD_SIGN
 
 
 def body_frd_to_flu(vec: np.ndarray) -> np.ndarray:
-    """Body vector [u, v, r] or [X, Y, N] in FRD -> FLU."""
-    return T_BODY @ np.asarray(vec, dtype=float)
+    """Body 3-vector [u, v, r] or [X, Y, N] in FRD -> FLU."""
+    return np.asarray(vec, dtype=float) * _BODY_SIGN  # = T_BODY @ vec
 
 
 def body_flu_to_frd(vec: np.ndarray) -> np.ndarray:
     """Inverse of :func:`body_frd_to_flu` (an involution)."""
-    return T_BODY @ np.asarray(vec, dtype=float)
+    return np.asarray(vec, dtype=float) * _BODY_SIGN
 
 
 def cov_world_ned_to_enu(P: np.ndarray) -> np.ndarray:

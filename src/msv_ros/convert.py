@@ -42,6 +42,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 from msv_model import frames
+from msv_model.fastcall import all_finite
 
 MAP_FRAME = "map"
 BODY_FRAME = "base_link"
@@ -111,7 +112,7 @@ def _vec(name: str, value: object, n: int) -> np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.shape != (n,):
         raise MessageError(f"{name}: expected shape ({n},), got {a.shape}")
-    if not np.isfinite(a).all():
+    if not all_finite(a):
         raise MessageError(f"{name}: non-finite value in {a.tolist()}")
     return a
 
@@ -587,7 +588,7 @@ def actuators_from_fields(
         u = np.empty(layout.size)
         for k, (name, kind) in enumerate(zip(layout.names, layout.kinds, strict=True)):
             u[k] = (vel if kind is JointKind.VELOCITY else pos)[index[name]]
-    if not np.isfinite(u).all():
+    if not all_finite(u):
         raise MessageError(f"actuators: non-finite value in {u.tolist()}")
     return u
 

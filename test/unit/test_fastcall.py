@@ -61,3 +61,18 @@ def test_buffered_solver_equals_the_keyword_call_of_an_nlpsol() -> None:
         buffered(x_init=args["x0"])
     with pytest.raises(ValueError, match="not a dense column"):
         BufferedSolver(ca.Function("m", [x], [ca.reshape(ca.vertcat(x, x), 3, 2)]))
+
+
+def test_all_finite_is_numpys_test():
+    """all_finite agrees with np.isfinite(a).all(), including sums that overflow and arrays of any shape."""
+    from msv_model.fastcall import all_finite
+
+    rng = np.random.default_rng(3)
+    cases = [np.zeros(0), np.array([1e308, 1e308, -1e308]), np.array([[1.0, 2.0], [3.0, np.nan]]),
+             np.array([np.inf, -np.inf]), *(rng.normal(size=5) for _ in range(20))]
+    for a in cases:
+        for bad in (None, np.nan, np.inf, -np.inf):
+            b = a.copy()
+            if bad is not None and b.size:
+                b.flat[rng.integers(b.size)] = bad
+            assert all_finite(b) == bool(np.isfinite(b).all()), b

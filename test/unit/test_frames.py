@@ -60,3 +60,15 @@ def test_wind_vector_conversions() -> None:
     vec = apparent_wind_vector_body(Va, ga)
     np.testing.assert_allclose(vec, [0.0, 2.0], atol=1e-12)  # air moves to starboard
     np.testing.assert_allclose(apparent_wind_from_vector(vec), [Va, ga])
+
+
+def test_vector_maps_are_the_matrices_T_applied():
+    """The 3-vector maps (a signed permutation, for speed) give exactly T_WORLD @ v and T_BODY @ v."""
+    rng = np.random.default_rng(7)
+    for v in (*rng.normal(size=(50, 3)) * 10.0, np.zeros(3), np.array([np.inf, -1.0, np.nan])):
+        for f, T in ((frames.world_ned_to_enu, frames.T_WORLD), (frames.world_enu_to_ned, frames.T_WORLD),
+                     (frames.body_frd_to_flu, frames.T_BODY), (frames.body_flu_to_frd, frames.T_BODY)):
+            if np.isfinite(v).all():
+                np.testing.assert_array_equal(f(v), T @ v)
+            else:  # NaN/Inf pass through in place (a matrix product would smear them over 0 * Inf)
+                np.testing.assert_array_equal(np.isnan(f(v)), np.isnan(v[np.abs(T).argmax(axis=1)]))
