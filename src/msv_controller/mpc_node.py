@@ -25,6 +25,9 @@ Thin: converts each message once (msv_ros.convert; ENU/FLU -> NED/FRD), calls
   plan of t_i, which makes runs repeatable (the simulator waits anyway).
 - pub ``allocation/actuators`` (JointState, joint ``rudder``, position = delta in rad, sign of Tab. 10.1).
 - pub ``controller/prediction`` (nav_msgs/Path): predicted poses x_k with the stage times as stamps.
+- pub ``controller/culling`` (MarkerArray, only while it has a subscriber, e.g. the recorder): per solve, the
+  predicted obstacle faces the NLP got, kept or culled by rule, the own faces kept or culled (7.61b), the
+  reference points p(theta_k) and the radar range (:mod:`msv_controller.culling_msg`; Fig. 10.4).
 - pub ``msv_mpc/diagnostics``: status, solver status, solve / culling time, iterations, obstacles and dual
   variables before / after culling, faces culled per rule, variables (all / free / of the NLP solved), slack,
   fallback used and why.
@@ -50,13 +53,15 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from msv_ais_bridge.obstacles import obstacles_from_marker_array
+from msv_controller.culling_msg import culling_markers
+from msv_controller.culling_view import CullingView
 from msv_controller.nmpc import MPCResult, NMPCConfig, PathFollowingNMPC, next_mpc_time
 from msv_controller.obstacle_memory import ObstacleMemory
 from msv_guidance.path import WaypointPath
 from msv_model.mariner import Mariner
 from msv_ros import convert, qos, wire
 from msv_ros.convert import MARINER_ACTUATORS, MessageError
-from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
+from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, run_node
 
 
 @dataclass(frozen=True)
@@ -136,6 +141,8 @@ class MPCNode(Node):
                 self.diag.problem("rejected_path", f"parameter waypoints: {e}")
         self.pub_u = self.create_publisher(JointState, "allocation/actuators", qos.COMMAND)
         self.pub_pred = self.create_publisher(Path, "controller/prediction", qos.COMMAND)
+        self.pub_cull = self.create_publisher(MarkerArray, "controller/culling", qos.COMMAND)
+        self._cull_subscribed = Subscribed(self.pub_cull)  # recorder / viewers only
         self.create_subscription(Path, "guidance/path", self.on_path, qos.LATCHED)
         self.create_subscription(MarkerArray, "ais/obstacles", self.on_obstacles, qos.COMMAND)
         # (raw: the serialized bytes, read by msv_ros.wire, as the DP nodes do)
@@ -244,22 +251,33 @@ class MPCNode(Node):
             self.diag.count("targets_timed_out", timed_out)
         return self.obstacles.select(t, cfg.obstacle_delay)
 
-    def _step(self, t: float, x_hat: np.ndarray, obstacles: list[Any]) -> MPCResult | Exception:
-        """The core's iteration (in the node's thread, or in the worker); an exception is returned, not raised."""
+    def _step(self, t: float, x_hat: np.ndarray, obstacles: list[Any],
+              with_view: bool = False) -> tuple[MPCResult, CullingView | str | None] | Exception:
+        """The core's iteration (in the node's thread, or in the worker) and, with ``with_view``, its culling
+        view (taken before the next iteration changes it; why not, if that failed); an exception is returned,
+        not raised (the node's thread reports both)."""
         try:
-            return self.mpc.step(t, x_hat, obstacles)
+            res = self.mpc.step(t, x_hat, obstacles)
         except Exception as e:  # noqa: BLE001 - the core should not raise; never let it stop the loop
             return e
+        view: CullingView | str | None = None
+        if with_view:
+            try:
+                view = self.mpc.culling_view(res)
+            except Exception as e:  # noqa: BLE001 - a view is for viewers: its failure must not cost the plan
+                view = f"{type(e).__name__}: {e}"
+        return res, view
 
     def _solve(self, t: float, x_hat: np.ndarray) -> None:
-        res = self._step(t, x_hat, self._obstacles_for(t))
+        res = self._step(t, x_hat, self._obstacles_for(t), self._cull_subscribed.wanted())
         self._next_solve = next_mpc_time(t, self.dt_mpc)
         self._finish(t, res)
 
     def _submit(self, t: float, x_hat: np.ndarray) -> None:
         """Start the solve of MPC time t in the worker; the answers go on from the current plan meanwhile."""
         assert self._worker is not None
-        self._inflight = (t, self._worker.submit(self._step, t, x_hat.copy(), self._obstacles_for(t)))
+        self._inflight = (t, self._worker.submit(self._step, t, x_hat.copy(), self._obstacles_for(t),
+                                                 self._cull_subscribed.wanted()))
         self._next_solve = next_mpc_time(t, self.dt_mpc)
 
     def _collect(self) -> None:
@@ -273,16 +291,24 @@ class MPCNode(Node):
             path, self._path_pending = self._path_pending, None
             self._set_path(path)
 
-    def _finish(self, t: float, res: MPCResult | Exception) -> None:
-        if isinstance(res, Exception):
-            self.diag.error("mpc_exception", f"{type(res).__name__}: {res}; keeping the previous plan")
+    def _finish(self, t: float, out: tuple[MPCResult, CullingView | str | None] | Exception) -> None:
+        if isinstance(out, Exception):
+            self.diag.error("mpc_exception", f"{type(out).__name__}: {out}; keeping the previous plan")
             return
+        res, view = out
         self._report(t, res)
         if np.all(np.isfinite(res.x_pred)):
             try:
                 self.pub_pred.publish(convert.path_msg(t, res.x_pred[:, :3], times=res.t_plan))
             except MessageError:
                 pass
+        if isinstance(view, str):
+            self.diag.problem("culling_view_failed", view)
+        elif view is not None:
+            try:
+                self.pub_cull.publish(culling_markers(view))
+            except MessageError as e:
+                self.diag.problem("culling_view_rejected", str(e))
 
     def _answer(self, stamp: int, t: float, resend: bool = False) -> None:
         """Publish the command of step ``t``; a step already answered is answered again only with ``resend``

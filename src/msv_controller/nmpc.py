@@ -48,6 +48,7 @@ import numpy as np
 import scipy.linalg
 
 from msv_controller.collision import IPOPT_OPTIONS, ConstraintForm
+from msv_controller.culling_view import CullingView
 from msv_controller.nlp_compile import compiled_nlpsol
 from msv_controller.nmpc_collision import CollisionBlock, shift_stages
 from msv_guidance.path import SEG_PARAMS, PathWindow, WaypointPath, path_error_ca, path_point_ca, timing_law
@@ -519,6 +520,17 @@ class PathFollowingNMPC:
     def last_culling(self) -> Any:
         """The ``culling.CullingResult`` of the last iteration (per slot), or None."""
         return self._collision.last_culling
+
+    def culling_view(self, result: MPCResult) -> CullingView | None:
+        """What the culling of ``result``'s iteration kept and removed, as geometry, with the reference points
+        p(theta_k) (10.7) and the radar range (:mod:`msv_controller.culling_view`; thesis Fig. 10.4, 10.5).
+        Call it before the next :meth:`step`. None without obstacle slots, or for an iteration that fell back
+        before its obstacles were prepared."""
+        if self._collision is None or self.path is None or result.x_pred.shape[0] != self.cfg.N + 1:
+            return None
+        theta = np.asarray(result.theta_pred, dtype=float)
+        ref = self.path.point(theta) if theta.size and np.all(np.isfinite(theta)) else None
+        return self._collision.view(result.t0, result.x_pred, result.x_pred[0, 0:2], ref)
 
     def current_command(self, t: float) -> np.ndarray:
         """The command of the latest plan at time t (rudder hold at 0 before the first plan)."""

@@ -34,6 +34,7 @@ from msv_controller.collision import (
     pad_halfspaces,
 )
 from msv_controller.culling import CullingConfig, CullingResult, cull, input_sequences
+from msv_controller.culling_view import CullingView, culling_view
 from msv_controller.geometry import ConvexPolygon, rotation
 from msv_model.fastcall import BufferedFunction
 
@@ -143,6 +144,7 @@ class CollisionBlock:
         self._new_slots: set[int] = set()
         self.kept_slots = np.zeros(0, dtype=int)  # of the last prepare: slots with a free dual variable
         self.last_culling: CullingResult | None = None
+        self._prepared_t: float | None = None  # time of the last prepare (what view() describes)
         # culling guard radius: no obstacle closer than this to a sampled vessel position is left out entirely
         self.cull_guard = 0.5 * model.geometry.L_oa + cfg.d_safe + cfg.cull_guard_margin
         self.cull_cfg = CullingConfig(view_angle=float(np.deg2rad(cfg.view_angle_deg)), far_plane=cfg.far_plane,
@@ -249,6 +251,7 @@ class CollisionBlock:
             culled_by = {k: int(culling.counts[k]) for k in
                          ("frustum", "occlusion", "backface_obstacle", "backface_vessel")}
         self.last_culling = culling
+        self._prepared_t = t
         p = self.cs.translated_parameter_values(halfspaces)
         n_faces = np.zeros((N, cfg.k_max), dtype=int)
         for i, (A, _) in halfspaces.items():
@@ -278,6 +281,22 @@ class CollisionBlock:
             "culled_by": culled_by,
         }
         return p, lbg, ubg, stats
+
+    def view(self, t: float, x_pred: np.ndarray, position: np.ndarray,
+             reference_points: np.ndarray | None = None) -> CullingView | None:
+        """The culling of the prepare at ``t`` as geometry (:mod:`msv_controller.culling_view`): the predicted
+        obstacle faces the NLP got, kept or culled by rule, and the own faces at the planned poses ``x_pred``
+        (N + 1, 6) (stages 1..N, then the terminal stages straight on from x_N, as in the NLP). None if the last
+        prepare was not at ``t`` (an iteration that fell back before it)."""
+        if self._prepared_t is None or self._prepared_t != t:
+            return None
+        N = self.cfg.N
+        poses = np.asarray(x_pred, dtype=float)[1:N + 1, 0:3]
+        if self.t_term.size:
+            poses = np.concatenate([poses, self._terminal_poses_np(np.asarray(x_pred, dtype=float)[N, 0:6])[:, 0:3]])
+        hull = None if self.vessel.polygon is None else self.vessel.polygon.vertices
+        return culling_view(t, self._slot_vertices, self.last_culling, hull, poses, position, reference_points,
+                            self.cfg.radar_range)
 
     def predicted_states(self, x_hat: np.ndarray, u_applied: np.ndarray,
                          tau_ext: np.ndarray | None = None) -> np.ndarray:

@@ -73,7 +73,9 @@ class ReportConfig:
     dpi : int
         PNG resolution.
     snapshots : tuple of int or None
-        PF: MPC iterations (indices of ``controller/prediction``) drawn as snapshots; None: at 1/3 and 2/3.
+        PF: MPC iterations (indices of ``controller/prediction``) drawn as snapshots; None: the last before the
+        run's closest approach and the one with the most obstacle faces (at 1/3 and 2/3 of the run in a bag
+        without ``controller/culling``).
     obstacle_timeout : float
         PF: a target whose last AIS report is older than this [s] is not predicted in a snapshot.
     truth_csv : Path or None
@@ -686,8 +688,79 @@ def _fig_theta_rudder(run: PFRun, cfg: ReportConfig, out: Path, report: Report) 
     _save(fig, out / "theta_rudder.png", cfg.dpi, report)
 
 
-def _fig_snapshots(run: PFRun, ais: dict[int, AisTrack], cfg: ReportConfig, out: Path, report: Report) -> None:
-    """Fig. 10.4: MPC iterations with the predicted vessel positions and the targets' predicted positions."""
+def culling_views(bag: Bag) -> dict[int, Any]:
+    """The MPC's ``controller/culling`` views by their iteration time in ns (empty if the bag has none)."""
+    from msv_controller.culling_msg import culling_view_from_markers
+
+    try:
+        msgs = bag.msgs("controller/culling")
+    except KeyError:
+        return {}
+    views = (culling_view_from_markers(m) for m in msgs)
+    return {round(v.t * 1e9): v for v in views}
+
+
+# outcome -> (colour, label) of the faces in the snapshots (colours of Fig. 10.5b for the culling rules)
+_FACE_STYLE = {
+    "kept": ("darkred", "obstacle faces in the NLP"),
+    "frustum": ("tab:blue", "culled: view frustum (7.58)"),
+    "occlusion": ("tab:red", "culled: occlusion (7.59)"),
+    "backface_obstacle": ("gold", "culled: obstacle backface (7.61a)"),
+}
+_OWN_FACE_STYLE = {
+    "kept": ("tab:green", "own faces in the NLP"),
+    "backface_vessel": ("tab:purple", "own faces culled: backface (7.61b)"),
+}
+
+
+def _default_snapshots(run: PFRun, kpis: PFKpis, views: dict[int, Any]) -> tuple[int, ...]:
+    """With culling views: the last iteration before the run's closest approach to a target and the iteration
+    with the most obstacle faces before culling (thesis Fig. 10.4 shows an evasion and a crossing); else the
+    iterations at 1/3 and 2/3 of the run."""
+    n = len(run.predictions)
+    faces = np.array([sum(a.shape[0] for a in views[round(p.t * 1e9)].obstacle_faces.values())
+                      if round(p.t * 1e9) in views else 0 for p in run.predictions])
+    if not faces.any():
+        return (n // 3, (2 * n) // 3)
+    times = np.array([p.t for p in run.predictions])
+    by_target = kpis.min_signed_distance_by_target  # name -> (min signed distance, its time)
+    t_min = min(by_target.values())[1] if by_target else times[int(np.argmax(faces))]
+    with_faces = np.flatnonzero(faces)
+    before = with_faces[times[with_faces] <= t_min]
+    first = int(before[-1]) if before.size else int(with_faces[0])
+    rest = [int(i) for i in np.argsort(-faces, kind="stable") if i != first and faces[i] > 0]
+    return (first, rest[0]) if rest else (first,)
+
+
+def _draw_segments(ax: Axes, segments: np.ndarray, color: str, label: str, **kw: Any) -> None:
+    """NED segments (n, 2, 2) as one line collection (east, north)."""
+    from matplotlib.collections import LineCollection
+
+    if segments.shape[0]:
+        ax.add_collection(LineCollection(segments[:, :, ::-1], colors=color, label=label, **kw))
+
+
+def _draw_culling(ax: Axes, view: Any) -> None:
+    """The iteration's culling (``controller/culling``): faces per outcome, p(theta_k), radar range."""
+    for name, (color, label) in _OWN_FACE_STYLE.items():
+        _draw_segments(ax, view.vessel_faces.get(name, np.zeros((0, 2, 2))), color, label, lw=0.6, alpha=0.5)
+    for name, (color, label) in _FACE_STYLE.items():
+        _draw_segments(ax, view.obstacle_faces.get(name, np.zeros((0, 2, 2))), color, label,
+                       lw=1.6 if name == "kept" else 1.0, alpha=0.9)
+    if view.reference_points.shape[0]:
+        ax.plot(view.reference_points[:, 1], view.reference_points[:, 0], "ko", ms=4,
+                label="reference path points p(theta_k)")
+    if view.radar_range > 0.0:
+        a = np.linspace(0.0, 2.0 * np.pi, 361)
+        ax.plot(view.radar_center[1] + view.radar_range * np.sin(a), view.radar_center[0]
+                + view.radar_range * np.cos(a), color="darkblue", lw=1.0, label="radar range")
+
+
+def _fig_snapshots(run: PFRun, ais: dict[int, AisTrack], kpis: PFKpis, cfg: ReportConfig, out: Path,
+                   report: Report) -> None:
+    """Fig. 10.4: MPC iterations with the predicted vessel positions and the targets' predicted positions, and,
+    where the bag has ``controller/culling``, the faces the NLP got and those culled per rule, the reference
+    path points p(theta_k) and the radar range."""
     from msv_ais_bridge.obstacles import polygon_world, predict
     from msv_controller.geometry import transform_points
     from msv_model.mariner import Mariner
@@ -697,7 +770,10 @@ def _fig_snapshots(run: PFRun, ais: dict[int, AisTrack], cfg: ReportConfig, out:
     if n == 0:
         report.notes.append("mpc_snapshots.png not drawn: no controller/prediction recorded")
         return
-    idx = [i for i in (cfg.snapshots or (n // 3, (2 * n) // 3)) if 0 <= i < n] or [n - 1]
+    views = culling_views(run.bag)
+    if not views:
+        report.notes.append("snapshots without culled faces: the bag has no controller/culling")
+    idx = [i for i in (cfg.snapshots or _default_snapshots(run, kpis, views)) if 0 <= i < n] or [n - 1]
     fig, axes = plt.subplots(1, len(idx), figsize=(7 * len(idx), 6.5), squeeze=False)
     for ax, i in zip(axes[0], idx, strict=True):
         pr = run.predictions[i]
@@ -733,6 +809,9 @@ def _fig_snapshots(run: PFRun, ais: dict[int, AisTrack], cfg: ReportConfig, out:
             poly = _closed_ne(polygon_world(now[0], ob.heading, ob.polygon))
             ax.plot(poly[:, 0], poly[:, 1], color="k", lw=0.8, label="targets' predicted hull" if first else None)
             first = False
+        view = views.get(round(pr.t * 1e9))
+        if view is not None:
+            _draw_culling(ax, view)
         span = float(np.ptp(pr.eta[:, :2], axis=0).max()) if pr.eta.shape[0] > 1 else 100.0
         c = pr.eta[:, :2].mean(axis=0)
         half = 0.75 * span + 50.0
@@ -743,7 +822,7 @@ def _fig_snapshots(run: PFRun, ais: dict[int, AisTrack], cfg: ReportConfig, out:
         ax.set_ylabel("north [m]")
         ax.grid(True, alpha=0.3)
         ax.set_title(f"MPC iteration {i} (t = {pr.t:.1f} s)")
-        _legend(ax, loc="best", fontsize=7)
+        _legend(ax, loc="best", fontsize=6)
     fig.suptitle(f"{run.bag.path.name}: MPC snapshots (thesis Fig. 10.4)")
     fig.tight_layout()
     _save(fig, out / "mpc_snapshots.png", cfg.dpi, report)
@@ -798,10 +877,9 @@ def pf_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
     _fig_ne_plane(run, ais, cfg, out, report)
     _fig_cross_track(run, kpis, cfg, out, report)
     _fig_theta_rudder(run, cfg, out, report)
-    _fig_snapshots(run, ais, cfg, out, report)
+    _fig_snapshots(run, ais, kpis, cfg, out, report)
     _fig_culling(run, kpis, cfg, out, report)
-    report.notes.append(f"targets' true tracks from {truth_csv.name}; snapshots without culled faces (the bag "
-                        "records only the culling counts)")
+    report.notes.append(f"targets' true tracks from {truth_csv.name}")
     return report
 
 
@@ -834,7 +912,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wind-std", type=float, nargs=2, default=None, metavar=("V", "GAMMA"),
                     help="true wind-sensor noise std [m/s rad] (default: the bag's scenario, else Tab. 9.3)")
     ap.add_argument("--snapshots", type=int, nargs="+", default=None, metavar="I",
-                    help="PF: MPC iterations drawn as snapshots (default: at 1/3 and 2/3 of the run)")
+                    help="PF: MPC iterations drawn as snapshots (default: the last before the closest approach "
+                         "and the one with the most obstacle faces; without controller/culling at 1/3 and 2/3)")
     ap.add_argument("--truth", type=Path, default=None, metavar="CSV",
                     help="PF: truth CSV of the traffic (default: the pf_kiel traffic's)")
     opts = ap.parse_args(argv)

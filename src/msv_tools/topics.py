@@ -65,6 +65,8 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("controller/tau", "geometry_msgs/msg/WrenchStamped", _C, "commanded tau*_c (base_link)"),
     TopicSpec("controller/tau_feedback", "geometry_msgs/msg/WrenchStamped", _C, "tau_fb before feed-forward"),
     TopicSpec("controller/prediction", "nav_msgs/msg/Path", _C, "MPC predicted trajectory"),
+    TopicSpec("controller/culling", "visualization_msgs/msg/MarkerArray", _C,
+              "MPC culling per solve: obstacle / own faces kept or culled by rule, p(theta_k), radar range"),
     TopicSpec("allocation/actuators", "sensor_msgs/msg/JointState", _C, "actuator commands u*"),
     TopicSpec("allocation/tau_realized", "geometry_msgs/msg/WrenchStamped", _C, "g(x_hat, u*)"),
     TopicSpec("ais/obstacles", "visualization_msgs/msg/MarkerArray", _C, "AIS targets: footprints, velocities"),

@@ -13,7 +13,8 @@ printed with ``-s``):
   distance > 0 and reported;
 - theta strictly increasing over the solves (Fig. 10.3a);
 - the rudder command within +-30 deg and 5 deg/s (10.2);
-- culling removes >= 50 % of the dual variables on average (thesis Tab. 10.3: 63.08 %);
+- culling removes >= 50 % of the dual variables on average (thesis Tab. 10.3: 63.08 %), and the recorded
+  culling views (``controller/culling``) are each solve's culling;
 - the scenario does include obstacle interactions (targets close to the own hull, obstacles kept after culling);
 - a second, 30 s lockstep run with the same seeds repeats the first one exactly (truth, estimate, rudder);
 - the in-process loop (``msv_tools.inprocess_pf``, the tool of the seed study) reproduces the graph's run.
@@ -134,6 +135,30 @@ def test_culling_removes_half_of_the_duals(run) -> None:
     _, _, k = run
     assert k.solves_with_obstacles >= 30
     assert k.culling_reduction >= 0.5, f"{k.dual_before:.1f} -> {k.dual_after:.1f}"
+
+
+def test_culling_views_are_the_solves_culling(run) -> None:
+    """controller/culling (what the report's snapshots draw, Fig. 10.4): one view per solve, and per solve with
+    obstacles its faces per rule are the culling counts of the same solve's diagnostics."""
+    from msv_tools.pf_analysis import MPC_NODE
+    from msv_tools.report import culling_views
+
+    _, r, k = run
+    views = culling_views(r.bag)
+    assert len(views) >= k.solves - 1
+    diag = {round(d.t * 1e9): d.values for d in r.diagnostics[MPC_NODE]}
+    checked = 0
+    for t_ns, v in views.items():
+        d = diag.get(t_ns)
+        if d is None or not d.get("obstacles_before"):
+            continue
+        c = v.counts()
+        for rule in ("frustum", "occlusion", "backface_obstacle", "backface_vessel"):
+            assert c[rule] == d[f"culled_{rule}"], (t_ns, rule)
+        assert c["kept_obstacle_faces"] == d["dual_mu_after"] and c["kept_vessel_faces"] == d["dual_lambda_after"]
+        assert v.reference_points.shape == (14, 2) and v.radar_range > 0.0
+        checked += 1
+    assert checked >= k.solves_with_obstacles - 1
 
 
 def test_lockstep_run_repeats(run, tmp_path: Path) -> None:

@@ -209,3 +209,39 @@ def test_background_solve_does_not_block_the_answers(rclpy_context) -> None:
     finally:
         gate.set()
         h.close()
+
+
+def test_culling_markers_per_solve_while_subscribed(harness) -> None:
+    """controller/culling: one MarkerArray per solve, stamped with the MPC time, whose faces per rule are the
+    solve's culling counts (diagnostics culled_*); nothing is built while nobody subscribes."""
+    from visualization_msgs.msg import MarkerArray
+
+    from msv_ais_bridge.msg import marker_array
+    from msv_ais_bridge.obstacles import Obstacle
+    from msv_controller.culling_msg import culling_view_from_markers
+
+    harness.send_path([[0.0, 0.0], [5000.0, 0.0]])
+    box = np.array([[50.0, 10.0], [50.0, -10.0], [-50.0, -10.0], [-50.0, 10.0]])
+    ship = Obstacle(mmsi=7, t_report=0.0, position=np.array([250.0, 60.0]), heading=0.0, sog=0.0, course=0.0,
+                    polygon=box, name="")
+    harness.node.on_obstacles(marker_array([ship], [], 0.0))
+    x = np.array([0.0, 0.0, 0.0, U0, 0.0, 0.0])
+    harness.send_odom(0.0, x)  # a solve with no subscriber: no view
+    assert harness.node.diag.counters["solves"] == 1
+    got: list[MarkerArray] = []
+    harness.peer.create_subscription(MarkerArray, "controller/culling", got.append, qos.COMMAND)
+    harness.spin_until(lambda: harness.node.pub_cull.get_subscription_count() > 0)
+    harness.node._cull_subscribed._next = 0.0  # ask the middleware again now (it caches the answer for 0.2 s)
+    dt = harness.node.dt_mpc
+    harness.send_odom(dt, x)
+    harness.spin_until(lambda: len(got) >= 1)
+    assert len(got) == 1  # the solve at t = 0 built none
+    view = culling_view_from_markers(got[0])
+    assert view.t == pytest.approx(dt, abs=1e-9)
+    r = harness.node.mpc.last_result
+    c = view.counts()
+    assert c["kept_obstacle_faces"] == r.n_dual_mu_after > 0
+    for rule in ("frustum", "occlusion", "backface_obstacle", "backface_vessel"):
+        assert c[rule] == r.culled_by[rule]
+    assert view.reference_points.shape == (harness.node.mpc.cfg.N + 1, 2)
+    assert view.radar_range == harness.node.mpc.cfg.radar_range

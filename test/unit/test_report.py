@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
+from msv_controller.culling_msg import culling_markers
+from msv_controller.culling_view import CullingView
 from msv_estimator.config import lumped_config
 from msv_estimator.estimator import Estimator
 from msv_estimator.models import Channel
@@ -174,6 +176,19 @@ def write_truth_csv(path: Path, final_time: float) -> None:
     path.write_text("\n".join(rows) + "\n")
 
 
+CULLING_FROM, CULLING_TO = 10, 25  # MPC iterations (every 2 s) with a controller/culling message
+
+
+def _culling_view(t: float, i: int, pred: np.ndarray) -> CullingView:
+    """A small view of iteration i: one kept face and i faces culled by the frustum (so the most at the last)."""
+    seg = np.array([[[pred[0, 0] + 100.0, 60.0], [pred[0, 0] + 110.0, 60.0]]])
+    none = np.zeros((0, 2, 2))
+    return CullingView(t=t, obstacle_faces={"kept": seg, "frustum": np.repeat(seg, i, axis=0), "occlusion": none,
+                                            "backface_obstacle": none},
+                       vessel_faces={"kept": seg, "backface_vessel": none}, reference_points=pred[:, :2],
+                       radar_center=pred[0, :2], radar_range=1500.0)
+
+
 def write_pf_bag(path: Path, final_time: float = 60.0) -> dict[str, np.ndarray]:
     """A fake but consistent PF run on the first leg: a Mariner 5 m sinusoidally east of the path, the two
     TARGETS reported on ais/obstacles, an MPC prediction and diagnostics every 2 s."""
@@ -205,6 +220,8 @@ def write_pf_bag(path: Path, final_time: float = 60.0) -> dict[str, np.ndarray]:
                 times = tk + np.linspace(0.0, 32.0, 14)
                 pred = np.column_stack([u0 * times, np.zeros_like(times), np.zeros_like(times)])
                 w.write("/msv/controller/prediction", convert.path_msg(tk, pred, times=times), ns)
+                if CULLING_FROM <= k // 20 <= CULLING_TO:  # controller/culling of these iterations only
+                    w.write("/msv/controller/culling", culling_markers(_culling_view(tk, k // 20, pred)), ns)
                 theta.append(u0 * tk + 1.0)
                 dual_b.append(40.0)
                 dual_a.append(10.0 + (k // 20) % 5)
@@ -250,6 +267,32 @@ def test_pf_report_writes_figures_and_kpis(pf_bag, tmp_path, capsys):
     tracks = report.ais_tracks(read_bag(path))
     assert set(tracks) == {211000001, 211000002} and tracks[211000001].t.size == 31
     np.testing.assert_allclose(tracks[211000001].position[-1], _target_position(*TARGETS[0][2:5], 60.0), atol=1e-6)
+
+
+def test_pf_snapshots_default_to_the_closest_approach_and_the_most_faces(pf_bag, tmp_path, capsys):
+    """Without --snapshots: the last iteration with a culling view before the run's closest approach, and the
+    one with the most obstacle faces; the views are read back from controller/culling."""
+    from msv_tools import pf_analysis
+
+    path, _ = pf_bag
+    csv = path.with_suffix(".csv")
+    run = pf_analysis.load_pf_run(path, csv)
+    kpis = pf_analysis.compute_kpis(run)
+    views = report.culling_views(run.bag)
+    times = np.array([p.t for p in run.predictions])
+    assert sorted(views) == [round(t * 1e9) for t in times[CULLING_FROM:CULLING_TO + 1]]
+    v = views[round(times[12] * 1e9)]
+    assert v.counts()["frustum"] == 12 and v.radar_range == 1500.0
+    np.testing.assert_allclose(v.reference_points, [[p, 0.0] for p in run.predictions[12].eta[:, 0]], atol=1e-9)
+    t_min = min(kpis.min_signed_distance_by_target.values())[1]
+    with_views = np.arange(CULLING_FROM, CULLING_TO + 1)
+    before = with_views[times[with_views] <= t_min]
+    first = int(before[-1]) if before.size else CULLING_FROM
+    expected = (first,) + ((CULLING_TO,) if first != CULLING_TO else (CULLING_TO - 1,))
+    assert report._default_snapshots(run, kpis, views) == expected
+    assert report.main([str(path), "-o", str(tmp_path), "--truth", str(csv), "--dpi", str(DPI)]) == report.EXIT_OK
+    assert "without culled faces" not in capsys.readouterr().out
+    assert (tmp_path / "mpc_snapshots.png").stat().st_size > 0
 
 
 def test_pf_report_without_truth_csv(pf_bag, tmp_path, capsys):

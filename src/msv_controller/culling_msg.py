@@ -1,0 +1,125 @@
+"""``controller/culling`` (visualization_msgs/MarkerArray): one MPC iteration's culling as markers (no rclpy).
+
+Layout, all in ``map`` (ENU), ``header.stamp`` = the iteration time: a DELETEALL marker first (a viewer drops
+the previous iteration's markers), then one LINE_LIST per outcome of :mod:`msv_controller.culling_view`
+(namespaces ``obstacle_faces/<outcome>`` for ``kept``, ``frustum``, ``occlusion``, ``backface_obstacle``, and
+``vessel_faces/<outcome>`` for ``kept``, ``backface_vessel``; two points per face), a POINTS marker of the
+reference path points p(theta_k) (ns ``reference_points``) and a closed LINE_STRIP circle of the radar range
+(ns ``radar_range``; its centre is the vessel position at the iteration time). Colours follow Fig. 10.5 (frustum
+blue, occlusion red, obstacle backface yellow, own backface purple); kept obstacle faces are dark red, kept own
+faces green. :func:`culling_view_from_markers` is the inverse (duck-typed).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import Point
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from msv_controller.culling_view import KEPT, OBSTACLE_OUTCOMES, VESSEL_OUTCOMES, CullingView
+from msv_ros.convert import MAP_FRAME, MessageError, from_stamp, to_stamp
+
+OBSTACLE_NS = "obstacle_faces/"
+VESSEL_NS = "vessel_faces/"
+REFERENCE_NS = "reference_points"
+RADAR_NS = "radar_range"
+RADAR_POINTS = 72  # vertices of the radar circle
+LINE_WIDTH = 0.8  # m
+
+_COLORS = {
+    OBSTACLE_NS + KEPT: (0.6, 0.05, 0.05),
+    OBSTACLE_NS + "frustum": (0.12, 0.47, 0.71),
+    OBSTACLE_NS + "occlusion": (0.84, 0.15, 0.16),
+    OBSTACLE_NS + "backface_obstacle": (0.93, 0.75, 0.0),
+    VESSEL_NS + KEPT: (0.17, 0.63, 0.17),
+    VESSEL_NS + "backface_vessel": (0.58, 0.40, 0.74),
+    REFERENCE_NS: (0.0, 0.0, 0.0),
+    RADAR_NS: (0.0, 0.0, 0.55),
+}
+
+
+def _marker(ns: str, kind: int, view: CullingView, frame_id: str) -> Marker:
+    m = Marker()
+    m.header.frame_id = frame_id
+    m.header.stamp = to_stamp(view.t)
+    m.ns = ns
+    m.id = 0
+    m.type = kind
+    m.action = Marker.ADD
+    m.pose.orientation.w = 1.0
+    r, g, b = _COLORS[ns]
+    m.color = ColorRGBA(r=r, g=g, b=b, a=1.0)
+    m.scale.x = LINE_WIDTH
+    return m
+
+
+def _points(ned: np.ndarray) -> list[Point]:
+    """NED [north, east] rows -> ENU points."""
+    return [Point(x=float(e), y=float(n), z=0.0) for n, e in np.asarray(ned, dtype=float).reshape(-1, 2)]
+
+
+def culling_markers(view: CullingView, frame_id: str = MAP_FRAME) -> MarkerArray:
+    """The ``controller/culling`` message of ``view`` (module doc). Raises MessageError on non-finite geometry."""
+    parts = [*view.obstacle_faces.values(), *view.vessel_faces.values(), view.reference_points,
+             view.radar_center[None, :]]
+    if not all(np.isfinite(a).all() for a in parts) or not math.isfinite(view.radar_range):
+        raise MessageError("culling view: non-finite geometry")
+    clear = Marker()
+    clear.header.frame_id = frame_id
+    clear.header.stamp = to_stamp(view.t)
+    clear.action = Marker.DELETEALL
+    markers = [clear]
+    for prefix, faces, outcomes in ((OBSTACLE_NS, view.obstacle_faces, OBSTACLE_OUTCOMES),
+                                    (VESSEL_NS, view.vessel_faces, VESSEL_OUTCOMES)):
+        for name in outcomes:
+            m = _marker(prefix + name, Marker.LINE_LIST, view, frame_id)
+            m.points = _points(faces.get(name, np.zeros((0, 2, 2))))
+            markers.append(m)
+    ref = _marker(REFERENCE_NS, Marker.POINTS, view, frame_id)
+    ref.scale.x = ref.scale.y = 4.0
+    ref.points = _points(view.reference_points)
+    markers.append(ref)
+    if view.radar_range > 0.0:
+        radar = _marker(RADAR_NS, Marker.LINE_STRIP, view, frame_id)
+        a = np.linspace(0.0, 2.0 * math.pi, RADAR_POINTS, endpoint=False)
+        circle = view.radar_center + view.radar_range * np.column_stack([np.cos(a), np.sin(a)])
+        radar.points = _points(np.vstack([circle, circle[:1]]))
+        markers.append(radar)
+    msg = MarkerArray()
+    msg.markers = markers
+    return msg
+
+
+def _ned(points: Any) -> np.ndarray:
+    return np.array([[p.y, p.x] for p in points], dtype=float).reshape(-1, 2)
+
+
+def culling_view_from_markers(msg: Any) -> CullingView:
+    """Inverse of :func:`culling_markers` (the radar circle back to centre and radius)."""
+    view = CullingView(t=0.0)
+    view.obstacle_faces = {k: np.zeros((0, 2, 2)) for k in OBSTACLE_OUTCOMES}
+    view.vessel_faces = {k: np.zeros((0, 2, 2)) for k in VESSEL_OUTCOMES}
+    for m in msg.markers:
+        if m.action != Marker.ADD:
+            continue
+        view.t = from_stamp(m.header.stamp)
+        pts = _ned(m.points)
+        if m.ns.startswith(OBSTACLE_NS) or m.ns.startswith(VESSEL_NS):
+            if pts.shape[0] % 2:
+                raise MessageError(f"{m.ns}: odd number of LINE_LIST points ({pts.shape[0]})")
+            target = view.obstacle_faces if m.ns.startswith(OBSTACLE_NS) else view.vessel_faces
+            target[m.ns.split("/", 1)[1]] = pts.reshape(-1, 2, 2)
+        elif m.ns == REFERENCE_NS:
+            view.reference_points = pts
+        elif m.ns == RADAR_NS and pts.shape[0] > 2:
+            ring = pts[:-1]  # closed strip: the last point repeats the first
+            view.radar_center = ring.mean(axis=0)
+            view.radar_range = float(np.hypot(*(ring[0] - view.radar_center)))
+    return view
+
+
+__all__ = ["OBSTACLE_NS", "RADAR_NS", "REFERENCE_NS", "VESSEL_NS", "culling_markers", "culling_view_from_markers"]
