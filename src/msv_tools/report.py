@@ -828,24 +828,46 @@ def _fig_snapshots(run: PFRun, ais: dict[int, AisTrack], kpis: PFKpis, cfg: Repo
     _save(fig, out / "mpc_snapshots.png", cfg.dpi, report)
 
 
+# the culling rules in the colours of Fig. 10.5b: diagnostics key culled_<rule> -> (colour, label)
+_RULE_STYLE = {
+    "frustum": ("tab:blue", "view frustum (7.58)"),
+    "occlusion": ("tab:red", "occlusion (7.59)"),
+    "backface_obstacle": ("gold", "obstacle backface (7.61a)"),
+    "backface_vessel": ("tab:purple", "own-vessel backface (7.61b)"),
+}
+
+
 def _fig_culling(run: PFRun, kpis: PFKpis, cfg: ReportConfig, out: Path, report: Report) -> None:
-    """Fig. 10.5: dual variables (and obstacles) before and after culling per MPC solve."""
+    """Fig. 10.5: dual variables before and after culling per MPC solve (10.5a), the faces culled per rule
+    (10.5b), and the obstacles before and after culling."""
     before, after = run.mpc_values("dual_before"), run.mpc_values("dual_after")
     if before.t.size == 0:
         report.notes.append("culling.png not drawn: no dual_before in the MPC diagnostics")
         return
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
-    a1.plot(before.t, before.v, color="tab:red", marker=".", ms=3, label="dual variables before culling")
-    a1.plot(after.t, after.v, color="tab:green", marker=".", ms=3, label="after culling")
+    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(11, 9.5), sharex=True)
+    a1.plot(before.t, before.v, color="tab:blue", marker=".", ms=3, label="dual variables before culling")
+    a1.plot(after.t, after.v, color="tab:orange", marker=".", ms=3, label="after culling")
+    if kpis.solves_with_obstacles:  # the averages over the solves with obstacles (dashed, as in Fig. 10.5a)
+        a1.axhline(kpis.dual_before, color="tab:blue", ls="--", lw=1.0, label=f"mean {kpis.dual_before:.1f}")
+        a1.axhline(kpis.dual_after, color="tab:orange", ls="--", lw=1.0, label=f"mean {kpis.dual_after:.1f}")
     a1.set_ylabel("dual variables [-]")
     a1.set_title(f"reduction {100 * kpis.culling_reduction:.1f} % over the solves with obstacles (thesis: 63.08 %)")
+    drawn = False
+    for rule, (color, label) in _RULE_STYLE.items():
+        s = run.mpc_values(f"culled_{rule}")
+        if s.t.size:
+            a2.plot(s.t, s.v, color=color, marker=".", ms=3, label=label)
+            drawn = True
+    if not drawn:
+        report.notes.append("culling.png: no culled_* counts in the MPC diagnostics (faces per rule not drawn)")
+    a2.set_ylabel("faces culled [-]")
     ob_b, ob_a = run.mpc_values("obstacles_before"), run.mpc_values("obstacles_after")
     if ob_b.t.size:
-        a2.plot(ob_b.t, ob_b.v, color="tab:red", marker=".", ms=3, label="obstacles before culling")
-        a2.plot(ob_a.t, ob_a.v, color="tab:green", marker=".", ms=3, label="after culling")
-    a2.set_ylabel("obstacles [-]")
-    a2.set_xlabel("t [s] (one point per MPC diagnostics message)")
-    for a in (a1, a2):
+        a3.plot(ob_b.t, ob_b.v, color="tab:blue", marker=".", ms=3, label="obstacles before culling")
+        a3.plot(ob_a.t, ob_a.v, color="tab:orange", marker=".", ms=3, label="after culling")
+    a3.set_ylabel("obstacles [-]")
+    a3.set_xlabel("t [s] (one point per MPC diagnostics message)")
+    for a in (a1, a2, a3):
         _legend(a, loc="best", fontsize=8)
         a.grid(True, alpha=0.3)
     fig.suptitle(f"{run.bag.path.name}: culling (thesis Fig. 10.5)")

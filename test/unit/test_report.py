@@ -227,7 +227,9 @@ def write_pf_bag(path: Path, final_time: float = 60.0) -> dict[str, np.ndarray]:
                 dual_a.append(10.0 + (k // 20) % 5)
                 w.write("/msv/msv_mpc/diagnostics", convert.diagnostics_msg(tk, "msv_mpc", {
                     "status": "optimal", "theta": theta[-1], "dual_before": dual_b[-1], "dual_after": dual_a[-1],
-                    "obstacles_before": 2, "obstacles_after": 1, "solve_time_ms": 12.0 + k % 7}), ns)
+                    "obstacles_before": 2, "obstacles_after": 1, "solve_time_ms": 12.0 + k % 7,
+                    "culled_frustum": 20, "culled_occlusion": 0, "culled_backface_obstacle": 6,
+                    "culled_backface_vessel": 4 + k % 3}), ns)
     write_truth_csv(path.with_suffix(".csv"), final_time)
     return {"t": t, "north": north, "east": east, "rudder": rudder, "dual_before": np.array(dual_b),
             "dual_after": np.array(dual_a)}
@@ -291,7 +293,8 @@ def test_pf_snapshots_default_to_the_closest_approach_and_the_most_faces(pf_bag,
     expected = (first,) + ((CULLING_TO,) if first != CULLING_TO else (CULLING_TO - 1,))
     assert report._default_snapshots(run, kpis, views) == expected
     assert report.main([str(path), "-o", str(tmp_path), "--truth", str(csv), "--dpi", str(DPI)]) == report.EXIT_OK
-    assert "without culled faces" not in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "without culled faces" not in printed and "faces per rule not drawn" not in printed
     assert (tmp_path / "mpc_snapshots.png").stat().st_size > 0
 
 
