@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from msv_controller.culling import RULES, CullingResult
+from msv_controller.geometry import transform_points
 
 KEPT = "kept"
 OBSTACLE_OUTCOMES: tuple[str, ...] = (KEPT, *RULES)
@@ -95,9 +96,7 @@ def culling_view(t: float, slot_vertices: dict[int, np.ndarray], culling: Cullin
     own: dict[str, list[np.ndarray]] = {k: [] for k in VESSEL_OUTCOMES}
     hull = None
     if vessel_vertices is not None and len(vessel_vertices):
-        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        R = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (n, 2, 2) body -> NED
-        world = np.einsum("nij,lj->nli", R, np.asarray(vessel_vertices, dtype=float)) + poses[:, None, :2]
+        world = np.stack([transform_points(vessel_vertices, pose) for pose in poses]).reshape(n_st, -1, 2)
         hull = _polygon_segments(world)  # (n, L, 2, 2)
     for slot, V in sorted(slot_vertices.items()):
         V = np.asarray(V, dtype=float)
