@@ -689,15 +689,22 @@ def _fig_theta_rudder(run: PFRun, cfg: ReportConfig, out: Path, report: Report) 
 
 
 def culling_views(bag: Bag) -> dict[int, Any]:
-    """The MPC's ``controller/culling`` views by their iteration time in ns (empty if the bag has none)."""
+    """The MPC's ``controller/culling`` views by their iteration time in ns (empty if the bag has none; a
+    malformed message is left out, the snapshot of its iteration is drawn without its culling)."""
     from msv_controller.culling_msg import culling_view_from_markers
 
     try:
         msgs = bag.msgs("controller/culling")
     except KeyError:
         return {}
-    views = (culling_view_from_markers(m) for m in msgs)
-    return {round(v.t * 1e9): v for v in views}
+    views = {}
+    for m in msgs:
+        try:
+            v = culling_view_from_markers(m)
+        except convert.MessageError:
+            continue
+        views[round(v.t * 1e9)] = v
+    return views
 
 
 # outcome -> (colour, label) of the faces in the snapshots (colours of Fig. 10.5b for the culling rules)

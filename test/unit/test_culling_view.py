@@ -134,5 +134,9 @@ def test_non_finite_geometry_is_refused() -> None:
     view.obstacle_faces = seg
     with pytest.raises(MessageError, match="non-finite"):
         culling_markers(view)
+    odd = culling_markers(culling_view(1.0, {}, None, None, np.zeros((0, 3)), np.zeros(2)))
+    odd.markers[1].points = odd.markers[1].points + [odd.markers[0].pose.position]  # 1 point: half a face
+    with pytest.raises(MessageError, match="odd number"):
+        culling_view_from_markers(odd)
     with pytest.raises(ValueError, match="stages"):
         culling_view(1.0, {0: np.zeros((3, 4, 2))}, None, None, np.zeros((2, 3)), np.zeros(2))
