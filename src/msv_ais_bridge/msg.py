@@ -13,14 +13,13 @@ import math
 from collections.abc import Iterable
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msv_ais_bridge.obstacles import FOOTPRINT_NS, NAME_NS, VELOCITY_NS, Obstacle
 from msv_model.frames import pose_ned_to_enu, yaw_to_quaternion
-from msv_ros.convert import MAP_FRAME, to_stamp
+from msv_ros.convert import MAP_FRAME, marker, to_stamp
 
 FOOTPRINT_COLOR = ColorRGBA(r=0.6, g=0.05, b=0.05, a=1.0)  # dark red, as the obstacles of Fig. 10.2
 VELOCITY_COLOR = ColorRGBA(r=0.3, g=0.6, b=1.0, a=1.0)
@@ -29,26 +28,13 @@ LINE_WIDTH = 1.0  # m
 TEXT_HEIGHT = 8.0  # m
 
 
-def _marker(ns: str, mmsi: int, kind: int, stamp: Time, frame_id: str) -> Marker:
-    m = Marker()
-    m.header.frame_id = frame_id
-    m.header.stamp = stamp
-    m.ns = ns
-    m.id = int(mmsi)
-    m.type = kind
-    m.action = Marker.ADD
-    m.pose.orientation.w = 1.0
-    m.frame_locked = False
-    return m
-
-
 def obstacle_markers(ob: Obstacle, frame_id: str = MAP_FRAME) -> list[Marker]:
     """The three markers of one obstacle (footprint, velocity, name)."""
     stamp = to_stamp(ob.t_report)
     x_e, y_n, yaw = pose_ned_to_enu(np.array([ob.position[0], ob.position[1], ob.heading]))
     qx, qy, qz, qw = yaw_to_quaternion(float(yaw))
 
-    fp = _marker(FOOTPRINT_NS, ob.mmsi, Marker.LINE_STRIP, stamp, frame_id)
+    fp = marker(FOOTPRINT_NS, ob.mmsi, Marker.LINE_STRIP, stamp, frame_id)
     fp.pose.position.x, fp.pose.position.y = float(x_e), float(y_n)
     fp.pose.orientation.x, fp.pose.orientation.y = qx, qy
     fp.pose.orientation.z, fp.pose.orientation.w = qz, qw
@@ -59,13 +45,13 @@ def obstacle_markers(ob: Obstacle, frame_id: str = MAP_FRAME) -> list[Marker]:
     fp.color = FOOTPRINT_COLOR
 
     v = ob.velocity  # NED, m/s
-    arrow = _marker(VELOCITY_NS, ob.mmsi, Marker.ARROW, stamp, frame_id)
+    arrow = marker(VELOCITY_NS, ob.mmsi, Marker.ARROW, stamp, frame_id)
     arrow.points = [Point(x=float(x_e), y=float(y_n), z=0.0),
                     Point(x=float(x_e + v[1]), y=float(y_n + v[0]), z=0.0)]  # velocity·1 s in ENU
     arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.5, 1.5, 1.5  # shaft / head diameter, head length
     arrow.color = VELOCITY_COLOR
 
-    text = _marker(NAME_NS, ob.mmsi, Marker.TEXT_VIEW_FACING, stamp, frame_id)
+    text = marker(NAME_NS, ob.mmsi, Marker.TEXT_VIEW_FACING, stamp, frame_id)
     text.pose.position.x, text.pose.position.y, text.pose.position.z = float(x_e), float(y_n), 10.0
     text.text = ob.name
     text.scale.z = TEXT_HEIGHT
@@ -79,7 +65,7 @@ def delete_markers(mmsis: Iterable[int], t: float, frame_id: str = MAP_FRAME) ->
     out = []
     for mmsi in mmsis:
         for ns in (FOOTPRINT_NS, VELOCITY_NS, NAME_NS):
-            m = _marker(ns, mmsi, Marker.LINE_STRIP, stamp, frame_id)
+            m = marker(ns, mmsi, Marker.LINE_STRIP, stamp, frame_id)
             m.action = Marker.DELETE
             out.append(m)
     return out

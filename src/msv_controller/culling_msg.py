@@ -5,9 +5,9 @@ the previous iteration's markers), then one LINE_LIST per outcome of :mod:`msv_c
 (namespaces ``obstacle_faces/<outcome>`` for ``kept``, ``frustum``, ``occlusion``, ``backface_obstacle``, and
 ``vessel_faces/<outcome>`` for ``kept``, ``backface_vessel``; two points per face), a POINTS marker of the
 reference path points p(theta_k) (ns ``reference_points``) and a closed LINE_STRIP circle of the radar range
-(ns ``radar_range``; its centre is the vessel position at the iteration time). Colours follow Fig. 10.5 (frustum
-blue, occlusion red, obstacle backface yellow, own backface purple); kept obstacle faces are dark red, kept own
-faces green. :func:`culling_view_from_markers` is the inverse (duck-typed).
+(ns ``radar_range``; its centre is the vessel position at the iteration time). Colours:
+``culling_view.OBSTACLE_COLORS`` / ``VESSEL_COLORS`` (the rules as in Fig. 10.5b).
+:func:`culling_view_from_markers` is the inverse (duck-typed).
 """
 
 from __future__ import annotations
@@ -20,8 +20,14 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from msv_controller.culling_view import KEPT, OBSTACLE_OUTCOMES, VESSEL_OUTCOMES, CullingView
-from msv_ros.convert import MAP_FRAME, MessageError, from_stamp, to_stamp
+from msv_controller.culling_view import (
+    OBSTACLE_COLORS,
+    OBSTACLE_OUTCOMES,
+    VESSEL_COLORS,
+    VESSEL_OUTCOMES,
+    CullingView,
+)
+from msv_ros.convert import MAP_FRAME, MessageError, from_stamp, marker, to_stamp
 
 OBSTACLE_NS = "obstacle_faces/"
 VESSEL_NS = "vessel_faces/"
@@ -31,26 +37,15 @@ RADAR_POINTS = 72  # vertices of the radar circle
 LINE_WIDTH = 0.8  # m
 
 _COLORS = {
-    OBSTACLE_NS + KEPT: (0.6, 0.05, 0.05),
-    OBSTACLE_NS + "frustum": (0.12, 0.47, 0.71),
-    OBSTACLE_NS + "occlusion": (0.84, 0.15, 0.16),
-    OBSTACLE_NS + "backface_obstacle": (0.93, 0.75, 0.0),
-    VESSEL_NS + KEPT: (0.17, 0.63, 0.17),
-    VESSEL_NS + "backface_vessel": (0.58, 0.40, 0.74),
+    **{OBSTACLE_NS + k: c for k, c in OBSTACLE_COLORS.items()},
+    **{VESSEL_NS + k: c for k, c in VESSEL_COLORS.items()},
     REFERENCE_NS: (0.0, 0.0, 0.0),
     RADAR_NS: (0.0, 0.0, 0.55),
 }
 
 
 def _marker(ns: str, kind: int, view: CullingView, frame_id: str) -> Marker:
-    m = Marker()
-    m.header.frame_id = frame_id
-    m.header.stamp = to_stamp(view.t)
-    m.ns = ns
-    m.id = 0
-    m.type = kind
-    m.action = Marker.ADD
-    m.pose.orientation.w = 1.0
+    m = marker(ns, 0, kind, to_stamp(view.t), frame_id)
     r, g, b = _COLORS[ns]
     m.color = ColorRGBA(r=r, g=g, b=b, a=1.0)
     m.scale.x = LINE_WIDTH
@@ -68,11 +63,7 @@ def culling_markers(view: CullingView, frame_id: str = MAP_FRAME) -> MarkerArray
              view.radar_center[None, :]]
     if not all(np.isfinite(a).all() for a in parts) or not math.isfinite(view.radar_range):
         raise MessageError("culling view: non-finite geometry")
-    clear = Marker()
-    clear.header.frame_id = frame_id
-    clear.header.stamp = to_stamp(view.t)
-    clear.action = Marker.DELETEALL
-    markers = [clear]
+    markers = [marker("", 0, Marker.ARROW, to_stamp(view.t), frame_id, action=Marker.DELETEALL)]
     for prefix, faces, outcomes in ((OBSTACLE_NS, view.obstacle_faces, OBSTACLE_OUTCOMES),
                                     (VESSEL_NS, view.vessel_faces, VESSEL_OUTCOMES)):
         for name in outcomes:

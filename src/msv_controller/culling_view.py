@@ -29,6 +29,18 @@ from msv_controller.geometry import transform_points
 KEPT = "kept"
 OBSTACLE_OUTCOMES: tuple[str, ...] = (KEPT, *RULES)
 VESSEL_OUTCOMES: tuple[str, ...] = (KEPT, "backface_vessel")
+# RGB per outcome, shared by the markers and the report; the culling rules in the colours of Fig. 10.5b
+# (frustum blue, occlusion red, obstacle backface yellow, own backface purple)
+OBSTACLE_COLORS: dict[str, tuple[float, float, float]] = {
+    KEPT: (0.6, 0.05, 0.05),  # dark red, as the obstacles of Fig. 10.2
+    "frustum": (0.12, 0.47, 0.71),
+    "occlusion": (0.84, 0.15, 0.16),
+    "backface_obstacle": (0.93, 0.75, 0.0),
+}
+VESSEL_COLORS: dict[str, tuple[float, float, float]] = {
+    KEPT: (0.17, 0.63, 0.17),  # green, as the own vessel of Fig. 10.4
+    "backface_vessel": (0.58, 0.40, 0.74),
+}
 
 
 def _empty_segments() -> np.ndarray:
@@ -125,4 +137,5 @@ def culling_view(t: float, slot_vertices: dict[int, np.ndarray], culling: Cullin
                        radar_center=np.asarray(position, dtype=float).reshape(2).copy(), radar_range=float(radar_range))
 
 
-__all__ = ["KEPT", "OBSTACLE_OUTCOMES", "VESSEL_OUTCOMES", "CullingView", "culling_view"]
+__all__ = ["KEPT", "OBSTACLE_COLORS", "OBSTACLE_OUTCOMES", "VESSEL_COLORS", "VESSEL_OUTCOMES", "CullingView",
+           "culling_view"]

@@ -530,7 +530,7 @@ class PathFollowingNMPC:
             return None
         theta = np.asarray(result.theta_pred, dtype=float)
         ref = self.path.point(theta) if theta.size and np.all(np.isfinite(theta)) else None
-        return self._collision.view(result.t0, result.x_pred, result.x_pred[0, 0:2], ref)
+        return self._collision.view(result.t0, result.x_pred, ref)
 
     def current_command(self, t: float) -> np.ndarray:
         """The command of the latest plan at time t (rudder hold at 0 before the first plan)."""

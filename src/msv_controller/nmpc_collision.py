@@ -282,20 +282,21 @@ class CollisionBlock:
         }
         return p, lbg, ubg, stats
 
-    def view(self, t: float, x_pred: np.ndarray, position: np.ndarray,
-             reference_points: np.ndarray | None = None) -> CullingView | None:
+    def view(self, t: float, x_pred: np.ndarray, reference_points: np.ndarray | None = None) -> CullingView | None:
         """The culling of the prepare at ``t`` as geometry (:mod:`msv_controller.culling_view`): the predicted
         obstacle faces the NLP got, kept or culled by rule, and the own faces at the planned poses ``x_pred``
-        (N + 1, 6) (stages 1..N, then the terminal stages straight on from x_N, as in the NLP). None if the last
+        (N + 1, 6) (stages 1..N, then the terminal stages straight on from x_N, as in the NLP; the radar range about
+        x_0 = x_hat). None if the last
         prepare was not at ``t`` (an iteration that fell back before it)."""
         if self._prepared_t is None or self._prepared_t != t:
             return None
         N = self.cfg.N
-        poses = np.asarray(x_pred, dtype=float)[1:N + 1, 0:3]
+        x = np.asarray(x_pred, dtype=float)
+        poses = x[1:N + 1, 0:3]
         if self.t_term.size:
-            poses = np.concatenate([poses, self._terminal_poses_np(np.asarray(x_pred, dtype=float)[N, 0:6])[:, 0:3]])
+            poses = np.concatenate([poses, self._terminal_poses_np(x[N, 0:6])[:, 0:3]])
         hull = None if self.vessel.polygon is None else self.vessel.polygon.vertices
-        return culling_view(t, self._slot_vertices, self.last_culling, hull, poses, position, reference_points,
+        return culling_view(t, self._slot_vertices, self.last_culling, hull, poses, x[0, 0:2], reference_points,
                             self.cfg.radar_range)
 
     def predicted_states(self, x_hat: np.ndarray, u_applied: np.ndarray,

@@ -40,6 +40,7 @@ from nav_msgs.msg import Odometry, Path
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+from visualization_msgs.msg import Marker
 
 from msv_model import frames
 from msv_model.fastcall import all_finite
@@ -705,6 +706,25 @@ def from_reference(msg: MultiDOFJointTrajectory) -> ReferenceSamples:
         raise MessageError("reference: point times must be strictly increasing")
     eta[:, 2] = np.unwrap(eta[:, 2])
     return ReferenceSamples(t=t, eta=eta, eta_dot=eta_dot, eta_ddot=eta_ddot)
+
+
+# --------------------------------------------------------------------------------------------- marker
+
+
+def marker(ns: str, marker_id: int, kind: int, stamp: Time, frame_id: str = MAP_FRAME,
+           action: int = Marker.ADD) -> Marker:
+    """A visualization_msgs/Marker with its header, namespace, id, type and action set and an identity pose
+    (the markers of ``ais/obstacles`` and ``controller/culling`` start from it)."""
+    m = Marker()
+    m.header.frame_id = frame_id
+    m.header.stamp = stamp
+    m.ns = ns
+    m.id = int(marker_id)
+    m.type = kind
+    m.action = action
+    m.pose.orientation.w = 1.0
+    m.frame_locked = False
+    return m
 
 
 # ----------------------------------------------------------------------------------------------- path

@@ -707,16 +707,12 @@ def culling_views(bag: Bag) -> dict[int, Any]:
     return views
 
 
-# outcome -> (colour, label) of the faces in the snapshots (colours of Fig. 10.5b for the culling rules)
-_FACE_STYLE = {
-    "kept": ("darkred", "obstacle faces in the NLP"),
-    "frustum": ("tab:blue", "culled: view frustum (7.58)"),
-    "occlusion": ("tab:red", "culled: occlusion (7.59)"),
-    "backface_obstacle": ("gold", "culled: obstacle backface (7.61a)"),
-}
-_OWN_FACE_STYLE = {
-    "kept": ("tab:green", "own faces in the NLP"),
-    "backface_vessel": ("tab:purple", "own faces culled: backface (7.61b)"),
+# what each culling rule is (the diagnostics' culled_<rule> and the outcomes of msv_controller.culling_view)
+_RULE_LABEL = {
+    "frustum": "view frustum (7.58)",
+    "occlusion": "occlusion (7.59)",
+    "backface_obstacle": "obstacle backface (7.61a)",
+    "backface_vessel": "own-vessel backface (7.61b)",
 }
 
 
@@ -739,7 +735,7 @@ def _default_snapshots(run: PFRun, kpis: PFKpis, views: dict[int, Any]) -> tuple
     return (first, rest[0]) if rest else (first,)
 
 
-def _draw_segments(ax: Axes, segments: np.ndarray, color: str, label: str, **kw: Any) -> None:
+def _draw_segments(ax: Axes, segments: np.ndarray, color: Any, label: str, **kw: Any) -> None:
     """NED segments (n, 2, 2) as one line collection (east, north)."""
     from matplotlib.collections import LineCollection
 
@@ -749,11 +745,15 @@ def _draw_segments(ax: Axes, segments: np.ndarray, color: str, label: str, **kw:
 
 def _draw_culling(ax: Axes, view: Any) -> None:
     """The iteration's culling (``controller/culling``): faces per outcome, p(theta_k), radar range."""
-    for name, (color, label) in _OWN_FACE_STYLE.items():
+    from msv_controller.culling_view import KEPT, OBSTACLE_COLORS, VESSEL_COLORS
+
+    for name, color in VESSEL_COLORS.items():
+        label = "own faces in the NLP" if name == KEPT else f"own faces culled: {_RULE_LABEL[name]}"
         _draw_segments(ax, view.vessel_faces.get(name, np.zeros((0, 2, 2))), color, label, lw=0.6, alpha=0.5)
-    for name, (color, label) in _FACE_STYLE.items():
+    for name, color in OBSTACLE_COLORS.items():
+        label = "obstacle faces in the NLP" if name == KEPT else f"culled: {_RULE_LABEL[name]}"
         _draw_segments(ax, view.obstacle_faces.get(name, np.zeros((0, 2, 2))), color, label,
-                       lw=1.6 if name == "kept" else 1.0, alpha=0.9)
+                       lw=1.6 if name == KEPT else 1.0, alpha=0.9)
     if view.reference_points.shape[0]:
         ax.plot(view.reference_points[:, 1], view.reference_points[:, 0], "ko", ms=4,
                 label="reference path points p(theta_k)")
@@ -835,15 +835,6 @@ def _fig_snapshots(run: PFRun, ais: dict[int, AisTrack], kpis: PFKpis, cfg: Repo
     _save(fig, out / "mpc_snapshots.png", cfg.dpi, report)
 
 
-# the culling rules in the colours of Fig. 10.5b: diagnostics key culled_<rule> -> (colour, label)
-_RULE_STYLE = {
-    "frustum": ("tab:blue", "view frustum (7.58)"),
-    "occlusion": ("tab:red", "occlusion (7.59)"),
-    "backface_obstacle": ("gold", "obstacle backface (7.61a)"),
-    "backface_vessel": ("tab:purple", "own-vessel backface (7.61b)"),
-}
-
-
 def _fig_culling(run: PFRun, kpis: PFKpis, cfg: ReportConfig, out: Path, report: Report) -> None:
     """Fig. 10.5: dual variables before and after culling per MPC solve (10.5a), the faces culled per rule
     (10.5b), and the obstacles before and after culling."""
@@ -859,11 +850,14 @@ def _fig_culling(run: PFRun, kpis: PFKpis, cfg: ReportConfig, out: Path, report:
         a1.axhline(kpis.dual_after, color="tab:orange", ls="--", lw=1.0, label=f"mean {kpis.dual_after:.1f}")
     a1.set_ylabel("dual variables [-]")
     a1.set_title(f"reduction {100 * kpis.culling_reduction:.1f} % over the solves with obstacles (thesis: 63.08 %)")
+    from msv_controller.culling_view import OBSTACLE_COLORS, VESSEL_COLORS
+
+    colors = {**OBSTACLE_COLORS, **VESSEL_COLORS}
     drawn = False
-    for rule, (color, label) in _RULE_STYLE.items():
+    for rule, label in _RULE_LABEL.items():
         s = run.mpc_values(f"culled_{rule}")
         if s.t.size:
-            a2.plot(s.t, s.v, color=color, marker=".", ms=3, label=label)
+            a2.plot(s.t, s.v, color=colors[rule], marker=".", ms=3, label=label)
             drawn = True
     if not drawn:
         report.notes.append("culling.png: no culled_* counts in the MPC diagnostics (faces per rule not drawn)")
