@@ -99,6 +99,27 @@ def test_solid_angle_head_on_reference() -> None:
     assert solid_angle(square(0.0, 0.0), np.zeros(2)) == (0.0, None)  # apex inside: no front face
 
 
+def test_solid_angle_of_a_hull_peaks_at_twice_its_aspect_ratio() -> None:
+    """(7.60) on a rectangle L x B seen from outside is at most L / (B/2 + d), reached at distance d from the
+    middle of a long side; so Tab. 10.2's Omega_min = 15 makes no hull with L / B < 7.5 an occluder, at any
+    distance (docs/BENCHMARKS.md, section occlusion)."""
+    L, B = 160.0, 23.0
+    hull = ConvexPolygon.rectangle(L, B).vertices  # x in [-80, 80], y in [-11.5, 11.5]
+    for d in (0.01, 0.5, 5.0, 50.0):
+        omega, chord = solid_angle(hull, np.array([0.0, B / 2 + d]))
+        assert omega == pytest.approx(L / (B / 2 + d))
+        np.testing.assert_allclose(np.sort(chord[:, 0]), [-L / 2, L / 2])
+    # every apex on a ring 0.5 m outside the hull (faces shifted outwards, corners rounded)
+    ang = np.linspace(0.0, 2.0 * np.pi, 721)
+    ring = [np.array([x, sy * (B / 2 + 0.5)]) for x in np.linspace(-L / 2, L / 2, 401) for sy in (-1, 1)]
+    ring += [np.array([sx * (L / 2 + 0.5), y]) for y in np.linspace(-B / 2, B / 2, 51) for sx in (-1, 1)]
+    ring += [np.array([sx * L / 2, sy * B / 2]) + 0.5 * np.array([np.cos(a), np.sin(a)])
+             for a in ang for sx in (-1, 1) for sy in (-1, 1) if sx * np.cos(a) >= 0 and sy * np.sin(a) >= 0]
+    omegas = np.array([solid_angle(hull, p)[0] for p in ring])
+    assert omegas.max() == pytest.approx(L / (B / 2 + 0.5), rel=1e-9)
+    assert omegas.max() < 15.0
+
+
 def test_obstacle_hidden_behind_big_occluder_is_occlusion_culled() -> None:
     poses, vel = straight(speed=1.0, n=1)
     wall = ConvexPolygon.rectangle(4.0, 400.0, center=(12.0, 0.0)).vertices  # x in [10, 14], y in [-200, 200]
