@@ -123,6 +123,8 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
         "cull_sum": float(cull.sum()), "solve_sum": float(solve.sum()),
         "solve_sum_but_max": float(solve.sum() - solve.max()), "iters_med": float(np.median(iters)),
         "iters_max": float(iters.max()), "iters_sum": float(iters.sum()), "acceptable": float(acc.sum()),
+        # per iteration, for the split of the totals; slot: the NLP solved had an obstacle slot
+        "per_it": {"solve": solve, "iters": iters, "slot": nlp > mpc._n_core_w},
     }
 
 
@@ -304,6 +306,29 @@ def main() -> None:
            f"{min(cull_tot) * 1e3:.0f}-{max(cull_tot) * 1e3:.0f} ms in total, so the whole-iteration reading "
            f"(at most {0.5 * lo_off * 1e3:.0f}-{0.5 * hi_off * 1e3:.0f} ms) would need "
            f"{(f0 + min(cull_tot)) * 1e3:.0f} ms before any collision constraint is solved."]
+    md += ["", "Where the totals go: the iterations split by what the culling leaves of the NLP (the culling-on row's "
+           "NLP has an obstacle slot or not; the same iterations of the culling-off row solve the NLP of every slot "
+           "with an obstacle present). Solve time total [ms] and IPOPT iterations, with / without culling:", "",
+           "| form | iterations | culling leaves a slot: solve | its IPOPT it. | culling leaves none: solve | "
+           "its IPOPT it. |", "|---|---|---|---|---|---|"]
+    split: dict[str, list[float]] = {}
+    for form in ConstraintForm:
+        r_on = next(r for name, c, r, *_ in rows if name == form.value and c == "on")["per_it"]
+        r_off = next(r for name, c, r, *_ in rows if name == form.value and c == "off")["per_it"]
+        slot = r_on["slot"]
+        cells = []
+        for m in (slot, ~slot):
+            cells += [f"{1e3 * r_on['solve'][m].sum():.0f} / {1e3 * r_off['solve'][m].sum():.0f}",
+                      f"{int(r_on['iters'][m].sum())} / {int(r_off['iters'][m].sum())}"]
+        md.append(f"| {form.value} | {int(slot.sum())} / {int((~slot).sum())} | " + " | ".join(cells) + " |")
+        split[form.value] = [r_on["solve"][m].sum() / r_off["solve"][m].sum() for m in (slot, ~slot)]
+    md += ["", "Culling's NLP time over that without it, in the iterations where culling leaves a slot: "
+           f"{min(v[0] for v in split.values()):.2f}-{max(v[0] for v in split.values()):.2f}; where it leaves "
+           f"none: {min(v[1] for v in split.values()):.2f}-{max(v[1] for v in split.values()):.2f}. Near obstacles "
+           "the solve costs about the same either way: the IPOPT iterations are about the same, and an iteration of "
+           "the NLP with culled slots costs nearly what one of the full NLP does (the NLP's core, dynamics and path "
+           "cost, and IPOPT's fixed cost per iteration dominate it); the totals' gain comes from the iterations "
+           "culling empties."]
     text = "\n".join(md)
     print(text)
     if not args.no_write:
