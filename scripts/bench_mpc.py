@@ -89,9 +89,10 @@ def reference_run(duration: float) -> tuple[list[tuple[float, np.ndarray, list[O
 
 
 def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = None,
-           slot_variants: bool = True, warm_start_duals: bool | None = None, **cfg_kw: object) -> dict[str, float]:
+           slot_variants: bool = True, warm_start_duals: bool | None = None,
+           **cfg_kw: object) -> dict[str, np.ndarray | float]:
     """Re-solve the recorded situations in order with a fresh controller (``cfg_kw``: further NMPCConfig
-    fields); the row's figures."""
+    fields); per iteration what it solved and how long it took (:func:`summary` makes the row's figures)."""
     path, _ = pf_kiel_path()
     cfg = replace(NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants), **cfg_kw)
     if warm_start_duals is not None:
@@ -102,48 +103,71 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
     mpc.set_path(path)
     mpc.prebuild()  # the slot-sized NLPs: their one-off build is not part of any iteration
     n = len(situations)
-    solve, cull, fb, free, dual_b, dual_a, present, iters, nlp, acc = (np.zeros(n) for _ in range(10))
+    keys = ("solve", "cull", "fallback", "free", "dual_before", "dual_after", "present", "iters", "nlp", "acceptable")
+    a = {k: np.zeros(n) for k in keys}
     for i, (t, x, obs) in enumerate(situations):
         r = mpc.step(t, x, obs)
-        acc[i] = r.solver_status == "Solved_To_Acceptable_Level"
-        solve[i], cull[i], fb[i], free[i], iters[i] = r.solve_time, r.cull_time, r.fallback_used, r.n_free_vars, \
-            r.iterations
-        nlp[i] = r.n_nlp_vars
-        dual_b[i], dual_a[i], present[i] = r.n_dual_before, r.n_dual_after, r.n_obstacles_before > 0
+        a["acceptable"][i] = r.solver_status == "Solved_To_Acceptable_Level"
+        a["solve"][i], a["cull"][i], a["fallback"][i] = r.solve_time, r.cull_time, r.fallback_used
+        a["free"][i], a["iters"][i], a["nlp"][i] = r.n_free_vars, r.iterations, r.n_nlp_vars
+        a["dual_before"][i], a["dual_after"][i], a["present"][i] = r.n_dual_before, r.n_dual_after, \
+            r.n_obstacles_before > 0
+    return {**a, "n_w": float(mpc.n_w), "n_core_w": float(mpc._n_core_w)}
+
+
+def summary(a: dict[str, np.ndarray | float]) -> dict[str, float | dict[str, np.ndarray]]:
+    """The row's figures from the per-iteration arrays of :func:`replay` (or of :func:`combined`)."""
+    solve, cull, iters, nlp = (np.asarray(a[k]) for k in ("solve", "cull", "iters", "nlp"))
     it = solve + cull
-    with_obs = present > 0
+    with_obs = np.asarray(a["present"]) > 0
+    dual_b, dual_a = np.asarray(a["dual_before"]), np.asarray(a["dual_after"])
     return {
         "solve_med": 1e3 * np.median(solve), "solve_p95": 1e3 * np.percentile(solve, 95),
         "solve_max": 1e3 * solve.max(), "cull_med": 1e3 * np.median(cull), "cull_p95": 1e3 * np.percentile(cull, 95),
         "it_med": 1e3 * np.median(it), "it_p95": 1e3 * np.percentile(it, 95), "it_max": 1e3 * it.max(),
-        "fallbacks": float(fb.sum()), "n_w": float(mpc.n_w), "free_med": float(np.median(free)),
+        "fallbacks": float(np.sum(a["fallback"])), "n_w": float(a["n_w"]), "free_med": float(np.median(a["free"])),
         "nlp_med": float(np.median(nlp)), "nlp_mean": float(np.mean(nlp)),
         "dual_before": float(dual_b[with_obs].mean()) if with_obs.any() else 0.0,
         "dual_after": float(dual_a[with_obs].mean()) if with_obs.any() else 0.0,
         "cull_sum": float(cull.sum()), "solve_sum": float(solve.sum()),
         "solve_sum_but_max": float(solve.sum() - solve.max()), "iters_med": float(np.median(iters)),
-        "iters_max": float(iters.max()), "iters_sum": float(iters.sum()), "acceptable": float(acc.sum()),
+        "iters_max": float(iters.max()), "iters_sum": float(iters.sum()),
+        "acceptable": float(np.sum(a["acceptable"])),
         # per iteration, for the split of the totals; slot: the NLP solved had an obstacle slot
-        "per_it": {"solve": solve, "iters": iters, "slot": nlp > mpc._n_core_w},
+        "per_it": {"solve": solve, "iters": iters, "slot": nlp > float(a["n_core_w"])},
     }
 
 
-def best_replays(variants: dict[str, dict], situations, repeats: int) -> dict[str, dict[str, float]]:
-    """Per variant (keyword arguments of :func:`replay`), the replay with the lowest median iteration time of
-    ``repeats``; the variants' replays interleaved, so that a change of the host's speed (other machines share
-    its cores) hits them alike and the ratios between them stay fair."""
-    runs: dict[str, list[dict[str, float]]] = {name: [] for name in variants}
+def combined(runs: list[dict[str, np.ndarray | float]]) -> dict[str, np.ndarray | float]:
+    """Replays of one variant as one: per iteration the lowest solve and culling time of the replays (the
+    solves are the same in each, so the spread is the host's: other machines share its cores, and a slow
+    stretch would otherwise decide a row's totals); the rest from the first replay."""
+    out = dict(runs[0])
+    for key in ("solve", "cull"):
+        out[key] = np.min(np.stack([np.asarray(r[key]) for r in runs]), axis=0)
+    return out
+
+
+def best_replays(variants: dict[str, dict], situations, repeats: int) -> dict[str, dict]:
+    """Per variant (keyword arguments of :func:`replay`), the figures of ``repeats`` replays combined per
+    iteration (:func:`combined`); the variants' replays interleaved, so that a change of the host's speed hits
+    them alike. Prints how many iterations differ in IPOPT iterations between the replays (0 expected)."""
+    runs: dict[str, list[dict[str, np.ndarray | float]]] = {name: [] for name in variants}
     for _ in range(repeats):
         for name, kw in variants.items():
             runs[name].append(replay(situations=situations, **kw))
-    return {name: min(rs, key=lambda r: r["it_med"]) for name, rs in runs.items()}
+    for name, rs in runs.items():
+        differ = sum(int(np.sum(np.asarray(r["iters"]) != np.asarray(rs[0]["iters"]))) for r in rs[1:])
+        if differ:
+            print(f"  {name}: {differ} iterations solved with other IPOPT iteration counts between replays")
+    return {name: summary(combined(rs)) for name, rs in runs.items()}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=400.0, help="simulated time of the situations (s)")
     ap.add_argument("--no-write", action="store_true", help="print only, do not write docs/BENCHMARKS.md")
-    ap.add_argument("--repeats", type=int, default=2, help="replays per row, the best (lowest median) is kept")
+    ap.add_argument("--repeats", type=int, default=2, help="replays per row; per iteration the lowest time is kept")
     args = ap.parse_args()
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
@@ -205,8 +229,9 @@ def main() -> None:
         "culling time over total NLP time of the same form without culling; *solve(on)/solve(off)*: total NLP "
         "time with culling over that without; *iteration(on)/solve(off)*: total iteration time with culling over "
         "the NLP time without (the three readings of the target). *IPOPT it.*: iterations per solve (median / "
-        f"max; less load-dependent than times). Best of {args.repeats} replays per row; the replays of one form's "
-        "rows (and, with signed_distance, of the rows with one NLP and of the floor) interleaved.",
+        f"max; less load-dependent than times). {args.repeats} replays per row, each iteration's time the lowest "
+        "of them (the solves are the same in every replay); the replays of one form's rows (and, with "
+        "signed_distance, of the rows with one NLP and of the floor) interleaved.",
         "",
         "| form | culling | solve median | solve p95 | solve max | iteration median | iteration p95 | "
         "culling median | IPOPT it. | fallbacks | decision vars (free median) | NLP vars | duals before -> after | "
@@ -326,9 +351,9 @@ def main() -> None:
            f"{min(v[0] for v in split.values()):.2f}-{max(v[0] for v in split.values()):.2f}; where it leaves "
            f"none: {min(v[1] for v in split.values()):.2f}-{max(v[1] for v in split.values()):.2f}. Near obstacles "
            "the solve costs about the same either way: the IPOPT iterations are about the same, and an iteration of "
-           "the NLP with culled slots costs nearly what one of the full NLP does (the NLP's core, dynamics and path "
-           "cost, and IPOPT's fixed cost per iteration dominate it); the totals' gain comes from the iterations "
-           "culling empties."]
+           "the NLP with culled slots is only somewhat cheaper than one of the full NLP (its slots' rows stay in "
+           "IPOPT's KKT system even where every dual of a pair is fixed, docs/MPC.md); the totals' gain comes from "
+           "the iterations culling empties."]
     text = "\n".join(md)
     print(text)
     if not args.no_write:
