@@ -20,7 +20,8 @@ KPIs (:func:`compute_kpis`):
   (Fig. 10.3a);
 - rudder command within the bounds and rate of (10.2) (max |delta| / delta_max, max |delta_dot| / rate_max);
 - culling (Tab. 10.3): mean dual variables before / after over the solves with obstacles, and the reduction
-  1 - mean(after) / mean(before) (thesis: 63.08 %);
+  1 - mean(after) / mean(before) (thesis: 63.08 %); the same per row of Tab. 10.3 (:func:`culling_means`:
+  the vessel's duals lambda, the obstacles' duals mu, both, and the number of obstacles K);
 - MPC statuses (counts), solve times.
 """
 
@@ -44,6 +45,13 @@ from msv_tools.dp_analysis import Series, _odom, _series, load_diagnostics
 
 TRUTH_CSV = DATA_DIR / "pf_kiel_traffic_truth.csv"
 MPC_NODE = "msv_mpc"
+
+# Tab. 10.3 (indicator form, the thesis's Kiel Canal AIS traffic): means over the MPC iterations with obstacles,
+# without / with culling; rows named as in the thesis, with the diagnostics keys they are read from
+TAB_10_3 = {"n_w_lambda": (133.79, 60.08), "n_w_mu": (133.79, 38.72), "n_w_lambda + n_w_mu": (267.58, 98.80),
+            "K": (1.44, 1.16)}
+TAB_10_3_KEYS = {"n_w_lambda": "dual_lambda", "n_w_mu": "dual_mu", "n_w_lambda + n_w_mu": "dual",
+                 "K": "obstacles"}
 
 
 @dataclass
@@ -138,6 +146,7 @@ class PFKpis:
     dual_after: float
     culling_reduction: float  # 1 - dual_after / dual_before (Tab. 10.3), nan without obstacles
     solves_with_obstacles: int
+    culling_table: dict[str, tuple[float, float]]  # Tab. 10.3 row -> (mean before, mean after), culling_means
     solve_time_median_ms: float
     solve_time_max_ms: float
     sim_time: float
@@ -157,8 +166,49 @@ class PFKpis:
             f"ms, max {self.solve_time_max_ms:.1f} ms",
             f"culling (Tab. 10.3): duals {self.dual_before:.1f} -> {self.dual_after:.1f} per solve with obstacles "
             f"({self.solves_with_obstacles}), reduction {100 * self.culling_reduction:.1f} % (thesis 63.08 %)",
+            *self.culling_table_lines(),
             f"simulated {self.sim_time:.2f} s",
         ]
+
+    def culling_table_lines(self) -> list[str]:
+        """Tab. 10.3 as the thesis lays it out, with the thesis's figures beside ours."""
+        if not self.culling_table:
+            return []
+        out = [f"  {'Tab. 10.3':22s} {'without':>8s} {'with':>8s} {'reduction':>9s}   thesis: without / with / "
+               "reduction"]
+        for row, (b, a) in self.culling_table.items():
+            tb, ta = TAB_10_3[row]
+            out.append(f"  {row:22s} {b:8.2f} {a:8.2f} {_reduction(b, a):8.2f} %   {tb:.2f} / {ta:.2f} / "
+                       f"{_reduction(tb, ta):.2f} %")
+        return out
+
+
+def _reduction(before: float, after: float) -> float:
+    """Reduction in percent, as in Tab. 10.3 (nan if there was nothing before)."""
+    return 100.0 * (1.0 - after / before) if before > 0 else float("nan")
+
+
+def culling_means(diag: dict[str, np.ndarray]) -> dict[str, tuple[float, float]]:
+    """Tab. 10.3 from the per-solve MPC diagnostics: each row's mean over the solves with obstacles, before and
+    after culling.
+
+    ``diag`` maps diagnostics keys (``dual_before``, ``dual_after``, ``dual_lambda_before``, ...,
+    ``obstacles_after``) to arrays of one value per solve. The solves with obstacles are those with
+    ``obstacles_before > 0`` (with ``dual_before > 0`` if ``obstacles_before`` is missing). A row whose arrays are
+    missing or not one value per solve is left out; no solve with obstacles gives an empty table.
+    """
+    before = np.asarray(diag.get("dual_before", np.zeros(0)), dtype=float)
+    obs = np.asarray(diag.get("obstacles_before", np.zeros(0)), dtype=float)
+    with_obs = obs > 0 if obs.size == before.size else before > 0
+    if not with_obs.any():
+        return {}
+    out: dict[str, tuple[float, float]] = {}
+    for row, key in TAB_10_3_KEYS.items():
+        b = np.asarray(diag.get(f"{key}_before", np.zeros(0)), dtype=float)
+        a = np.asarray(diag.get(f"{key}_after", np.zeros(0)), dtype=float)
+        if b.size == a.size == with_obs.size:
+            out[row] = (float(b[with_obs].mean()), float(a[with_obs].mean()))
+    return out
 
 
 def min_signed_distances(truth: Series, targets: dict[int, TruthTrack], footprint: np.ndarray,
@@ -216,12 +266,11 @@ def compute_kpis(run: PFRun, model: Mariner | None = None) -> PFKpis:
             rates = np.abs(np.diff(u.v[:, 0]))[ok] / dt[ok]
             rate_ratio = float(rates.max() / model.u_rate_max[0]) if rates.size else 0.0
     statuses = Counter(s for _, s in run.mpc_strings("status"))
-    before = run.mpc_values("dual_before")
-    after = run.mpc_values("dual_after")
-    obs_b = run.mpc_values("obstacles_before")
-    with_obs = obs_b.v > 0 if obs_b.v.size == before.v.size else before.v > 0
-    db = float(before.v[with_obs].mean()) if with_obs.any() else 0.0
-    da = float(after.v[with_obs].mean()) if with_obs.any() and after.v.size == before.v.size else 0.0
+    table = culling_means({f"{key}_{when}": run.mpc_values(f"{key}_{when}").v for key in TAB_10_3_KEYS.values()
+                           for when in ("before", "after")})
+    db, da = table.get("n_w_lambda + n_w_mu", (0.0, 0.0))
+    before, obs_b = run.mpc_values("dual_before").v, run.mpc_values("obstacles_before").v
+    n_with_obs = int(np.sum(obs_b > 0 if obs_b.size == before.size else before > 0))
     st = run.mpc_values("solve_time_ms")
     return PFKpis(
         rms_cross_track=rms,
@@ -240,7 +289,8 @@ def compute_kpis(run: PFRun, model: Mariner | None = None) -> PFKpis:
         dual_before=db,
         dual_after=da,
         culling_reduction=float(1.0 - da / db) if db > 0 else float("nan"),
-        solves_with_obstacles=int(with_obs.sum()),
+        solves_with_obstacles=n_with_obs,
+        culling_table=table,
         solve_time_median_ms=float(np.median(st.v)) if st.v.size else float("nan"),
         solve_time_max_ms=float(np.max(st.v)) if st.v.size else float("nan"),
         sim_time=float(run.truth.t[-1]),

@@ -135,6 +135,12 @@ def test_culling_removes_half_of_the_duals(run) -> None:
     _, _, k = run
     assert k.solves_with_obstacles >= 30
     assert k.culling_reduction >= 0.5, f"{k.dual_before:.1f} -> {k.dual_after:.1f}"
+    # Tab. 10.3's rows: the vessel's and the obstacles' duals add up to all duals, before and after; culling
+    # never adds an obstacle
+    t = k.culling_table
+    for i in (0, 1):
+        assert t["n_w_lambda"][i] + t["n_w_mu"][i] == pytest.approx(t["n_w_lambda + n_w_mu"][i])
+    assert 0.0 < t["K"][1] <= t["K"][0]
 
 
 def test_culling_views_are_the_solves_culling(run) -> None:

@@ -1,4 +1,5 @@
-"""msv_tools.pf_analysis: the true-hull clearance against hand-made geometry (exact distances of rectangles)."""
+"""msv_tools.pf_analysis: the true-hull clearance against hand-made geometry (exact distances of rectangles), and
+the culling table (Tab. 10.3) from per-solve diagnostics."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 
 from msv_ais_bridge.traffic import TruthTrack
 from msv_tools.dp_analysis import Series
-from msv_tools.pf_analysis import min_signed_distances
+from msv_tools.pf_analysis import TAB_10_3, _reduction, culling_means, min_signed_distances
 
 # own hull: a 100 m x 20 m rectangle about the body origin (FRD), counter-clockwise as drawn in NED
 OWN = np.array([[50.0, -10.0], [50.0, 10.0], [-50.0, 10.0], [-50.0, -10.0]])
@@ -45,3 +46,31 @@ def test_far_targets_are_skipped_and_reported_as_never_close() -> None:
                                reach=150.0)
     assert res[2][0] == np.inf and np.isnan(res[2][1])
     assert res[1][0] == pytest.approx(25.0, abs=1e-9)
+
+
+def test_culling_table_averages_over_the_solves_with_obstacles_only() -> None:
+    # three solves: the first without obstacles (its zeros must not pull the means down)
+    diag = {"obstacles_before": np.array([0, 2, 4]), "obstacles_after": np.array([0, 1, 1]),
+            "dual_before": np.array([0, 100, 300]), "dual_after": np.array([0, 20, 40]),
+            "dual_lambda_before": np.array([0, 50, 150]), "dual_lambda_after": np.array([0, 5, 15]),
+            "dual_mu_before": np.array([0, 50, 150]), "dual_mu_after": np.array([0, 15, 25])}
+    t = culling_means(diag)
+    assert t == {"n_w_lambda": (100.0, 10.0), "n_w_mu": (100.0, 20.0), "n_w_lambda + n_w_mu": (200.0, 30.0),
+                 "K": (3.0, 1.0)}
+    # a bag without the lambda / mu split: only the rows it has
+    partial = {k: v for k, v in diag.items() if "lambda" not in k and "mu" not in k}
+    assert set(culling_means(partial)) == {"n_w_lambda + n_w_mu", "K"}
+    # without obstacles_before (older bags) the solves with duals count
+    no_k = {k: v for k, v in diag.items() if not k.startswith("obstacles")}
+    assert culling_means(no_k) == {"n_w_lambda": (100.0, 10.0), "n_w_mu": (100.0, 20.0),
+                                   "n_w_lambda + n_w_mu": (200.0, 30.0)}
+    # a row with a value missing in one solve is left out rather than misaligned
+    assert "n_w_mu" not in culling_means({**diag, "dual_mu_after": np.array([15, 25])})
+    assert culling_means({"obstacles_before": np.zeros(3), "dual_before": np.zeros(3)}) == {}
+
+
+def test_culling_table_reductions_are_the_thesis_columns() -> None:
+    # Tab. 10.3's "Reduction in %" column follows from its two others
+    for row, expected in (("n_w_lambda", 55.09), ("n_w_mu", 71.06), ("n_w_lambda + n_w_mu", 63.08), ("K", 19.44)):
+        assert _reduction(*TAB_10_3[row]) == pytest.approx(expected, abs=0.01)
+    assert np.isnan(_reduction(0.0, 0.0))
