@@ -22,6 +22,7 @@ import math
 import os
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -33,7 +34,7 @@ from msv_controller.geometry import signed_distance, transform_points
 from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC
 from msv_guidance.path import WaypointPath
 from msv_model.frames import geodetic_to_ned
-from msv_tools.benchmarks import machine_line, write_section
+from msv_tools.benchmarks import emit_section, machine_line
 
 
 def pf_kiel_path() -> tuple[WaypointPath, np.ndarray]:
@@ -90,7 +91,7 @@ def reference_run(duration: float) -> tuple[list[tuple[float, np.ndarray, list[O
 
 def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = None,
            slot_variants: bool = True, warm_start_duals: bool | None = None,
-           **cfg_kw: object) -> dict[str, np.ndarray | float]:
+           **cfg_kw: Any) -> dict[str, np.ndarray | float]:
     """Re-solve the recorded situations in order with a fresh controller (``cfg_kw``: further NMPCConfig
     fields); per iteration what it solved and how long it took (:func:`summary` makes the row's figures)."""
     path, _ = pf_kiel_path()
@@ -346,18 +347,21 @@ def main() -> None:
             cells += [f"{1e3 * r_on['solve'][m].sum():.0f} / {1e3 * r_off['solve'][m].sum():.0f}",
                       f"{int(r_on['iters'][m].sum())} / {int(r_off['iters'][m].sum())}"]
         md.append(f"| {form.value} | {int(slot.sum())} / {int((~slot).sum())} | " + " | ".join(cells) + " |")
-        split[form.value] = [r_on["solve"][m].sum() / r_off["solve"][m].sum() for m in (slot, ~slot)]
+        split[form.value] = [r_on["solve"][m].sum() / r_off["solve"][m].sum() if m.any() else math.nan
+                             for m in (slot, ~slot)]
+
+    def span(i: int) -> str:
+        """The range of the split's column i over the forms ("no such iteration" if the group is empty)."""
+        v = [r[i] for r in split.values() if not math.isnan(r[i])]
+        return f"{min(v):.2f}-{max(v):.2f}" if v else "no such iteration"
+
     md += ["", "Culling's NLP time over that without it, in the iterations where culling leaves a slot: "
-           f"{min(v[0] for v in split.values()):.2f}-{max(v[0] for v in split.values()):.2f}; where it leaves "
-           f"none: {min(v[1] for v in split.values()):.2f}-{max(v[1] for v in split.values()):.2f}. Near obstacles "
-           "the solve costs about the same either way: the IPOPT iterations are about the same, and an iteration of "
-           "the NLP with culled slots is only somewhat cheaper than one of the full NLP (its slots' rows stay in "
-           "IPOPT's KKT system even where every dual of a pair is fixed, docs/MPC.md); the totals' gain comes from "
-           "the iterations culling empties."]
-    text = "\n".join(md)
-    print(text)
-    if not args.no_write:
-        write_section("mpc", text)
+           f"{span(0)}; where it leaves none: {span(1)}. Where a slot is left, culling saves little: the IPOPT "
+           "iterations are about those without culling (table), and an iteration of the NLP with culled slots is "
+           "only somewhat cheaper than one of the full NLP (its slots' rows stay in IPOPT's KKT system even where "
+           "every dual of a pair is fixed, docs/MPC.md); the totals' gain comes from the iterations culling "
+           "empties."]
+    emit_section("mpc", md, write=not args.no_write)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import os
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ import bench_mpc  # noqa: E402  (the reference closed loop and its situations)
 from msv_ais_bridge.traffic import DATA_DIR, truth_tracks  # noqa: E402
 from msv_controller import culling  # noqa: E402
 from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC  # noqa: E402
-from msv_tools.benchmarks import machine_line, write_section  # noqa: E402
+from msv_tools.benchmarks import emit_section, machine_line  # noqa: E402
 
 THRESHOLDS = (15.0, 4.0, 2.0, 1.0, 0.5, 0.25)
 CLEARANCE = 0.5  # m, apexes this far outside a hull for the reachable maximum of (7.60)
@@ -82,7 +83,7 @@ def evaluated_measures(situations: list) -> tuple[np.ndarray, list[float]]:
     return np.asarray(values), per_situation
 
 
-def sweep_row(situations: list, **cfg_kw: object) -> dict[str, float]:
+def sweep_row(situations: list, **cfg_kw: Any) -> dict[str, float]:
     """Replay the situations in order with the default controller and the given culling settings."""
     path, _ = bench_mpc.pf_kiel_path()
     mpc = PathFollowingNMPC(replace(NMPCConfig(), **cfg_kw))
@@ -187,10 +188,7 @@ def main() -> None:
         "canal scene pass along the path, beside rather than behind one another as seen from the vessel, so an "
         "occluder hides little that the frustum and backface rules do not already remove.",
     ]
-    text = "\n".join(md)
-    print(text)
-    if not args.no_write:
-        write_section("occlusion", text)
+    emit_section("occlusion", md, write=not args.no_write)
 
 
 if __name__ == "__main__":

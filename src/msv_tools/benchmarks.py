@@ -42,6 +42,16 @@ def write_section(name: str, markdown: str, path: Path = BENCHMARKS_MD) -> None:
     path.write_text(text)
 
 
+def emit_section(name: str, lines: list[str], write: bool = True, path: Path = BENCHMARKS_MD) -> str:
+    """Print a benchmark's markdown ``lines`` and, if ``write``, make them section ``name`` of the benchmarks
+    file (:func:`write_section`); returns the text."""
+    text = "\n".join(lines)
+    print(text)
+    if write:
+        write_section(name, text, path)
+    return text
+
+
 def summarize(samples_s: np.ndarray | list[float]) -> dict[str, float]:
     """Median / p95 / p99 / max of a sample of durations in seconds, returned in microseconds."""
     a = np.asarray(samples_s, dtype=float) * 1e6
