@@ -600,20 +600,55 @@ def _closed_ne(poly_ned: np.ndarray) -> np.ndarray:
     return p[:, ::-1]
 
 
-def _fig_ne_plane(run: PFRun, ais: dict[int, AisTrack], cfg: ReportConfig, out: Path, report: Report) -> None:
-    """Fig. 10.2a: north-east plane with the path, the vessel's track, the targets and their tracks."""
+NE_ZOOM_RANGE = 400.0  # m, the zoom panel of ne_plane.png covers where a target comes this close to the vessel
+NE_ZOOM_MARGIN = 60.0  # m around it
+
+
+def _encounter_box(run: PFRun) -> tuple[np.ndarray, float, float] | None:
+    """Where and when the traffic comes within NE_ZOOM_RANGE of the vessel: ((4,) east/north limits, t_first,
+    t_last), or None if it never does."""
+    t, x = run.truth.t, run.truth.v
+    pts, times = [], []
+    for tr in run.targets.values():
+        sel = (t >= tr.t[0]) & (t <= tr.t[-1])
+        if not sel.any():
+            continue
+        n = np.interp(t[sel], tr.t, tr.position[:, 0])
+        e = np.interp(t[sel], tr.t, tr.position[:, 1])
+        near = np.hypot(x[sel, 0] - n, x[sel, 1] - e) < NE_ZOOM_RANGE
+        if near.any():
+            pts += [np.column_stack([e[near], n[near]]), x[sel][near][:, [1, 0]]]
+            times.append(t[sel][near])
+    if not pts:
+        return None
+    p = np.vstack(pts)
+    lim = np.array([p[:, 0].min(), p[:, 0].max(), p[:, 1].min(), p[:, 1].max()])
+    lim += np.array([-1.0, 1.0, -1.0, 1.0]) * NE_ZOOM_MARGIN
+    tt = np.concatenate(times)
+    return lim, float(tt.min()), float(tt.max())
+
+
+def _draw_ne(ax: Axes, run: PFRun, ais: dict[int, AisTrack], marks: np.ndarray, legend: bool) -> None:
+    """The path, the own track with its hull at the truth samples ``marks``, the targets' tracks and their hulls
+    at the same times, and the AIS report positions, on east/north axes."""
     from msv_controller.geometry import transform_points
     from msv_model.mariner import Mariner
 
-    fig, ax = plt.subplots(figsize=(11, 9))
-    _draw_path(ax, run)
+    def label(text: str) -> str | None:
+        return text if legend else None
+
+    if legend:
+        _draw_path(ax, run)
+    elif run.path is not None:
+        w = run.path.waypoints
+        ax.plot(w[:, 1], w[:, 0], color="k", lw=1.0, ls="--", marker="s", ms=4)
     x = run.truth.v
-    ax.plot(x[:, 1], x[:, 0], color="tab:green", lw=1.6, label="vessel (true)")
+    ax.plot(x[:, 1], x[:, 0], color="tab:green", lw=1.6, label=label("vessel (true)"))
     if run.estimate.t.size:
-        ax.plot(run.estimate.v[:, 1], run.estimate.v[:, 0], color="tab:olive", lw=0.8, ls=":", label="estimated")
+        ax.plot(run.estimate.v[:, 1], run.estimate.v[:, 0], color="tab:olive", lw=0.8, ls=":",
+                label=label("estimated"))
     hull = np.asarray(Mariner().geometry.footprint, dtype=float)
     t0, t1 = float(run.truth.t[0]), float(run.truth.t[-1])
-    marks = np.linspace(0, x.shape[0] - 1, 8).astype(int)
     for k in marks:
         poly = _closed_ne(transform_points(hull, x[k, :3]))
         ax.plot(poly[:, 0], poly[:, 1], color="tab:green", lw=0.8)
@@ -624,21 +659,57 @@ def _fig_ne_plane(run: PFRun, ais: dict[int, AisTrack], cfg: ReportConfig, out: 
         if not sel.any():
             continue
         ax.plot(tr.position[sel, 1], tr.position[sel, 0], color="tab:blue", lw=1.0, alpha=0.6,
-                label="target tracks (true)" if i == 0 else None)
-        for k in marks:  # the targets' true hulls at the vessel's marked times
+                label=label("target tracks (true)") if i == 0 else None)
+        for j, k in enumerate(marks):  # the targets' true hulls at the vessel's marked times
             poly = _closed_ne(tr.polygon_at(float(run.truth.t[k])))
-            ax.fill(poly[:, 0], poly[:, 1], color="darkred", alpha=0.5, label="targets" if i == 0 and k == 0 else None)
-        end = tr.pose(t1)[0]
-        ax.annotate(tr.name or str(tr.mmsi), (end[1], end[0]), fontsize=7, xytext=(4, 4), textcoords="offset points")
+            ax.fill(poly[:, 0], poly[:, 1], color="darkred", alpha=0.5,
+                    label=label("targets") if i == 0 and j == 0 else None)
+        end = tr.pose(float(run.truth.t[marks[-1]]))[0]
+        ax.annotate(tr.name or str(tr.mmsi), (end[1], end[0]), fontsize=7, xytext=(4, 4), textcoords="offset points",
+                    annotation_clip=True)
     for j, a in enumerate(ais.values()):
         sel = (a.t >= t0) & (a.t <= t1)
-        ax.plot(a.position[sel, 1], a.position[sel, 0], "k.", ms=2, label="AIS reports" if j == 0 else None)
+        ax.plot(a.position[sel, 1], a.position[sel, 0], "k.", ms=2, label=label("AIS reports") if j == 0 else None)
     ax.set_xlabel("east [m]")
     ax.set_ylabel("north [m]")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.grid(True, alpha=0.3)
+
+
+def _fig_ne_plane(run: PFRun, ais: dict[int, AisTrack], cfg: ReportConfig, out: Path, report: Report) -> None:
+    """Fig. 10.2a: north-east plane with the path, the vessel's track, the targets and their tracks; below it,
+    the same zoomed on where the traffic comes within NE_ZOOM_RANGE of the vessel, with the hulls at 8 times
+    of that stretch (the whole run's 8 times would leave the encounters unreadable on a 3 km track)."""
+    x = run.truth.v
+    pts = [x[:, [1, 0]]] + [tr.position[:, [1, 0]] for tr in run.targets.values()
+                            if ((tr.t >= run.truth.t[0]) & (tr.t <= run.truth.t[-1])).any()]
+    p = np.vstack(pts)
+    span_e, span_n = max(np.ptp(p[:, 0]), 1.0), max(np.ptp(p[:, 1]), 1.0)
+    box = _encounter_box(run)
+    zoom = box is not None and (box[0][1] - box[0][0]) * (box[0][3] - box[0][2]) < 0.5 * span_e * span_n
+    width = 12.0
+    h_all = float(np.clip(width * span_n / span_e, 2.5, 8.0)) + 1.0
+    if zoom:
+        assert box is not None
+        lim, tz0, tz1 = box
+        h_zoom = float(np.clip(width * (lim[3] - lim[2]) / (lim[1] - lim[0]), 3.0, 8.0)) + 1.0
+        fig, (ax, az) = plt.subplots(2, 1, figsize=(width, h_all + h_zoom), height_ratios=[h_all, h_zoom])
+    else:
+        fig, ax = plt.subplots(figsize=(width, max(h_all, 6.0)))
+    marks = np.linspace(0, x.shape[0] - 1, 8).astype(int)
+    _draw_ne(ax, run, ais, marks, legend=True)
     _legend(ax, loc="best", fontsize=8)
     ax.set_title(f"{run.bag.path.name}: north-east plane, hulls at 8 common times (thesis Fig. 10.2a)")
+    if zoom:
+        in_zoom = np.flatnonzero((run.truth.t >= tz0) & (run.truth.t <= tz1))
+        marks_z = in_zoom[np.linspace(0, in_zoom.size - 1, 8).astype(int)]
+        _draw_ne(az, run, ais, marks_z, legend=False)
+        az.set_xlim(lim[0], lim[1])
+        az.set_ylim(lim[2], lim[3])
+        az.set_title(f"where a target comes within {NE_ZOOM_RANGE:.0f} m (t = {tz0:.0f}-{tz1:.0f} s), hulls at 8 "
+                     "common times of that stretch", fontsize=10)
+        ax.add_patch(plt.Rectangle((lim[0], lim[2]), lim[1] - lim[0], lim[3] - lim[2], fill=False, ls=":",
+                                   color="0.3", lw=1.0))
     fig.tight_layout()
     _save(fig, out / "ne_plane.png", cfg.dpi, report)
 

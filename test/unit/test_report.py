@@ -311,3 +311,28 @@ def test_empty_bag_is_reported(tmp_path, capsys):
         report.detect_family(read_bag(empty))
     assert report.main([str(empty)]) == report.EXIT_BAD_BAG
     assert "no topics recorded" in capsys.readouterr().err
+
+
+def test_ne_plane_zoom_box_covers_where_targets_come_close() -> None:
+    """ne_plane.png's zoom panel: the box around the stretch where a target is within NE_ZOOM_RANGE of the own
+    vessel (both positions, plus the margin), with its first and last time; none if no target comes close."""
+    from types import SimpleNamespace
+
+    from msv_ais_bridge.traffic import TruthTrack
+    from msv_tools.dp_analysis import Series
+
+    t = np.arange(0.0, 101.0, 1.0)
+    own = np.zeros((t.size, 6))
+    own[:, 1] = 10.0 * t  # east at 10 m/s along north = 0
+    box = np.array([[5.0, -5.0], [5.0, 5.0], [-5.0, 5.0], [-5.0, -5.0]])
+    moored = TruthTrack(mmsi=1, name="near", role="moored", t=np.array([0.0, 100.0]),
+                        position=np.array([[100.0, 500.0]] * 2), heading=np.zeros(2), polygon=box)
+    far = TruthTrack(mmsi=2, name="far", role="moored", t=np.array([0.0, 100.0]),
+                     position=np.array([[5000.0, 0.0]] * 2), heading=np.zeros(2), polygon=box)
+    run = SimpleNamespace(truth=Series(t, own), targets={1: moored, 2: far})
+    lim, t0, t1 = report._encounter_box(run)
+    # within 400 m of (100 N, 500 E) while east in 500 +- sqrt(400^2 - 100^2) = 500 +- 387.3: t = 12 .. 88 s
+    assert (t0, t1) == (12.0, 88.0)
+    m = report.NE_ZOOM_MARGIN
+    np.testing.assert_allclose(lim, [120.0 - m, 880.0 + m, 0.0 - m, 100.0 + m])
+    assert report._encounter_box(SimpleNamespace(truth=Series(t, own), targets={2: far})) is None
