@@ -588,10 +588,10 @@ def ais_tracks(bag: Bag) -> dict[int, AisTrack]:
     return out
 
 
-def _draw_path(ax: Axes, run: PFRun) -> None:
+def _draw_path(ax: Axes, run: PFRun, label: str | None = "path (waypoints)") -> None:
     if run.path is not None:
         w = run.path.waypoints
-        ax.plot(w[:, 1], w[:, 0], color="k", lw=1.0, ls="--", marker="s", ms=4, label="path (waypoints)")
+        ax.plot(w[:, 1], w[:, 0], color="k", lw=1.0, ls="--", marker="s", ms=4, label=label)
 
 
 def _closed_ne(poly_ned: np.ndarray) -> np.ndarray:
@@ -637,11 +637,7 @@ def _draw_ne(ax: Axes, run: PFRun, ais: dict[int, AisTrack], marks: np.ndarray, 
     def label(text: str) -> str | None:
         return text if legend else None
 
-    if legend:
-        _draw_path(ax, run)
-    elif run.path is not None:
-        w = run.path.waypoints
-        ax.plot(w[:, 1], w[:, 0], color="k", lw=1.0, ls="--", marker="s", ms=4)
+    _draw_path(ax, run, label("path (waypoints)"))
     x = run.truth.v
     ax.plot(x[:, 1], x[:, 0], color="tab:green", lw=1.6, label=label("vessel (true)"))
     if run.estimate.t.size:
