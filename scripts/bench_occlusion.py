@@ -35,6 +35,7 @@ import bench_mpc  # noqa: E402  (the reference closed loop and its situations)
 
 from msv_ais_bridge.traffic import DATA_DIR, truth_tracks  # noqa: E402
 from msv_controller import culling  # noqa: E402
+from msv_controller.geometry import ConvexPolygon  # noqa: E402
 from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC  # noqa: E402
 from msv_tools.benchmarks import emit_section, machine_line  # noqa: E402
 
@@ -45,16 +46,12 @@ CLEARANCE = 0.5  # m, apexes this far outside a hull for the reachable maximum o
 def reachable_max(polygon: np.ndarray, clearance: float = CLEARANCE, per_edge: int = 200) -> float:
     """Largest (7.60) of the convex polygon (n, 2) seen from points ``clearance`` outside its faces (a dense
     sample along every face, shifted along the face's outward normal)."""
-    v = np.asarray(polygon, dtype=float)
-    nxt = np.roll(v, -1, axis=0)
+    poly = ConvexPolygon.from_vertices(np.asarray(polygon, dtype=float))
+    v = poly.vertices
     best = 0.0
-    for a, b in zip(v, nxt, strict=True):
-        e = b - a
-        n = np.array([e[1], -e[0]]) / np.linalg.norm(e)
-        if n @ (v.mean(axis=0) - a) > 0.0:
-            n = -n  # outward
+    for a, b, n in zip(v, np.roll(v, -1, axis=0), poly.A, strict=True):  # face a -> b, unit outward normal n
         for s in np.linspace(0.0, 1.0, per_edge):
-            best = max(best, culling.solid_angle(v, a + s * e + clearance * n)[0])
+            best = max(best, culling.solid_angle(v, a + s * (b - a) + clearance * n)[0])
     return best
 
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from msv_controller.collision import VesselShape
+from msv_controller.geometry import signed_area
 
 RULES = ("frustum", "occlusion", "backface_obstacle")
 """Codes 1, 2, 3 of ``CullingResult.removed_by`` (0 = kept)."""
@@ -490,9 +491,12 @@ def solid_angle(vertices: np.ndarray, apex: np.ndarray) -> tuple[float, np.ndarr
     The chord joins the two vertices furthest apart among those of the faces facing the apex; ``a_k`` is its
     length and ``n_k`` its unit normal pointing away from the apex; ``p^O`` is the obstacle's vertex mean.
     Returns ``(Omega, chord)`` with chord (2, 2) = [v_a, v_b], or ``(0, None)`` if no face faces the apex.
+    Raises ValueError for clockwise vertices (the faces' normals would point inwards and the chord be wrong).
     """
     v = np.asarray(vertices, dtype=float)
     apex = np.asarray(apex, dtype=float)
+    if signed_area(v) <= 0.0:
+        raise ValueError("solid_angle: vertices must be counter-clockwise in the (x, y) plane")
     A, b = _edge_halfspaces(v)
     front = A @ apex > b + 1e-9
     if not front.any():

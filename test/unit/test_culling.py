@@ -118,6 +118,9 @@ def test_solid_angle_of_a_hull_peaks_at_twice_its_aspect_ratio() -> None:
     omegas = np.array([solid_angle(hull, p)[0] for p in ring])
     assert omegas.max() == pytest.approx(L / (B / 2 + 0.5), rel=1e-9)
     assert omegas.max() < 15.0
+    # clockwise vertices (e.g. a NED footprint as AIS draws it) are refused, not measured with inward normals
+    with pytest.raises(ValueError, match="counter-clockwise"):
+        solid_angle(hull[::-1], np.array([0.0, B / 2 + 1.0]))
 
 
 def test_obstacle_hidden_behind_big_occluder_is_occlusion_culled() -> None:
