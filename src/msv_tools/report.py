@@ -807,7 +807,7 @@ def _draw_segments(ax: Axes, segments: np.ndarray, color: Any, label: str, **kw:
     from matplotlib.collections import LineCollection
 
     if segments.shape[0]:
-        ax.add_collection(LineCollection(segments[:, :, ::-1], colors=color, label=label, **kw))
+        ax.add_collection(LineCollection(list(segments[:, :, ::-1]), colors=color, label=label, **kw))
 
 
 def _draw_culling(ax: Axes, view: Any) -> None:
