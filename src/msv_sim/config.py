@@ -56,6 +56,8 @@ def validate_sim_config(c: SimNodeConfig) -> None:
         raise ValueError(f"x0 needs 6 values [x, y, psi, u, v, r] (NED), got {len(c.x0)}")
     if len(c.pose_std) != 3 or len(c.wind_sensor_std) != 2 or min(c.pose_std + c.wind_sensor_std) < 0:
         raise ValueError("pose_std needs 3 and wind_sensor_std 2 non-negative values")
+    _vec3("extra_disturbance_ned", c.extra_disturbance_ned)
+    _vec3("extra_disturbance_amplitude", c.extra_disturbance_amplitude)
     if c.realtime_factor <= 0 or c.lockstep_timeout <= 0 or c.lockstep_retries < 0:
         raise ValueError("realtime_factor and lockstep_timeout must be positive, lockstep_retries >= 0")
 
@@ -68,9 +70,21 @@ def build_plant(c: SimNodeConfig) -> Plant:
         dt=c.dt, x0=tuple(c.x0), u0=tuple(c.u0), seed=c.seed,
         wind=WindConfig(c.wind_mode, c.wind_speed, c.wind_direction, c.wind_weibull_shape,
                         c.wind_direction_std, c.wind_resample_period),
-        sensors=SensorConfig(c.pose_period, tuple(c.pose_std), c.wind_sensor, c.wind_sensor_period,
-                             tuple(c.wind_sensor_std)),
-        extra_disturbance_ned=tuple(c.extra_disturbance_ned),
-        extra_disturbance_amplitude=tuple(c.extra_disturbance_amplitude),
+        sensors=SensorConfig(c.pose_period, _vec3("pose_std", c.pose_std), c.wind_sensor, c.wind_sensor_period,
+                             _vec2("wind_sensor_std", c.wind_sensor_std)),
+        extra_disturbance_ned=_vec3("extra_disturbance_ned", c.extra_disturbance_ned),
+        extra_disturbance_amplitude=_vec3("extra_disturbance_amplitude", c.extra_disturbance_amplitude),
         extra_disturbance_period=c.extra_disturbance_period,
     ))
+
+
+def _vec3(name: str, values: list[float]) -> tuple[float, float, float]:
+    if len(values) != 3:
+        raise ValueError(f"{name} needs 3 values (x, y, psi components; NED), got {len(values)}")
+    return float(values[0]), float(values[1]), float(values[2])
+
+
+def _vec2(name: str, values: list[float]) -> tuple[float, float]:
+    if len(values) != 2:
+        raise ValueError(f"{name} needs 2 values, got {len(values)}")
+    return float(values[0]), float(values[1])

@@ -89,3 +89,15 @@ def test_wind_is_the_lumped_disturbance(model: CyberShip2) -> None:
     # d = R(psi) tau_w + d_extra: the NED force that (9.4b) models with M^-1 R^T d
     R = np.array([[np.cos(out.x[2]), -np.sin(out.x[2]), 0], [np.sin(out.x[2]), np.cos(out.x[2]), 0], [0, 0, 1]])
     np.testing.assert_allclose(out.d_lumped_ned, R @ out.tau_wind + [0.1, -0.2, 0.0])
+
+
+@pytest.mark.parametrize("field_name, value", [("extra_disturbance_ned", [1.0, 2.0]),
+                                               ("extra_disturbance_amplitude", [0.0] * 4),
+                                               ("pose_std", [0.1, 0.1]), ("x0", [0.0] * 5)])
+def test_node_config_rejects_wrong_lengths(field_name: str, value: list[float]) -> None:
+    from msv_sim.config import SimNodeConfig, build_plant
+
+    with pytest.raises(ValueError, match=field_name):
+        build_plant(SimNodeConfig(**{field_name: value}))
+    plant = build_plant(SimNodeConfig())  # the defaults (Tab. 9.2) build
+    assert plant.cfg.sensors.pose_std == (5e-2, 5e-2, 5e-2)
