@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One entry point for a fresh machine: creates .venv, installs the pinned project, then
 #   scripts/dev.sh run [SCENARIO] [launcher options]   -> runs a scenario end to end, bag in bags/
-#   scripts/dev.sh test [pytest options]               -> ruff + mypy (cores) + the whole test suite
+#   scripts/dev.sh test [pytest options]               -> ruff + mypy (all of src) + the whole test suite
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$here"
@@ -28,8 +28,7 @@ case "$cmd" in
     ;;
   test)
     ruff check src test scripts
-    mypy src/msv_model src/msv_sim/core.py src/msv_estimator src/msv_allocation src/msv_guidance src/msv_nlp \
-      --exclude 'node\.py$'
+    mypy src
     exec python -m pytest "$@"
     ;;
   *)

@@ -734,16 +734,16 @@ class CollisionConstraintSet:
                 any_kl = kl.any(axis=1)  # if no vessel face is kept, all are kept (conservative)
                 keep_lam[any_kl, i] = kl[any_kl]
             enabled[:, i] = present[:, i] & np.asarray(culling.pair_enabled[i, :ns], dtype=bool)
-        keep_mu, keep_lam, enabled = keep_mu.reshape(nb, n_mu), keep_lam.reshape(nb, n_lam), enabled.reshape(nb)
-        enabled &= keep_mu.any(axis=1)
+        mu_on, lam_on, enabled = keep_mu.reshape(nb, n_mu), keep_lam.reshape(nb, n_lam), enabled.reshape(nb)
+        enabled &= mu_on.any(axis=1)
         LW, UW = lbw.reshape(nb, -1), ubw.reshape(nb, -1)
         LG, UG = lbg.reshape(nb, -1), ubg.reshape(nb, -1)
         # a disabled pair: variables fixed at 0, rows relaxed to (-inf, inf)
         LW[~enabled], UW[~enabled], LG[~enabled], UG[~enabled] = 0.0, 0.0, -INF, INF
         # an enabled one: the culled faces' duals fixed at 0
         fix = np.zeros(LW.shape, dtype=bool)
-        fix[:, :n_mu] = ~keep_mu
-        fix[:, n_mu:n_mu + n_lam] = ~keep_lam
+        fix[:, :n_mu] = ~mu_on
+        fix[:, n_mu:n_mu + n_lam] = ~lam_on
         fix[~enabled] = False
         LW[fix] = 0.0
         UW[fix] = 0.0

@@ -299,8 +299,9 @@ class FeedbackLinearizationController:
         cfg = self.config
         use_d = cfg.disturbance_feedforward and d_hat is not None
         use_w = cfg.wind_feedforward and x_w_hat is not None
-        inputs = [("x_hat", x_hat, (6,)), ("eta*", ref.eta, (3,)), ("eta_dot*", ref.eta_dot, (3,)),
-                  ("eta_ddot*", ref.eta_ddot, (3,))]  # fmt: skip
+        inputs: list[tuple[str, object, tuple[int, ...]]] = [
+            ("x_hat", x_hat, (6,)), ("eta*", ref.eta, (3,)), ("eta_dot*", ref.eta_dot, (3,)),
+            ("eta_ddot*", ref.eta_ddot, (3,))]  # fmt: skip
         if use_d:
             inputs.append(("d_hat", d_hat, (3,)))
         if use_w:

@@ -38,6 +38,7 @@ from importlib.metadata import entry_points
 from typing import Any
 
 import rclpy
+from rclpy.clock import ROSClock
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.time_source import TimeSource
@@ -117,13 +118,14 @@ def share_clock_subscription(nodes: Sequence[Node]) -> int:
     rclpy), nothing is changed. Returns the number of subscriptions removed.
     """
     sim = [n for n in nodes if n.get_parameter("use_sim_time").value is True]
-    sources = [getattr(n, "_time_source", None) for n in sim]
-    if len(sim) < 2 or any(not isinstance(ts, TimeSource) for ts in sources):
+    sources = [ts for n in sim if isinstance(ts := getattr(n, "_time_source", None), TimeSource)]
+    clocks = [c for n in sim if isinstance(c := n.get_clock(), ROSClock)]  # a node's clock is a ROSClock
+    if len(sim) < 2 or len(sources) != len(sim) or len(clocks) != len(sim):
         return 0
     primary = sources[0]
-    for node, ts in zip(sim[1:], sources[1:], strict=True):
+    for ts, clock in zip(sources[1:], clocks[1:], strict=True):
         ts.detach_node()
-        primary.attach_clock(node.get_clock())
+        primary.attach_clock(clock)
     return len(sim) - 1
 
 

@@ -52,7 +52,7 @@ class Trace:
             b = time.perf_counter()
             events.append((a, a, b, "pub " + pub.topic_name))
 
-        Publisher.publish = publish  # type: ignore[method-assign]
+        Publisher.publish = publish  # type: ignore[method-assign, assignment]
         self._patched = (Publisher, original)
 
     def dump(self, name: str) -> Path:

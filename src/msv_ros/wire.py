@@ -320,10 +320,10 @@ def _reader(data: object, name: str) -> _Reader | None:
 
 def _message(data: object, cls: type, name: str):
     """``data`` as a message of ``cls``: itself if it is one, else deserialized by rclpy."""
-    if not is_serialized(data):
+    if not isinstance(data, _RAW):  # a message object (is_serialized, spelt out for the type checker)
         return data
     try:
-        return deserialize_message(bytes(data), cls)  # type: ignore[arg-type]
+        return deserialize_message(bytes(data), cls)
     except Exception as e:  # noqa: BLE001 - rclpy raises several types for bad bytes
         raise MessageError(f"{name}: cannot deserialize: {e}") from None
 
@@ -462,6 +462,7 @@ def decode_actuators(data: object, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS
         return convert.from_actuators(_message(data, JointState, "actuators"), layout)
     _, t = r.time_ns()
     # the frame and joints as our nodes write them (zero padding): no string to decode; else one by one
+    names: Sequence[str]
     if r.match(_frame_and_names(layout.names)):
         names = layout.names
     else:

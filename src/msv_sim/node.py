@@ -120,17 +120,17 @@ class SimNode(Node):
         them here would delay the estimator by their cost. Their stamps, and so the bag's content, do not
         depend on when they are sent. A ``resend`` (lockstep timeout) repeats only the graph's inputs: the
         evaluation topics of a step are published once, so a bag never holds a step's ground truth twice."""
-        fresh = not resend or self.last is None
-        if fresh:
+        out = self.last
+        if not resend or out is None:
             self.flush_evaluation()  # the previous step's, if no command came for it
-            self.last = self.plant.output()
-            self.last_msgs = self._graph_messages(self.last)
-            self._pending_eval = (self.last, self.plant.k)
+            out = self.last = self.plant.output()
+            self.last_msgs = self._graph_messages(out)
+            self._pending_eval = (out, self.plant.k)
         for pub, msg in self.last_msgs:
             pub.publish(msg)  # type: ignore[attr-defined]
         now = time.monotonic()
         self.published_at = now
-        self.waiting_ns = convert.stamp_ns(convert.to_stamp(self.last.t))
+        self.waiting_ns = convert.stamp_ns(convert.to_stamp(out.t))
         if not resend:
             self.publish_wall[self.waiting_ns] = now
             if len(self.publish_wall) > 1000:
