@@ -682,11 +682,11 @@ def _fig_ne_plane(run: PFRun, ais: dict[int, AisTrack], cfg: ReportConfig, out: 
     p = np.vstack(pts)
     span_e, span_n = max(np.ptp(p[:, 0]), 1.0), max(np.ptp(p[:, 1]), 1.0)
     box = _encounter_box(run)
-    zoom = box is not None and (box[0][1] - box[0][0]) * (box[0][3] - box[0][2]) < 0.5 * span_e * span_n
+    if box is not None and (box[0][1] - box[0][0]) * (box[0][3] - box[0][2]) >= 0.5 * span_e * span_n:
+        box = None  # the encounters span most of the track: no zoom panel
     width = 12.0
     h_all = float(np.clip(width * span_n / span_e, 2.5, 8.0)) + 1.0
-    if zoom:
-        assert box is not None
+    if box is not None:
         lim, tz0, tz1 = box
         h_zoom = float(np.clip(width * (lim[3] - lim[2]) / (lim[1] - lim[0]), 3.0, 8.0)) + 1.0
         fig, (ax, az) = plt.subplots(2, 1, figsize=(width, h_all + h_zoom), height_ratios=[h_all, h_zoom])
@@ -696,7 +696,7 @@ def _fig_ne_plane(run: PFRun, ais: dict[int, AisTrack], cfg: ReportConfig, out: 
     _draw_ne(ax, run, ais, marks, legend=True)
     _legend(ax, loc="best", fontsize=8)
     ax.set_title(f"{run.bag.path.name}: north-east plane, hulls at 8 common times (thesis Fig. 10.2a)")
-    if zoom:
+    if box is not None:
         in_zoom = np.flatnonzero((run.truth.t >= tz0) & (run.truth.t <= tz1))
         marks_z = in_zoom[np.linspace(0, in_zoom.size - 1, 8).astype(int)]
         _draw_ne(az, run, ais, marks_z, legend=False)
