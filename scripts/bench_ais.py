@@ -32,7 +32,7 @@ from msv_ais_bridge.decode import NmeaDecoder, PositionReport, split_time
 from msv_ais_bridge.sources import TimeBase
 from msv_ais_bridge.tracks import Tracker, TrackerConfig
 from msv_model.frames import ned_to_geodetic
-from msv_tools.benchmarks import machine_line, write_section
+from msv_tools.benchmarks import emit_section, machine_line
 
 AEGEAN = Path("/work/shared/data/ais/aegean_sample.nmea")
 if not AEGEAN.exists():  # a copy (MIT, from pyais's tests) ships with the tests
@@ -153,9 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         "Snapshot (stale check, vectorised geodetic -> NED, radar range, averaged speed, obstacles): "
         + ", ".join(f"{k} targets {v * 1e3:.2f} ms" for k, v in snap.items()) + ".",
     ])
-    print(md)
-    if not args.no_write:
-        write_section("ais_bridge", md)
+    emit_section("ais_bridge", md, write=not args.no_write)
     return 0
 
 

@@ -28,7 +28,7 @@ from msv_model.base import rotation
 from msv_model.cybership2 import CyberShip2
 from msv_model.frames import wrap_angle
 from msv_model.integrators import rk4_step
-from msv_tools.benchmarks import machine_line, summarize, write_section
+from msv_tools.benchmarks import emit_section, machine_line, summarize
 
 # Tab. 9.2: initial state, wind, poles (double pole -0.2 for x, y; -0.6, -0.7 for psi)
 X0 = np.array([-1.0, -1.0, 30 * np.pi / 180, 0.0, 0.0, 0.0])
@@ -179,9 +179,7 @@ def main(argv: list[str] | None = None) -> None:
             "Target (issue 2): QP median ≤ 100 µs (OSQP solve).",
         ]
     )
-    print(md)
-    if not args.no_write:
-        write_section("allocation", md)
+    emit_section("allocation", md, write=not args.no_write)
 
 
 if __name__ == "__main__":

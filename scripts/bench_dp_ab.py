@@ -32,7 +32,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_dp  # noqa: E402  (the graph runs and their figures)
 
-from msv_tools.benchmarks import machine_line, write_section  # noqa: E402
+from msv_tools.benchmarks import emit_section, machine_line  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -133,10 +133,9 @@ def main(argv: list[str] | None = None) -> int:
         "",
         summary,
     ])
-    print(text)
+    section = "dp_ab_latency" if rt else "dp_ab"
+    emit_section(section, text, write=not a.no_write)
     if not a.no_write:
-        section = "dp_ab_latency" if rt else "dp_ab"
-        write_section(section, text)
         print(f"wrote section {section} of docs/BENCHMARKS.md")
     return 0
 

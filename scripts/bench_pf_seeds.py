@@ -19,7 +19,7 @@ import statistics
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-from msv_tools.benchmarks import machine_line, write_section
+from msv_tools.benchmarks import emit_section, machine_line
 from msv_tools.inprocess_pf import parse_overrides, run_pf_inprocess, scenario_with
 
 DEFAULT_VARIANTS: dict[str, list[str]] = {  # the variants of docs/MPC.md's table
@@ -83,9 +83,7 @@ def main() -> int:
         detail.append(f"- {name} (`{' '.join(sets) or 'no overrides'}`): "
                       + ", ".join(f"{r['seed']}: {r['rms']:.1f} / {r['min_sd']:.1f}" for r in rs))
     text = "\n".join(["## PF closed loop over seeds (in process)", ""] + lines + detail) + "\n"
-    print(text)
-    if not a.no_write:
-        write_section("pf_seeds", text)
+    emit_section("pf_seeds", text, write=not a.no_write)
     return 0
 
 

@@ -115,7 +115,7 @@ def main() -> None:
     if opts.node:
         node_main(opts.node[0], opts.node[1], float(opts.node[2]))
         return
-    from msv_tools.benchmarks import machine_line, write_section
+    from msv_tools.benchmarks import emit_section, machine_line
 
     results: dict[str, list[tuple[float, float]]] = {"executor": [], "lean": [], "events": []}
     for _ in range(opts.repeat):  # interleaved: the machine is shared
@@ -146,9 +146,8 @@ def main() -> None:
         "The CPU figure (one callback, one publish and the DDS threads of the process) is the one to trust on a "
         "loaded machine; the rate depends on the load.",
     ])
-    print(md)
+    emit_section("spin", md, write=not opts.no_write)
     if not opts.no_write:
-        write_section("spin", md)
         print("wrote section 'spin' of docs/BENCHMARKS.md")
 
 

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from msv_controller.collision import ConstraintForm
-from msv_tools.benchmarks import machine_line, write_section
+from msv_tools.benchmarks import emit_section, machine_line
 from msv_tools.launch import REPO, Mode, launch_scenario
 from msv_tools.pf_analysis import PFKpis, compute_kpis, load_pf_run
 
@@ -93,9 +93,7 @@ def main() -> int:
                   f"{'YES' if k.collision else 'no'} | {'yes' if k.theta_increasing else 'NO'} | {st} | "
                   f"{100 * k.culling_reduction:.1f} % | {'earlier run' if wall != wall else f'{wall:.0f}'} |")
     text = "\n".join(md)
-    print(text)
-    if not args.no_write:
-        write_section("pf_forms", text)
+    emit_section("pf_forms", text, write=not args.no_write)
     return 0 if all(k is not None for _, k, _, _ in rows) else 1
 
 

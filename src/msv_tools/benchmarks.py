@@ -42,10 +42,10 @@ def write_section(name: str, markdown: str, path: Path = BENCHMARKS_MD) -> None:
     path.write_text(text)
 
 
-def emit_section(name: str, lines: list[str], write: bool = True, path: Path = BENCHMARKS_MD) -> str:
-    """Print a benchmark's markdown ``lines`` and, if ``write``, make them section ``name`` of the benchmarks
-    file (:func:`write_section`); returns the text."""
-    text = "\n".join(lines)
+def emit_section(name: str, lines: str | list[str], write: bool = True, path: Path = BENCHMARKS_MD) -> str:
+    """Print a benchmark's markdown (one text, or its lines) and, if ``write``, make it section ``name`` of the
+    benchmarks file (:func:`write_section`); returns the text."""
+    text = lines if isinstance(lines, str) else "\n".join(lines)
     print(text)
     if write:
         write_section(name, text, path)
