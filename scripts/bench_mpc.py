@@ -113,7 +113,7 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
         a["free"][i], a["iters"][i], a["nlp"][i] = r.n_free_vars, r.iterations, r.n_nlp_vars
         a["dual_before"][i], a["dual_after"][i], a["present"][i] = r.n_dual_before, r.n_dual_after, \
             r.n_obstacles_before > 0
-    return {**a, "n_w": float(mpc.n_w), "n_core_w": float(mpc._n_core_w)}
+    return {**a, "n_w": float(mpc.n_w), "n_core_w": float(mpc.n_core_w)}
 
 
 def summary(a: dict[str, np.ndarray | float]) -> dict[str, float | dict[str, np.ndarray]]:

@@ -395,12 +395,12 @@ class PathFollowingNMPC:
             if cfg.w_rate > 0.0:
                 cost += cfg.w_rate * ca.sumsqr(U[k + 1] - U[k])
         cost += self._terminal_cost(X[N], fe[N], p_first, p_seg)
-        self._n_core_w = int(sum(v.numel() for v in w))
+        self.n_core_w = int(sum(v.numel() for v in w))  # decision variables without obstacle slots
         self._n_core_g = int(sum(v.numel() for v in g))
         self._n_core_p = int(sum(v.numel() for v in params))
         self._core = (list(w), list(g), list(params), cost, X)  # for the slot-sized NLPs (_variant)
         # collision avoidance (Ch. 7) adds variables, parameters, constraints and the slack cost
-        self._collision = CollisionBlock(cfg, m, X, dt, w_offset=self._n_core_w, g_offset=self._n_core_g)
+        self._collision = CollisionBlock(cfg, m, X, dt, w_offset=self.n_core_w, g_offset=self._n_core_g)
         w += self._collision.w
         g += self._collision.g
         lbg += self._collision.lbg
@@ -715,7 +715,7 @@ class PathFollowingNMPC:
                 nlp = self._nlp_full
             else:
                 w, g, params, cost, X = self._core
-                blk = CollisionBlock(self.cfg, self.model, X, self.cfg.dt, self._n_core_w, self._n_core_g,
+                blk = CollisionBlock(self.cfg, self.model, X, self.cfg.dt, self.n_core_w, self._n_core_g,
                                      n_slots=k)
                 nlp = {"x": ca.vertcat(*w, *blk.w), "p": ca.vertcat(*params, *blk.params), "f": cost + blk.cost,
                        "g": ca.vertcat(*g, *blk.g)}
@@ -774,7 +774,7 @@ class PathFollowingNMPC:
         def index(n_core: int, size: int) -> np.ndarray:
             return np.concatenate([np.arange(n_core), n_core + (blocks[:, None] * size + np.arange(size)).ravel()])
 
-        return SlotSelection(int(kept.size), index(self._n_core_w, bw), index(self._n_core_g, bg),
+        return SlotSelection(int(kept.size), index(self.n_core_w, bw), index(self._n_core_g, bg),
                              index(self._n_core_p, bp))
 
     def _accept(self, t: float, wopt: np.ndarray, status: MPCStatus, cost: float, theta0: float, sol: Any,

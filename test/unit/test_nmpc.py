@@ -406,12 +406,12 @@ def test_slot_sized_nlp_has_the_full_nlps_solution() -> None:
         runs[variants] = (mpc, results)
     (mv, rv), (mf, rf) = runs[True], runs[False]
     assert mv.obstacle_slots == {2: 0, 1: 1}  # the kept slot is not the first: the index maps are exercised
-    per_slot = (mv.n_w - mv._n_core_w) // (3 * mv._collision.n_stages)
+    per_slot = (mv.n_w - mv.n_core_w) // (3 * mv._collision.n_stages)
     for a, b in zip(rv, rf, strict=True):
         assert a.status is b.status is MPCStatus.OPTIMAL
         assert a.n_obstacles_before == 2 and a.n_obstacles_after == 1
         assert b.n_nlp_vars == b.n_decision_vars == mf.n_w
-        assert a.n_nlp_vars == mv._n_core_w + mv._collision.n_stages * per_slot  # one slot of three
+        assert a.n_nlp_vars == mv.n_core_w + mv._collision.n_stages * per_slot  # one slot of three
         assert a.n_dual_after == b.n_dual_after and a.n_free_vars == b.n_free_vars
         np.testing.assert_allclose(a.u_plan, b.u_plan, atol=1e-5)  # IPOPT's tol is 1e-6: a few 1e-6 rad apart
         np.testing.assert_allclose(a.x_pred, b.x_pred, atol=1e-3)
@@ -487,7 +487,7 @@ def test_trapped_solve_is_retried_from_fresh_certificates(retry: bool, monkeypat
         return
     assert len(guesses) == 2 and res.retried
     assert res.status is MPCStatus.OPTIMAL and res.max_slack <= cfg.slack_accept, res.message
-    core = mpc._n_core_w
+    core = mpc.n_core_w
     np.testing.assert_array_equal(guesses[0][:core], guesses[1][:core])  # the same primal guess
     assert not np.allclose(guesses[0][core:], guesses[1][core:])  # other duals
 
