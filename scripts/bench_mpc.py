@@ -30,6 +30,7 @@ from scipy.integrate import solve_ivp
 from msv_ais_bridge.obstacles import Obstacle
 from msv_ais_bridge.traffic import DATA_DIR, PF_KIEL_START, PF_KIEL_WAYPOINTS, truth_tracks
 from msv_controller.collision import ConstraintForm
+from msv_controller.culling import FACE_RULES
 from msv_controller.geometry import signed_distance, transform_points
 from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC
 from msv_guidance.path import WaypointPath
@@ -104,7 +105,8 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
     mpc.set_path(path)
     mpc.prebuild()  # the slot-sized NLPs: their one-off build is not part of any iteration
     n = len(situations)
-    keys = ("solve", "cull", "fallback", "free", "dual_before", "dual_after", "present", "iters", "nlp", "acceptable")
+    keys = ("solve", "cull", "fallback", "free", "dual_before", "dual_after", "present", "iters", "nlp", "acceptable",
+            *(f"culled_{rule}" for rule in FACE_RULES))
     a = {k: np.zeros(n) for k in keys}
     for i, (t, x, obs) in enumerate(situations):
         r = mpc.step(t, x, obs)
@@ -113,6 +115,8 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
         a["free"][i], a["iters"][i], a["nlp"][i] = r.n_free_vars, r.iterations, r.n_nlp_vars
         a["dual_before"][i], a["dual_after"][i], a["present"][i] = r.n_dual_before, r.n_dual_after, \
             r.n_obstacles_before > 0
+        for rule in FACE_RULES:
+            a[f"culled_{rule}"][i] = r.culled_by.get(rule, 0)
     return {**a, "n_w": float(mpc.n_w), "n_core_w": float(mpc.n_core_w)}
 
 

@@ -81,25 +81,16 @@ def evaluated_measures(situations: list) -> tuple[np.ndarray, list[float]]:
 
 
 def sweep_row(situations: list, **cfg_kw: Any) -> dict[str, float]:
-    """Replay the situations in order with the default controller and the given culling settings."""
-    path, _ = bench_mpc.pf_kiel_path()
-    mpc = PathFollowingNMPC(replace(NMPCConfig(), **cfg_kw))
-    mpc.set_path(path)
-    mpc.prebuild()
-    out = dict.fromkeys(("frustum", "occlusion", "backface_obstacle", "backface_vessel", "dual_before",
-                         "dual_after", "cull", "solve", "iterations", "fallbacks", "with_obstacles"), 0.0)
-    for t, x, obs in situations:
-        r = mpc.step(t, x, obs)
-        for rule in ("frustum", "occlusion", "backface_obstacle", "backface_vessel"):
-            out[rule] += r.culled_by.get(rule, 0)
-        if r.n_obstacles_before:
-            out["dual_before"] += r.n_dual_before
-            out["dual_after"] += r.n_dual_after
-            out["with_obstacles"] += 1
-        out["cull"] += r.cull_time
-        out["solve"] += r.solve_time
-        out["iterations"] += r.iterations
-        out["fallbacks"] += r.fallback_used
+    """Replay the situations in order with the default controller and the given culling settings
+    (``bench_mpc.replay``); the row's totals over the iterations (duals: over those with obstacles)."""
+    default = NMPCConfig()
+    a = {k: np.asarray(v) for k, v in bench_mpc.replay(default.constraint_form, default.culling, situations,
+                                                        **cfg_kw).items()}
+    with_obs = a["present"] > 0
+    out = {rule: float(a[f"culled_{rule}"].sum()) for rule in culling.FACE_RULES}
+    out.update(dual_before=float(a["dual_before"][with_obs].sum()), dual_after=float(a["dual_after"][with_obs].sum()),
+               with_obstacles=float(with_obs.sum()), cull=float(a["cull"].sum()), solve=float(a["solve"].sum()),
+               iterations=float(a["iters"].sum()), fallbacks=float(a["fallback"].sum()))
     return out
 
 

@@ -40,6 +40,8 @@ from msv_controller.geometry import signed_area
 
 RULES = ("frustum", "occlusion", "backface_obstacle")
 """Codes 1, 2, 3 of ``CullingResult.removed_by`` (0 = kept)."""
+FACE_RULES = (*RULES, "backface_vessel")
+"""The keys of ``CullingResult.counts`` that count culled faces: the obstacle rules, then own faces (7.61b)."""
 
 
 @dataclass(frozen=True)
@@ -302,7 +304,7 @@ def cull(vessel: VesselShape, poses: np.ndarray, velocities: np.ndarray, obstacl
     keep_mu: list[np.ndarray] = [np.empty(0)] * K
     keep_lam: list[np.ndarray] = [np.empty(0)] * K
     removed_by: list[np.ndarray] = [np.empty(0)] * K
-    counts = {"frustum": 0, "occlusion": 0, "backface_obstacle": 0, "backface_vessel": 0,
+    counts = {**dict.fromkeys(FACE_RULES, 0),
               "n_mu_before": 0, "n_mu_after": 0, "n_lambda_before": 0, "n_lambda_after": 0,
               "n_obstacles_before": K, "n_obstacles_after": 0, "guard_restored": 0}
     pair_enabled = np.zeros((K, n_st), dtype=bool)

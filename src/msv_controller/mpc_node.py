@@ -53,6 +53,7 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from msv_ais_bridge.obstacles import obstacles_from_marker_array
+from msv_controller.culling import FACE_RULES
 from msv_controller.culling_msg import culling_markers
 from msv_controller.culling_view import CullingView
 from msv_controller.nmpc import MPCResult, NMPCConfig, PathFollowingNMPC, next_mpc_time
@@ -348,7 +349,7 @@ class MPCNode(Node):
         d.set("dual_mu_after", r.n_dual_mu_after)
         d.set("dual_lambda_before", r.n_dual_lambda_before)
         d.set("dual_lambda_after", r.n_dual_lambda_after)
-        for k in ("frustum", "occlusion", "backface_obstacle", "backface_vessel"):
+        for k in FACE_RULES:
             d.set(f"culled_{k}", r.culled_by.get(k, 0))
         d.set("decision_vars", r.n_decision_vars)
         d.set("free_vars", r.n_free_vars)

@@ -33,7 +33,7 @@ from msv_controller.collision import (
     dual_certificate,
     pad_halfspaces,
 )
-from msv_controller.culling import CullingConfig, CullingResult, cull, input_sequences
+from msv_controller.culling import FACE_RULES, CullingConfig, CullingResult, cull, input_sequences
 from msv_controller.culling_view import CullingView, culling_view
 from msv_controller.geometry import ConvexPolygon, rotation
 from msv_model.fastcall import BufferedFunction
@@ -248,8 +248,7 @@ class CollisionBlock:
         culled_by: dict[str, int] = {}
         if cfg.culling and n_present:
             culling = self._cull(x_hat, u_applied, slots, tau_ext, x_guess)
-            culled_by = {k: int(culling.counts[k]) for k in
-                         ("frustum", "occlusion", "backface_obstacle", "backface_vessel")}
+            culled_by = {k: int(culling.counts[k]) for k in FACE_RULES}
         self.last_culling = culling
         self._prepared_t = t
         p = self.cs.translated_parameter_values(halfspaces)

@@ -188,6 +188,14 @@ def _reduction(before: float, after: float) -> float:
     return 100.0 * (1.0 - after / before) if before > 0 else float("nan")
 
 
+def solves_with_obstacles(diag: dict[str, np.ndarray]) -> np.ndarray:
+    """Per solve, whether it had obstacles: ``obstacles_before > 0`` (``dual_before > 0`` if
+    ``obstacles_before`` is missing or not one value per solve)."""
+    before = np.asarray(diag.get("dual_before", np.zeros(0)), dtype=float)
+    obs = np.asarray(diag.get("obstacles_before", np.zeros(0)), dtype=float)
+    return obs > 0 if obs.size == before.size else before > 0
+
+
 def culling_means(diag: dict[str, np.ndarray]) -> dict[str, tuple[float, float]]:
     """Tab. 10.3 from the per-solve MPC diagnostics: each row's mean over the solves with obstacles, before and
     after culling.
@@ -197,9 +205,7 @@ def culling_means(diag: dict[str, np.ndarray]) -> dict[str, tuple[float, float]]
     ``obstacles_before > 0`` (with ``dual_before > 0`` if ``obstacles_before`` is missing). A row whose arrays are
     missing or not one value per solve is left out; no solve with obstacles gives an empty table.
     """
-    before = np.asarray(diag.get("dual_before", np.zeros(0)), dtype=float)
-    obs = np.asarray(diag.get("obstacles_before", np.zeros(0)), dtype=float)
-    with_obs = obs > 0 if obs.size == before.size else before > 0
+    with_obs = solves_with_obstacles(diag)
     if not with_obs.any():
         return {}
     out: dict[str, tuple[float, float]] = {}
@@ -266,11 +272,11 @@ def compute_kpis(run: PFRun, model: Mariner | None = None) -> PFKpis:
             rates = np.abs(np.diff(u.v[:, 0]))[ok] / dt[ok]
             rate_ratio = float(rates.max() / model.u_rate_max[0]) if rates.size else 0.0
     statuses = Counter(s for _, s in run.mpc_strings("status"))
-    table = culling_means({f"{key}_{when}": run.mpc_values(f"{key}_{when}").v for key in TAB_10_3_KEYS.values()
-                           for when in ("before", "after")})
+    diag = {f"{key}_{when}": run.mpc_values(f"{key}_{when}").v for key in TAB_10_3_KEYS.values()
+            for when in ("before", "after")}
+    table = culling_means(diag)
     db, da = table.get("n_w_lambda + n_w_mu", (0.0, 0.0))
-    before, obs_b = run.mpc_values("dual_before").v, run.mpc_values("obstacles_before").v
-    n_with_obs = int(np.sum(obs_b > 0 if obs_b.size == before.size else before > 0))
+    n_with_obs = int(solves_with_obstacles(diag).sum())
     st = run.mpc_values("solve_time_ms")
     return PFKpis(
         rms_cross_track=rms,

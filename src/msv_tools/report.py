@@ -770,8 +770,13 @@ def culling_views(bag: Bag) -> dict[int, Any]:
             v = culling_view_from_markers(m)
         except convert.MessageError:
             continue
-        views[round(v.t * 1e9)] = v
+        views[_ns(v.t)] = v
     return views
+
+
+def _ns(t: float) -> int:
+    """An iteration time as the key of :func:`culling_views` (ns: the stamps' resolution)."""
+    return round(t * 1e9)
 
 
 # what each culling rule is (the diagnostics' culled_<rule> and the outcomes of msv_controller.culling_view)
@@ -788,8 +793,8 @@ def _default_snapshots(run: PFRun, kpis: PFKpis, views: dict[int, Any]) -> tuple
     with the most obstacle faces before culling (thesis Fig. 10.4 shows an evasion and a crossing); else the
     iterations at 1/3 and 2/3 of the run."""
     n = len(run.predictions)
-    faces = np.array([sum(a.shape[0] for a in views[round(p.t * 1e9)].obstacle_faces.values())
-                      if round(p.t * 1e9) in views else 0 for p in run.predictions])
+    faces = np.array([sum(a.shape[0] for a in v.obstacle_faces.values())
+                      if (v := views.get(_ns(p.t))) is not None else 0 for p in run.predictions])
     if not faces.any():
         return (n // 3, (2 * n) // 3)
     times = np.array([p.t for p in run.predictions])
@@ -883,7 +888,7 @@ def _fig_snapshots(run: PFRun, ais: dict[int, AisTrack], kpis: PFKpis, cfg: Repo
             poly = _closed_ne(polygon_world(now[0], ob.heading, ob.polygon))
             ax.plot(poly[:, 0], poly[:, 1], color="k", lw=0.8, label="targets' predicted hull" if first else None)
             first = False
-        view = views.get(round(pr.t * 1e9))
+        view = views.get(_ns(pr.t))
         if view is not None:
             _draw_culling(ax, view)
         span = float(np.ptp(pr.eta[:, :2], axis=0).max()) if pr.eta.shape[0] > 1 else 100.0
