@@ -128,6 +128,44 @@ def message_definition(type_name: str) -> str:
     return append(type_name, 50)
 
 
+# ----------------------------------------------------------------------------------- run metadata
+
+PARAMS_PREFIX = "msv_params:"  # + node name: that node's resolved parameters (key "yaml": a params file)
+SCENARIO_RECORD = "msv_scenario"  # keys "name", "file", "text" (the scenario file's text)
+VERSION_RECORD = "msv_version"  # keys "version", "git_revision"
+
+
+def params_yaml(node: str, values: dict[str, Any]) -> str:
+    """``{node: {ros__parameters: values}}`` as YAML (the form ``--params-file`` reads)."""
+    import yaml
+
+    return yaml.safe_dump({node: {"ros__parameters": values}}, sort_keys=False)
+
+
+def project_version() -> dict[str, str]:
+    """``{"version": installed msv-gnc version, "git_revision": HEAD of the source tree ('' if unknown, with
+    '-dirty' if it has uncommitted changes)}``."""
+    import subprocess
+    from importlib import metadata
+
+    try:
+        version = metadata.version("msv-gnc")
+    except metadata.PackageNotFoundError:
+        version = ""
+    rev = ""
+    src = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        if rev and dirty:
+            rev += "-dirty"
+    except (OSError, subprocess.SubprocessError):
+        rev = ""
+    return {"version": version, "git_revision": rev}
+
+
 _POLICY_NAMES = {
     ReliabilityPolicy.RELIABLE: "reliable",
     ReliabilityPolicy.BEST_EFFORT: "best_effort",
@@ -280,8 +318,31 @@ class BagWriter:
         self.write_raw(topic, data, log_time_ns, publish_time_ns)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        """Write an MCAP metadata record (string key/values), e.g. the run's scenario and counts."""
+        """Write an MCAP metadata record (string key/values) now, e.g. the run's scenario and counts.
+
+        The record goes straight to the file (between chunks), so it survives a later SIGKILL.
+        """
+        if self._finished:
+            raise BagError(f"{self.path}: add_metadata({name!r}) after finish()")
         self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    def add_run_parameters(self, parameters: dict[str, dict[str, Any]]) -> None:
+        """One metadata record per node (``msv_params:<node>``) holding that node's resolved parameters as a
+        params file (``<node>: {ros__parameters: {...}}``), which ``--ros-args --params-file`` takes back."""
+        for node, values in parameters.items():
+            self.add_metadata(PARAMS_PREFIX + node, {"node": node, "yaml": params_yaml(node, values)})
+
+    def add_run_info(self, scenario_name: str = "", scenario_file: str | Path | None = None,
+                     scenario_text: str | None = None) -> None:
+        """The scenario (name, file, text) as record ``msv_scenario``, the project's version and git revision
+        as ``msv_version``."""
+        if scenario_text is None and scenario_file is not None:
+            scenario_text = Path(scenario_file).read_text()
+        if scenario_text is not None or scenario_name:
+            self.add_metadata(SCENARIO_RECORD, {"name": scenario_name,
+                                                "file": "" if scenario_file is None else str(scenario_file),
+                                                "text": scenario_text or ""})
+        self.add_metadata(VERSION_RECORD, project_version())
 
     def flush(self) -> None:
         """Close the current chunk now and write it to disk (bounds what a SIGKILL can lose)."""
@@ -355,6 +416,40 @@ class Bag:
     truncated: bool = False
     error: str = ""
     _decoded: dict[str, list[Any]] = field(default_factory=dict, repr=False)
+
+    def run_parameters(self) -> dict[str, dict[str, Any]]:
+        """Every node's resolved parameters as recorded at the start of the run: ``{node: {name: value}}``
+        (node names as the launcher wrote them, e.g. ``/msv/msv_sim``); ``{}`` for a bag without them."""
+        import yaml
+
+        out: dict[str, dict[str, Any]] = {}
+        for name, rec in self.metadata.items():
+            if not name.startswith(PARAMS_PREFIX):
+                continue
+            doc = yaml.safe_load(rec.get("yaml", "")) or {}
+            for node, body in doc.items():
+                out[str(node)] = dict((body or {}).get("ros__parameters") or {})
+        return out
+
+    def node_parameters(self, node: str) -> dict[str, Any] | None:
+        """The recorded parameters of one node by its name (``msv_sim``) or full name (``/msv/msv_sim``), with
+        the ``/**`` wildcard entries under it; None if the bag has no parameters of that node."""
+        params = self.run_parameters()
+        key = next((k for k in params if k == node or k.rsplit("/", 1)[-1] == node.rsplit("/", 1)[-1]), None)
+        if key is None:
+            return None
+        return {**params.get("/**", {}), **params[key]}
+
+    @property
+    def scenario_text(self) -> str | None:
+        """The scenario file's text recorded with the run (None for a bag without it)."""
+        rec = self.metadata.get(SCENARIO_RECORD)
+        return None if rec is None else rec.get("text")
+
+    @property
+    def version(self) -> dict[str, str]:
+        """``{"version", "git_revision"}`` of the project that recorded the bag (``{}`` if not recorded)."""
+        return dict(self.metadata.get(VERSION_RECORD, {}))
 
     def resolve(self, topic: str) -> str:
         """Full topic name: ``topic`` itself, or ``/msv/<topic>``, or ``/<topic>``."""
@@ -529,6 +624,9 @@ __all__ = [
     "Bag",
     "BagError",
     "BagWriter",
+    "PARAMS_PREFIX",
+    "SCENARIO_RECORD",
+    "VERSION_RECORD",
     "RawMessage",
     "TopicInfo",
     "content_digest",
@@ -538,6 +636,8 @@ __all__ = [
     "message_class",
     "message_definition",
     "normalize_type",
+    "params_yaml",
+    "project_version",
     "qos_yaml",
     "read_bag",
     "type_name_of",

@@ -255,8 +255,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ready-file", help="touch this file once subscribed (used by msv-launch)")
     p.add_argument("--status-file", help="keep the matched publisher count per topic here (JSON, msv-launch)")
     p.add_argument("--metadata", action="append", default=[], metavar="KEY=VALUE",
-                   help="stored in the bag's 'msv_run' metadata record")
+                   help="stored in the bag's 'msv_record' metadata record")
+    p.add_argument("--run-params", metavar="FILE",
+                   help="params file (YAML, 'node: {ros__parameters: ...}') of every node's resolved parameters: "
+                        "written at start as one metadata record per node ('msv_params:<node>')")
+    p.add_argument("--scenario-file", metavar="FILE",
+                   help="scenario file whose text is stored at start (metadata record 'msv_scenario')")
+    p.add_argument("--scenario-name", default="", help="scenario name stored with --scenario-file")
     return p
+
+
+def load_run_params(path: str | Path) -> dict[str, dict[str, Any]]:
+    """``{node: {param: value}}`` from a params file (``node: {ros__parameters: {...}}``)."""
+    import yaml
+
+    doc = yaml.safe_load(Path(path).read_text()) or {}
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: not a params file (a mapping node -> ros__parameters)")
+    out = {}
+    for node, body in doc.items():
+        if not isinstance(body, dict) or not isinstance(body.get("ros__parameters", {}), dict):
+            raise ValueError(f"{path}: {node}: expected 'ros__parameters:' mapping")
+        out[str(node)] = dict(body.get("ros__parameters") or {})
+    return out
+
+
+def write_run_metadata(writer: BagWriter, run_params: str | Path | None, scenario_file: str | Path | None,
+                       scenario_name: str = "") -> None:
+    """The run's parameters, scenario text and project version, written into the bag at start."""
+    if run_params:
+        writer.add_run_parameters(load_run_params(run_params))
+    writer.add_run_info(scenario_name, scenario_file)
 
 
 def main(args: list[str] | None = None) -> int:
@@ -269,6 +298,13 @@ def main(args: list[str] | None = None) -> int:
     path = Path(opts.output) if opts.output else default_bag_path(opts.bag_dir, opts.name)
     writer = BagWriter(path, chunk_size=opts.chunk_size)
     meta = dict(kv.partition("=")[::2] for kv in opts.metadata)
+    try:
+        write_run_metadata(writer, opts.run_params, opts.scenario_file,
+                           opts.scenario_name or meta.get("scenario", ""))
+    except (OSError, ValueError) as e:
+        writer.finish()
+        print(f"msv-record: {e}", file=sys.stderr)
+        return 2
     started = time.time()
     rclpy.init(args=["msv-record", *argv])
     node = None

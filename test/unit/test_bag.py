@@ -194,3 +194,45 @@ def test_topic_rates_are_in_simulated_time(tmp_path):
     assert rates["/msv/estimator/odometry"] == (401, pytest.approx(20.0))
     n, hz = rates["/msv/ais/obstacles"]
     assert n == 21 and hz == pytest.approx(1.0, rel=1e-3)
+
+
+def test_run_parameters_round_trip_as_params_file(tmp_path):
+    """msv-record --run-params/--scenario-file: one metadata record per node (a params file that
+    ``--params-file`` takes back), the scenario text and the version; Bag.run_parameters reads them."""
+    import yaml
+
+    from msv_tools.record import write_run_metadata
+
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({
+        "/msv/msv_sim": {"ros__parameters": {"wind_speed": 5.0, "dt": 0.01, "u0": [1.0, 0.0]}},
+        "/msv/msv_estimator": {"ros__parameters": {"window": 20}},
+        "/**": {"ros__parameters": {"use_sim_time": True}},
+    }))
+    scenario = tmp_path / "dp_x.yaml"
+    scenario.write_text("dp_x:\n  final_time: 10.0  # comment kept\n")
+    path = tmp_path / "run.mcap"
+    with BagWriter(path) as w:
+        write_run_metadata(w, params, scenario, "dp_x")
+        w.write("/clock", cv.clock_msg(0.0), 1000)
+    bag = read_bag(path)
+    assert bag.run_parameters() == {
+        "/msv/msv_sim": {"wind_speed": 5.0, "dt": 0.01, "u0": [1.0, 0.0]},
+        "/msv/msv_estimator": {"window": 20},
+        "/**": {"use_sim_time": True},
+    }
+    assert bag.node_parameters("msv_sim") == {"use_sim_time": True, "wind_speed": 5.0, "dt": 0.01, "u0": [1.0, 0.0]}
+    assert bag.node_parameters("nope") is None
+    # each record's text is itself a params file of that node
+    rec = bag.metadata["msv_params:/msv/msv_sim"]
+    assert yaml.safe_load(rec["yaml"]) == {"/msv/msv_sim": {"ros__parameters": {
+        "wind_speed": 5.0, "dt": 0.01, "u0": [1.0, 0.0]}}}
+    assert bag.scenario_text == scenario.read_text()
+    assert bag.metadata["msv_scenario"]["name"] == "dp_x"
+    assert set(bag.version) == {"version", "git_revision"} and bag.version["version"] == "0.1.0"
+    assert read_bag(path).run_parameters() == bag.run_parameters()
+    # an old bag: nothing recorded
+    old = tmp_path / "old.mcap"
+    with BagWriter(old) as w:
+        w.write("/clock", cv.clock_msg(0.0), 1000)
+    assert read_bag(old).run_parameters() == {} and read_bag(old).scenario_text is None
