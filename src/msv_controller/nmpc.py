@@ -51,6 +51,7 @@ from msv_controller.collision import IPOPT_OPTIONS, ConstraintForm
 from msv_controller.culling_view import CullingView
 from msv_controller.nlp_compile import compiled_nlpsol
 from msv_controller.nmpc_collision import CollisionBlock, shift_stages
+from msv_controller.nmpc_stagewise import StagewiseSolver
 from msv_guidance.path import SEG_PARAMS, PathWindow, WaypointPath, path_error_ca, path_point_ca, timing_law
 from msv_model.fastcall import BufferedSolver
 from msv_model.mariner import Mariner
@@ -176,6 +177,10 @@ class NMPCConfig:
     # time, same iterations; no compiler or a failed compile -> the symbolic NLP, with a warning
     compiled_nlp_dir: str = ""
     compile_flags: str = "-O1"
+    # NLP solver: "ipopt" (the reference) or "fatrop" (CasADi's structure-exploiting interior-point solver on the
+    # stage-wise form of the same NLP, nmpc_stagewise.py); a fatrop solve that is not usable is solved again by
+    # IPOPT from the same guess (fallback_solves counts them)
+    solver: str = "ipopt"
 
     def __post_init__(self) -> None:
         if self.N < 1 or self.t_hor <= 0.0:
@@ -195,6 +200,11 @@ class NMPCConfig:
                              f"got {self.terminal_cost!r}")
         if self.terminal_order not in (2, 3) or self.terminal_tau <= 0.0:
             raise ValueError("terminal_order must be 2 or 3 and terminal_tau > 0")
+        if self.solver not in ("ipopt", "fatrop"):
+            raise ValueError(f"solver must be ipopt or fatrop, got {self.solver!r}")
+        if self.solver == "fatrop" and (self.terminal_collision_stages or self.w_rate > 0.0):
+            raise ValueError("solver fatrop needs terminal_collision_stages = 0 and w_rate = 0 (both couple "
+                             "stages beyond the stage-wise form)")
 
     @property
     def dt(self) -> float:
@@ -246,6 +256,8 @@ class MPCResult:
     path_segments: tuple[int, int] = (0, 0)  # first and last path segment in the NLP's window (path_window)
     path_window_covers: bool = True  # False: the horizon could reach beyond the window (n_seg_window too small)
     retried: bool = False  # solved a second time from fresh dual certificates (retry_fresh_duals)
+    solver: str = ""  # the NLP solver whose solution this is ("ipopt" or "fatrop"; "" for a fallback before a solve)
+    solver_fallback: bool = False  # solver "fatrop": its solve was not usable (or unsafe) and IPOPT solved too
 
     @property
     def fallback_used(self) -> bool:
@@ -322,6 +334,8 @@ class _Solve:
     feasible: bool = False
     safe: bool = False
     usable: bool = False
+    solver: str = "ipopt"  # which solver produced it
+    fallback: bool = False  # fatrop's solve was not usable (or unsafe) and IPOPT solved the NLP too
 
 
 class PathFollowingNMPC:
@@ -441,7 +455,7 @@ class PathFollowingNMPC:
         self._nlp_full = nlp
         self.compiled_libraries: list[Any] = []  # the compiled NLPs in use (compiled_nlp_dir)
         self._solver = self._nlpsol("nmpc", nlp)
-        self._variants: dict[tuple[int, bool], BufferedSolver] = {(cfg.k_max, False): self._solver}
+        self._variants: dict[tuple[int, Any], Any] = {(cfg.k_max, False): self._solver}
         # index helpers into w
         stride = N_XE + nu
         self._ix = np.array([[k * stride + i for i in range(N_XE)] for k in range(N + 1)])
@@ -587,7 +601,7 @@ class PathFollowingNMPC:
         ubg = np.concatenate([self._ubg[: self._n_core_g], ubg_c])
         args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
         sel = self._slot_selection()
-        if cfg.warm_start_duals:
+        if cfg.warm_start_duals and cfg.solver == "ipopt":
             # IPOPT's multipliers, shifted, only into an NLP without obstacle rows (every slot culled or empty)
             # whose path window is that of the previous solve: warm-started multipliers of the dual collision
             # constraints, or of another path segment, made such solves slower (docs/MPC.md)
@@ -623,7 +637,7 @@ class PathFollowingNMPC:
                       n_decision_vars=self.n_w, n_free_vars=int(np.sum(lbx < ubx)),
                       n_nlp_vars=self.n_w if sel is None else sel.iw.size,
                       path_segments=(win.first_segment, win.last_segment), path_window_covers=win.covers,
-                      retried=retried)
+                      retried=retried, solver=a.solver, solver_fallback=a.fallback)
         usable = a.usable
         if usable and not safe:
             # no collision-free plan: keep the previous feasible plan (shifted) if it still keeps clear of the
@@ -648,7 +662,8 @@ class PathFollowingNMPC:
                 status = MPCStatus.SOFTENED
                 common["message"] = f"collision constraint softened by slack {max_slack:.3g} (<= {cfg.slack_accept})"
             return self._accept(t, wopt, status, float(sol["f"]), theta0, sol, common)
-        why = f"IPOPT '{status_str}'" + ("" if feasible else f", constraint violation {viol:.3g}")
+        name = "fatrop" if a.solver == "fatrop" else "IPOPT"
+        why = f"{name} '{status_str}'" + ("" if feasible else f", constraint violation {viol:.3g}")
         self._theta_prev = theta0
         res = self._fallback(t, x_hat, u_applied, MPCStatus.FALLBACK_SHIFTED, why, tau)
         for k, v in common.items():
@@ -656,16 +671,34 @@ class PathFollowingNMPC:
         return res
 
     def _solve(self, args: dict[str, Any], sel: SlotSelection | None, lbg: np.ndarray, ubg: np.ndarray) -> _Solve:
-        """One IPOPT solve of the full NLP's ``args`` (the slot-sized NLP of ``sel`` if given), judged; with
-        multipliers in ``args`` by the IPOPT instance that starts from them."""
+        """One solve of the full NLP's ``args`` (the slot-sized NLP of ``sel`` if given), judged; with multipliers
+        in ``args`` by the IPOPT instance that starts from them. With ``solver: fatrop`` the stage-wise NLP is
+        solved by fatrop first; if that is not usable (failed, infeasible, an exception) or needs more collision
+        slack than ``slack_accept``, IPOPT solves the same NLP from the same guess (``_Solve.fallback``) and the
+        better of the two is kept; the time of both counts."""
+        if self.cfg.solver == "fatrop":
+            a = self._solve_with(args, sel, lbg, ubg, "fatrop")
+            if a.usable and a.safe:
+                return a
+            log.info("fatrop '%s'%s: IPOPT solves the same NLP", a.status,
+                     f", collision slack {a.max_slack:.3g}" if a.usable else "")
+            b = self._solve_with({k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}, sel, lbg, ubg,
+                                 "ipopt")
+            a.fallback = b.fallback = True
+            keep = b if b.usable and (b.safe or not a.usable or b.max_slack < a.max_slack) else a
+            keep.solve_time = a.solve_time + b.solve_time
+            return keep
+        return self._solve_with(args, sel, lbg, ubg, "ipopt")
+
+    def _solve_with(self, args: dict[str, Any], sel: SlotSelection | None, lbg: np.ndarray, ubg: np.ndarray,
+                    which: str) -> _Solve:
         cfg = self.cfg
-        warm = "lam_g0" in args
-        if sel is not None:  # the NLP with only the slots that have a free variable (same solutions)
-            solver = self._variant(sel.n_slots, warm)  # built on first use (not counted in the solve time)
-            run_args = sel.restrict(args)
-        else:
-            solver = self._variant(cfg.k_max, warm)
-            run_args = args
+        warm = "lam_g0" in args and which == "ipopt"
+        if which == "fatrop":
+            args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
+        k = cfg.k_max if sel is None else sel.n_slots  # the slot-sized NLP of sel (same solutions)
+        solver = self._variant(k, warm, which)  # built on first use (not counted in the solve time)
+        run_args = args if sel is None else sel.restrict(args)
         t_s = time.perf_counter()
         try:
             sol = solver(**run_args)
@@ -676,7 +709,7 @@ class PathFollowingNMPC:
             st = {"return_status": f"exception: {exc}", "success": False}
             sol = None
         out = _Solve(sol=sol, stats=st, solve_time=time.perf_counter() - t_s,
-                     status=str(st.get("return_status", "unknown")))
+                     status=str(st.get("return_status", "unknown")), solver=which)
         if sol is None:
             return out
         out.w = np.asarray(sol["x"], dtype=float).ravel()
@@ -706,22 +739,38 @@ class PathFollowingNMPC:
         return self.path.window(theta0 - cfg.path_window_margin,
                                 theta0 + self.model.u0 * reach + cfg.path_window_margin, cfg.n_seg_window)
 
-    def _variant(self, k: int, warm: bool = False) -> Any:
+    def _variant(self, k: int, warm: bool = False, which: str = "ipopt") -> Any:
         """The NLP with k obstacle slots (k = k_max: the full one), built once on first use; ``warm``: the IPOPT
-        instance that starts from given multipliers (``warm_start_duals``)."""
-        solver = self._variants.get((k, warm))
+        instance that starts from given multipliers (``warm_start_duals``); ``which``: "fatrop" for its stage-wise
+        form (:class:`msv_controller.nmpc_stagewise.StagewiseSolver`)."""
+        key = (k, warm) if which == "ipopt" else (k, which)
+        solver = self._variants.get(key)
         if solver is None:
-            if k == self.cfg.k_max:
-                nlp = self._nlp_full
-            else:
-                w, g, params, cost, X = self._core
-                blk = CollisionBlock(self.cfg, self.model, X, self.cfg.dt, self.n_core_w, self._n_core_g,
-                                     n_slots=k)
-                nlp = {"x": ca.vertcat(*w, *blk.w), "p": ca.vertcat(*params, *blk.params), "f": cost + blk.cost,
-                       "g": ca.vertcat(*g, *blk.g)}
+            nlp = self._slot_nlp(k)
             name = f"nmpc_k{k}" if k < self.cfg.k_max else "nmpc"  # one name: a compiled library serves both
-            solver = self._variants[k, warm] = self._nlpsol(name, nlp, warm)
+            if which == "fatrop":
+                solver = self._variants[key] = self._stagewise(name + "_fatrop", nlp, k)
+            else:
+                solver = self._variants[key] = self._nlpsol(name, nlp, warm)
         return solver
+
+    def _slot_nlp(self, k: int) -> dict[str, Any]:
+        """The reference NLP with k obstacle slots (symbolic)."""
+        if k == self.cfg.k_max:
+            return self._nlp_full
+        w, g, params, cost, X = self._core
+        blk = CollisionBlock(self.cfg, self.model, X, self.cfg.dt, self.n_core_w, self._n_core_g, n_slots=k)
+        return {"x": ca.vertcat(*w, *blk.w), "p": ca.vertcat(*params, *blk.params), "f": cost + blk.cost,
+                "g": ca.vertcat(*g, *blk.g)}
+
+    def _stagewise(self, name: str, nlp: dict[str, Any], k: int) -> StagewiseSolver:
+        """fatrop on the stage-wise form of the k-slot NLP, with the IPOPT budget's tolerances."""
+        cfg, cs = self.cfg, self._collision.cs
+        opts = {"tol": cfg.tol, "tol_acceptable": cfg.acceptable_tol, "acceptable_iter": 5, "max_iter": cfg.max_iter,
+                "theta_max_fact": IPOPT_OPTIONS["ipopt.theta_max_fact"],
+                "print_level": cfg.print_level if cfg.print_level > 0 else -1}  # -1: not even its timing table
+        return StagewiseSolver(name, nlp, cfg.N, float(cfg.dt * self.model.u_rate_max[0]), k * cs.block_w,
+                               k * cs.block_g, opts)
 
     def _nlpsol(self, name: str, nlp: dict[str, Any], warm: bool = False) -> BufferedSolver:
         """IPOPT on ``nlp``: its functions compiled (``compiled_nlp_dir``), else evaluated by CasADi's SX VM;
@@ -755,8 +804,11 @@ class PathFollowingNMPC:
         if self.cfg.slot_variants:
             for k in range(self.cfg.k_max):
                 self._variant(k)
-        if self.cfg.warm_start_duals:  # only the NLP without obstacle rows is ever warm-started (step)
+        if self.cfg.warm_start_duals and self.cfg.solver == "ipopt":  # only the NLP without obstacle rows (step)
             self._variant(0 if self.cfg.slot_variants else self.cfg.k_max, warm=True)
+        if self.cfg.solver == "fatrop":  # its stage-wise NLPs (IPOPT's, the fallback, are built on first use)
+            for k in (range(self.cfg.k_max + 1) if self.cfg.slot_variants else [self.cfg.k_max]):
+                self._variant(k, which="fatrop")
 
     def _slot_selection(self) -> SlotSelection | None:
         """The slots with a free variable at any stage (``CollisionBlock.kept_slots`` of this solve), as a
