@@ -29,12 +29,13 @@ class SourceConfig:
     udp_port: int = 10110
     time_base: TimeBase = TimeBase()
     fragment_timeout: float = 5.0
+    loop: bool = False  # NMEA log: replay again from the start at its end
 
 
 def make_source(cfg: SourceConfig, decoder: NmeaDecoder) -> Source:
     """Build the configured source (raises FileNotFoundError / ValueError / OSError with a clear text)."""
     if cfg.source_type is SourceType.NMEA_LOG:
-        return NmeaLogSource(Path(cfg.path), decoder, cfg.time_base)
+        return NmeaLogSource(Path(cfg.path), decoder, cfg.time_base, loop=cfg.loop)
     if cfg.source_type is SourceType.CSV:
         return CsvSource(Path(cfg.path), cfg.time_base)
     return UdpSource(decoder, cfg.udp_host, cfg.udp_port)
@@ -58,6 +59,8 @@ class AisBridge:
         self.tracker = Tracker(tracker_config)
         self.source = source if source is not None else make_source(self.source_config, self.decoder)
         self.reports = 0
+        self.source_errors = 0  # polls of the source that raised (the bridge went on with its tracks)
+        self.source_error = ""  # the last such error
         self._last_diag_t: float | None = None
         self._last_counts = (0, 0)  # (sentences, reports) at the last diagnostics
 
@@ -69,8 +72,16 @@ class AisBridge:
         return len(reports)
 
     def step(self, t_now: float, own_position: np.ndarray | None = None) -> Snapshot:
-        """Ingest everything due at ``t_now`` (s) and return the targets to publish."""
-        self.ingest(t_now)
+        """Ingest everything due at ``t_now`` (s) and return the targets to publish.
+
+        A source that fails (raises) is counted in ``source_errors`` with its last error; the tracks are
+        still expired and the snapshot is still taken, so that no failure of an input freezes the output.
+        """
+        try:
+            self.ingest(t_now)
+        except Exception as e:  # noqa: BLE001 - any input failure: reported, the bridge goes on
+            self.source_errors += 1
+            self.source_error = repr(e)
         self.decoder.expire(t_now)
         return self.tracker.snapshot(t_now, own_position)
 
@@ -102,6 +113,8 @@ class AisBridge:
             "fragments_pending": self.decoder.pending,
             "dropped_total": sum(v for k, v in drops.items() if k not in _IGNORED),
             "source_exhausted": int(self.source.exhausted),
+            "source_errors": self.source_errors,
+            "source_error": self.source_error,
         }
         for reason in DropReason:
             values[f"dropped_{reason.value}"] = drops.get(reason, 0)

@@ -52,6 +52,7 @@ class BridgeNodeConfig:
     time_offset: float = 0.0  # simulated time of log_epoch, s
     untimed_rate: float = 10.0  # lines/s for logs without time stamps
     fragment_timeout: float = 5.0  # s
+    loop_log: bool = False  # NMEA log: replay it again from the start at its end (1 s after its last line)
     origin_lat: float = 54.36658  # deg, Tab. 10.2 start
     origin_lon: float = 10.13914  # deg
     radar_range: float = 1500.0  # m
@@ -75,7 +76,7 @@ class BridgeNodeConfig:
     def source(self) -> SourceConfig:
         path = self.source_path or (str(DEFAULT_LOG) if self.source_type is SourceType.NMEA_LOG else "")
         return SourceConfig(source_type=self.source_type, path=path, udp_host=self.udp_host,
-                            udp_port=self.udp_port, fragment_timeout=self.fragment_timeout,
+                            udp_port=self.udp_port, fragment_timeout=self.fragment_timeout, loop=self.loop_log,
                             time_base=TimeBase(epoch=self.log_epoch if self.log_epoch > 0.0 else None,
                                                offset=self.time_offset, untimed_rate=self.untimed_rate))
 
@@ -188,10 +189,18 @@ class AisBridgeNode(Node):
         values["step_errors"] = self.errors
         values["own_pose_rejected"] = self.bad_pose
         values["own_pose_known"] = int(self.own is not None)
+        notes = []
         if self.source_error:
             level, message = Level.ERROR, self.source_error
-        elif level is Level.OK and values["dropped_total"]:
-            message = "some input dropped (see dropped_* counts)"
+        elif level is Level.OK:
+            if values["source_errors"]:
+                level = Level.WARN
+                notes.append(f"source failed {values['source_errors']} times, last: {values['source_error']}")
+            if values["source_exhausted"]:
+                notes.append("source exhausted (end of log): tracks kept until stale")
+            if values["dropped_total"]:
+                notes.append("some input dropped (see dropped_* counts)")
+            message = "; ".join(notes)
         self.pub_diag.publish(diagnostics_msg(t_k, "ais_bridge", values, level, message))
 
     def destroy_node(self) -> None:

@@ -38,6 +38,8 @@ from msv_ais_bridge.decode import (
     split_time,
 )
 
+LOOP_PAUSE = 1.0  # s between the last line of a pass through a looped log and the first of the next
+
 
 class SourceType(enum.Enum):
     """Kind of AIS input (node parameter ``source_type``)."""
@@ -92,24 +94,40 @@ class NmeaLogSource:
     decoder : NmeaDecoder
         Receives every due sentence (and counts its drops).
     time_base : TimeBase
+    loop : bool
+        Replay the log again and again: each pass starts ``LOOP_PAUSE`` (1 s) after the last line of the one
+        before, so that times keep increasing. Otherwise the source is exhausted at the end of the file and
+        stays so (a normal state: polls return nothing).
     """
 
-    def __init__(self, path: str | Path, decoder: NmeaDecoder, time_base: TimeBase | None = None) -> None:
+    def __init__(self, path: str | Path, decoder: NmeaDecoder, time_base: TimeBase | None = None,
+                 loop: bool = False) -> None:
         self.path = Path(path)
         if not self.path.is_file():
             raise FileNotFoundError(f"AIS log {self.path} does not exist")
         self.decoder = decoder
         self.time_base = time_base or TimeBase()
+        self.loop = bool(loop)
         first = self._first_time()
         self.timed = first is not None
         self.epoch = self.time_base.epoch if self.time_base.epoch is not None else (first or 0.0)
-        self._file: IO[bytes] | None = self.path.open("rb")
-        self._lines = iter(self._file)
-        self._index = 0
-        self._last_t = (first - self.epoch + self.time_base.offset) if first is not None else self.time_base.offset
+        self._start_t = (first - self.epoch + self.time_base.offset) if first is not None else self.time_base.offset
+        self._shift = 0.0  # added to every time of the current pass (looped replay)
+        self._file: IO[bytes] | None = None
         self._pending: tuple[float, bytes, DropReason | None] | None = None
         self._exhausted = False
         self.lines = 0
+        self.passes = 0  # passes through the file started
+        self._open_pass()
+
+    def _open_pass(self) -> None:
+        """Start a pass through the file (the first, or the next one of a looped replay)."""
+        self._file = self.path.open("rb")
+        self._index = 0
+        self._last_t = self._start_t + self._shift
+        self._pass_first_t: float | None = None
+        self._pass_lines = 0
+        self.passes += 1
 
     def _first_time(self, max_lines: int = 1000) -> float | None:
         """First time stamp among the first ``max_lines`` lines (None: the log is untimed)."""
@@ -123,29 +141,52 @@ class NmeaLogSource:
         return None
 
     def _next(self) -> tuple[float, bytes, DropReason | None] | None:
-        for line in self._lines:
+        """The next line with its due time, or None at the end of the file (the file is then closed)."""
+        if self._file is None:  # exhausted: a normal state, polled again and again
+            return None
+        for line in self._file:
             t_unix, sentence, problem = split_time(line)
             if not sentence and problem is None:
                 continue  # blank line
             if self.timed:
                 if t_unix is not None:
-                    self._last_t = t_unix - self.epoch + self.time_base.offset
+                    self._last_t = t_unix - self.epoch + self.time_base.offset + self._shift
             else:
-                self._last_t = self._index / self.time_base.untimed_rate + self.time_base.offset
+                self._last_t = self._index / self.time_base.untimed_rate + self.time_base.offset + self._shift
             self._index += 1
+            self._pass_lines += 1
+            if self._pass_first_t is None:
+                self._pass_first_t = self._last_t
             return self._last_t, sentence, problem
-        self._exhausted = True
         self.close()
         return None
 
+    def _restart(self) -> None:
+        """Looped replay: start the next pass ``LOOP_PAUSE`` after the last line of this one."""
+        first = self._last_t if self._pass_first_t is None else self._pass_first_t
+        self._shift = self._last_t + LOOP_PAUSE - (first - self._shift)
+        self._open_pass()
+
     def poll(self, t_now: float) -> list[Report]:
         """Decode every line due at ``t_now`` (in file order; a line stamped earlier than its predecessor
-        is due with it, and the tracker rejects it if it is older than its target's last report)."""
+        is due with it, and the tracker rejects it if it is older than its target's last report).
+
+        At the end of the file the source is exhausted and returns nothing from then on; with ``loop`` the
+        next pass starts (at most one new pass per call, never for ``t_now = inf``).
+        """
         out: list[Report] = []
         dec = self.decoder
+        restarted = False
         while True:
             item = self._pending if self._pending is not None else self._next()
             if item is None:
+                if self.loop and self._pass_lines > 0:
+                    if not restarted and math.isfinite(t_now):
+                        self._restart()
+                        restarted = True
+                        continue
+                    return out  # the next pass starts on the next call
+                self._exhausted = True
                 return out
             t, sentence, problem = item
             if t > t_now:
@@ -160,6 +201,8 @@ class NmeaLogSource:
 
     @property
     def exhausted(self) -> bool:
+        """True once every line was delivered and no further pass follows (always False when looping a
+        non-empty log)."""
         return self._exhausted and self._pending is None
 
     def close(self) -> None:

@@ -111,3 +111,44 @@ def test_node_survives_a_missing_source_and_bad_pose(rclpy_context: object, tmp_
         assert reading.values["own_pose_rejected"] == 1.0 and reading.values["own_pose_known"] == 0.0
     finally:
         node.destroy_node()
+
+
+def _one_line_log(tmp_path: Path) -> Path:
+    from pyais.encode import encode_dict
+    from pyais.util import checksum as xor_checksum
+
+    s = encode_dict({"type": 1, "mmsi": 211000001, "lat": 54.367, "lon": 10.139, "speed": 1.0, "course": 10.0,
+                     "heading": 10}, talker_id="AI", sentence_type="VDM")[0]
+    fields = "c:1560938400"
+    p = tmp_path / "one.nmea"
+    p.write_text(f"\\{fields}*{xor_checksum(fields.encode()):02X}\\{s}\n")
+    return p
+
+
+def test_node_keeps_publishing_after_the_end_of_its_log(rclpy_context: object, tmp_path: Path) -> None:
+    """A one-line log: every tick after the first used to fail (I/O on the closed file), for good."""
+    from rclpy.parameter import Parameter
+
+    from msv_ais_bridge.node import AisBridgeNode
+    from msv_ros.convert import Level, from_diagnostics
+
+    node = AisBridgeNode(context=rclpy_context, parameter_overrides=[
+        Parameter("use_sim_time", value=True), Parameter("source_path", value=str(_one_line_log(tmp_path))),
+        Parameter("stale_timeout", value=5.0)])
+    diags: list = []
+    arrays: list = []
+    node.pub_diag.publish = diags.append  # capture what would be published
+    node.pub.publish = arrays.append
+    try:
+        for t in range(0, 8):
+            node.tick(float(t))
+        assert len(arrays) == len(diags) == 8
+        first, _ = obstacles_from_marker_array(arrays[0])
+        assert [o.mmsi for o in first] == [211000001]
+        obstacles, deleted = obstacles_from_marker_array(arrays[6])  # t = 6 > 0 + stale_timeout
+        assert obstacles == [] and deleted == [211000001]
+        reading = from_diagnostics(diags[-1])[0]
+        assert reading.level is Level.OK and reading.values["step_errors"] == 0.0
+        assert reading.values["source_exhausted"] == 1.0 and "exhausted" in reading.message
+    finally:
+        node.destroy_node()

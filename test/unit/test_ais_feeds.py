@@ -1,0 +1,151 @@
+"""The bridge on real-world feeds: what a receiver's log or a live feed does that our generated traffic does not.
+
+One test (or a few) per kind of feed problem: an exhausted log, UDP reception times, bytes outside the AIS
+alphabet, an absurd time stamp, wrong or over-strict rejection reasons, two talkers' fragments, track lifetime,
+moored targets without heading, ship types and long-range reports, comment lines.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from pyais.encode import encode_dict
+from pyais.util import checksum as xor_checksum
+
+from msv_ais_bridge.core import AisBridge, SourceConfig
+from msv_ais_bridge.decode import DropReason, PositionReport
+from msv_ais_bridge.tracks import TrackerConfig
+from msv_model.frames import ned_to_geodetic
+
+ORIGIN = (54.36658, 10.13914)
+EPOCH = 1560938400
+POS = {"type": 1, "mmsi": 211000001, "lat": 54.367, "lon": 10.139, "speed": 10.0, "course": 270.0,
+       "heading": 271}
+STATIC5 = {"type": 5, "mmsi": 211000001, "shipname": "FIRST", "to_bow": 100, "to_stern": 20,
+           "to_port": 5, "to_starboard": 5, "ship_type": 70}
+
+
+def vdm(data: dict, talker: str = "AI", channel: str = "A", seq_id: int | None = None) -> list[str]:
+    return encode_dict(data, talker_id=talker, sentence_type="VDM", radio_channel=channel, seq_id=seq_id)
+
+
+def tag(s: str, fields: str) -> str:
+    return f"\\{fields}*{xor_checksum(fields.encode()):02X}\\{s}"
+
+
+def nmea(body: str) -> str:
+    """``!<body>*hh`` with a correct checksum."""
+    return f"!{body}*{xor_checksum(body.encode()):02X}"
+
+
+def write(tmp_path: Path, lines: list[str], name: str = "log.nmea") -> Path:
+    p = tmp_path / name
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+# ---------------------------------------------------------------------------- an exhausted log source
+def test_exhausted_log_is_a_normal_state(tmp_path: Path) -> None:
+    """A one-line log: the second step used to raise ValueError (I/O on the closed file) for good."""
+    p = write(tmp_path, [tag(vdm(POS)[0], f"c:{EPOCH}")])
+    bridge = AisBridge(SourceConfig(path=str(p)), TrackerConfig(stale_timeout=30.0))
+    assert len(bridge.step(0.0).obstacles) == 1
+    for t in range(1, 31):
+        snap = bridge.step(float(t))  # keeps ticking after the end of the log
+        assert [o.mmsi for o in snap.obstacles] == [211000001]
+    diag = bridge.diagnostics(30.0, snap)
+    assert diag["source_exhausted"] == 1 and diag["source_errors"] == 0
+    snap = bridge.step(31.0)  # and keeps expiring its tracks
+    assert snap.obstacles == [] and snap.deleted == [211000001]
+    assert bridge.step(32.0).deleted == []
+
+
+def test_exhausted_log_loops_when_asked(tmp_path: Path) -> None:
+    lines = [tag(vdm(dict(POS, lat=54.367 + 1e-4 * k))[0], f"c:{EPOCH + 10 * k}") for k in range(3)]
+    p = write(tmp_path, lines)
+    bridge = AisBridge(SourceConfig(path=str(p), loop=True), TrackerConfig())
+    times = []
+    for t in range(0, 75):
+        bridge.step(float(t))
+        times.append(bridge.tracker.tracks[211000001].t)
+    # one pass lasts 20 s, the next starts 1 s after its last line: 0, 10, 20 | 21, 31, 41 | 42, 52, 62 | 63, ...
+    assert sorted(set(times)) == [0.0, 10.0, 20.0, 21.0, 31.0, 41.0, 42.0, 52.0, 62.0, 63.0, 73.0]
+    assert bridge.tracker.drops[DropReason.TIME_BACKWARDS] == 0
+    assert bridge.diagnostics(74.0)["source_exhausted"] == 0
+    assert bridge.source.passes == 4  # type: ignore[attr-defined]
+
+
+def test_source_errors_do_not_stop_the_snapshots(tmp_path: Path) -> None:
+    class Broken:
+        exhausted = False
+
+        def poll(self, t_now: float) -> list:
+            raise OSError("device went away")
+
+        def close(self) -> None:
+            pass
+
+    bridge = AisBridge(SourceConfig(), TrackerConfig(stale_timeout=10.0), source=Broken())
+    bridge.tracker.update(PositionReport(1, 0.0, ORIGIN[0], ORIGIN[1], 0.0, 0.0, 0.0))
+    assert len(bridge.step(5.0).obstacles) == 1
+    assert bridge.step(11.0).deleted == [1]  # stale targets still go
+    diag = bridge.diagnostics(11.0)
+    assert diag["source_errors"] == 2 and "device went away" in str(diag["source_error"])
+
+
+# ----------------------------------------------------------------------------------- UDP reception time
+
+
+# ------------------------------------------------------------------------------- the AIS 6-bit alphabet
+
+
+
+
+# --------------------------------------------------------------------------------- absurd time stamps
+
+
+
+
+
+
+
+
+# ----------------------------------------------------------------------- reasons and acceptance
+
+
+
+
+
+
+# -------------------------------------------------------------------------------------- two talkers
+
+
+# ---------------------------------------------------------------------------------------- track lifetime
+def pos(mmsi: int, t: float, north: float, east: float, sog: float = 0.0, cog_deg: float | None = 0.0,
+        hdg_deg: float | None = 0.0) -> PositionReport:
+    lat, lon = ned_to_geodetic(north, east, ORIGIN)
+    return PositionReport(mmsi, t, float(lat), float(lon), sog,
+                          math.nan if cog_deg is None else math.radians(cog_deg),
+                          math.nan if hdg_deg is None else math.radians(hdg_deg))
+
+
+
+
+
+
+
+
+# --------------------------------------------------------------------------------- moored targets
+
+
+
+
+
+
+# ------------------------------------------------------------------------------ ship type and type 27
+
+
+
+
+# -------------------------------------------------------------------------------------- diagnostics
