@@ -7,6 +7,7 @@ NED position; everything else (what is due, what is dropped and why) happens her
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,13 +33,15 @@ class SourceConfig:
     loop: bool = False  # NMEA log: replay again from the start at its end
 
 
-def make_source(cfg: SourceConfig, decoder: NmeaDecoder) -> Source:
-    """Build the configured source (raises FileNotFoundError / ValueError / OSError with a clear text)."""
+def make_source(cfg: SourceConfig, decoder: NmeaDecoder, clock: Callable[[], float] | None = None) -> Source:
+    """Build the configured source (raises FileNotFoundError / ValueError / OSError with a clear text).
+
+    ``clock`` (s) stamps live input on reception (UDP); recorded input carries its own times."""
     if cfg.source_type is SourceType.NMEA_LOG:
         return NmeaLogSource(Path(cfg.path), decoder, cfg.time_base, loop=cfg.loop)
     if cfg.source_type is SourceType.CSV:
         return CsvSource(Path(cfg.path), cfg.time_base)
-    return UdpSource(decoder, cfg.udp_host, cfg.udp_port)
+    return UdpSource(decoder, cfg.udp_host, cfg.udp_port, clock=clock)
 
 
 class AisBridge:
@@ -50,14 +53,16 @@ class AisBridge:
     tracker_config : TrackerConfig
     source : Source, optional
         An already built source (tests); otherwise built from ``source_config``.
+    clock : callable, optional
+        The receiver's clock for live sources (see :class:`~msv_ais_bridge.sources.UdpSource`).
     """
 
     def __init__(self, source_config: SourceConfig | None = None, tracker_config: TrackerConfig | None = None,
-                 source: Source | None = None) -> None:
+                 source: Source | None = None, clock: Callable[[], float] | None = None) -> None:
         self.source_config = source_config or SourceConfig()
         self.decoder = NmeaDecoder(fragment_timeout=self.source_config.fragment_timeout)
         self.tracker = Tracker(tracker_config)
-        self.source = source if source is not None else make_source(self.source_config, self.decoder)
+        self.source = source if source is not None else make_source(self.source_config, self.decoder, clock)
         self.reports = 0
         self.source_errors = 0  # polls of the source that raised (the bridge went on with its tracks)
         self.source_error = ""  # the last such error

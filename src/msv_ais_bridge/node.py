@@ -115,7 +115,7 @@ class AisBridgeNode(Node):
         self.cfg = c
         self.source_error = ""
         try:
-            self.core = AisBridge(c.source(), c.tracker())
+            self.core = AisBridge(c.source(), c.tracker(), clock=lambda: now_s(self))  # UDP: reception time
         except (OSError, ValueError) as e:
             self.source_error = f"cannot open {c.source_type.value} source: {e}"
             self.get_logger().error(self.source_error)
@@ -157,7 +157,8 @@ class AisBridgeNode(Node):
         self.tick(now_s(self))
 
     def on_poll(self) -> None:
-        """UDP: ingest what has arrived, stamped with the node's time (published on the next tick)."""
+        """UDP: ingest what has arrived, stamped with the node's time on reception (published on the next
+        tick; the tick's own poll stamps what it reads with the node's time too, not with t_k)."""
         try:
             self.core.ingest(now_s(self))
         except Exception as e:  # noqa: BLE001 - a node never dies on input

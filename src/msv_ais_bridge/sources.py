@@ -17,7 +17,7 @@ import enum
 import math
 import socket
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -216,12 +216,20 @@ class UdpSource:
 
     Binds to ``127.0.0.1`` by default (nothing leaves this host). Non-blocking: ``poll`` reads what has
     arrived, at most ``max_datagrams`` datagrams per call.
+
+    Parameters
+    ----------
+    clock : callable, optional
+        The receiver's clock (s; the node's clock, simulated time with ``use_sim_time``). Read once per poll:
+        every report read by that poll is stamped with it, whoever polls (the node's 50 ms drain or its
+        publish tick), so reception times never go backwards. Without a clock, ``t_now`` of the poll.
     """
 
     def __init__(self, decoder: NmeaDecoder, host: str = "127.0.0.1", port: int = 10110,
-                 max_datagrams: int = 10000) -> None:
+                 max_datagrams: int = 10000, clock: Callable[[], float] | None = None) -> None:
         self.decoder = decoder
         self.max_datagrams = int(max_datagrams)
+        self.clock = clock
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         self.sock.bind((host, int(port)))
@@ -232,6 +240,7 @@ class UdpSource:
     def poll(self, t_now: float) -> list[Report]:
         out: list[Report] = []
         dec = self.decoder
+        t_rx: float | None = None
         for _ in range(self.max_datagrams):
             try:
                 data = self.sock.recv(65535)
@@ -239,6 +248,8 @@ class UdpSource:
                 break
             except OSError:
                 break
+            if t_rx is None:
+                t_rx = self.clock() if self.clock is not None else t_now
             self.datagrams += 1
             for line in data.splitlines():
                 _, sentence, problem = split_time(line)
@@ -248,7 +259,7 @@ class UdpSource:
                 if problem is not None:
                     dec.drops[problem] += 1
                     continue
-                out.extend(dec.feed(sentence, t_now))
+                out.extend(dec.feed(sentence, t_rx))
         return out
 
     @property

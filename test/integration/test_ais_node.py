@@ -152,3 +152,52 @@ def test_node_keeps_publishing_after_the_end_of_its_log(rclpy_context: object, t
         assert reading.values["source_exhausted"] == 1.0 and "exhausted" in reading.message
     finally:
         node.destroy_node()
+
+
+def test_node_stamps_udp_reports_once_on_reception(rclpy_context: object, monkeypatch: pytest.MonkeyPatch
+                                                  ) -> None:
+    """The 50 ms poll reads at 10.3 s, the 1 Hz tick at t_k = 10 s: no report may be stamped t_k after it."""
+    import socket as so
+
+    from pyais.encode import encode_dict
+    from rclpy.parameter import Parameter
+
+    import msv_ais_bridge.node as node_module
+    from msv_ais_bridge.node import AisBridgeNode
+    from msv_ros.convert import from_diagnostics
+
+    probe = so.socket(so.AF_INET, so.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    now = [10.3]
+    monkeypatch.setattr(node_module, "now_s", lambda _node: now[0])
+    node = AisBridgeNode(context=rclpy_context, parameter_overrides=[
+        Parameter("use_sim_time", value=True), Parameter("source_type", value="UDP"),
+        Parameter("udp_port", value=port)])
+    diags: list = []
+    node.pub_diag.publish = diags.append
+    node.pub.publish = lambda _msg: None
+    tx = so.socket(so.AF_INET, so.SOCK_DGRAM)
+    try:
+        def sentence(lat: float) -> bytes:
+            return (encode_dict({"type": 1, "mmsi": 211000001, "lat": lat, "lon": 10.139, "speed": 1.0,
+                                 "course": 10.0, "heading": 10}, talker_id="AI", sentence_type="VDM")[0]
+                    + "\r\n").encode()
+
+        tx.sendto(sentence(54.367), ("127.0.0.1", port))
+        deadline = time.monotonic() + 2.0
+        while node.core.reports == 0 and time.monotonic() < deadline:
+            node.on_poll()
+            time.sleep(0.005)
+        now[0] = 10.35
+        tx.sendto(sentence(54.3671), ("127.0.0.1", port))
+        time.sleep(0.05)
+        node.tick(10.35)  # t_k = 10.0
+        reading = from_diagnostics(diags[-1])[0]
+        assert reading.values["reports"] == 2.0
+        assert reading.values["dropped_time_backwards"] == 0.0
+        assert node.core.tracker.tracks[211000001].t == pytest.approx(10.35)
+    finally:
+        tx.close()
+        node.destroy_node()

@@ -8,13 +8,17 @@ moored targets without heading, ship types and long-range reports, comment lines
 from __future__ import annotations
 
 import math
+import socket
+import time
 from pathlib import Path
 
+import pytest
 from pyais.encode import encode_dict
 from pyais.util import checksum as xor_checksum
 
 from msv_ais_bridge.core import AisBridge, SourceConfig
-from msv_ais_bridge.decode import DropReason, PositionReport
+from msv_ais_bridge.decode import DropReason, NmeaDecoder, PositionReport
+from msv_ais_bridge.sources import UdpSource
 from msv_ais_bridge.tracks import TrackerConfig
 from msv_model.frames import ned_to_geodetic
 
@@ -95,6 +99,32 @@ def test_source_errors_do_not_stop_the_snapshots(tmp_path: Path) -> None:
 
 
 # ----------------------------------------------------------------------------------- UDP reception time
+def test_udp_reports_are_stamped_with_their_reception_time() -> None:
+    """Reports read between ticks must keep the time they were read at, not the tick's floored t_k."""
+    now = [10.3]
+    dec = NmeaDecoder()
+    src = UdpSource(dec, "127.0.0.1", 0, clock=lambda: now[0])
+    bridge = AisBridge(SourceConfig(), TrackerConfig(), source=src)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        def send_and_wait(line: str, n_before: int) -> None:
+            tx.sendto((line + "\r\n").encode(), src.address)
+            deadline = time.monotonic() + 2.0
+            while bridge.reports == n_before and time.monotonic() < deadline:
+                bridge.ingest(99.0)  # the argument is not the reception time when a clock is given
+                time.sleep(0.005)
+
+        send_and_wait(vdm(POS)[0], 0)  # read by the 50 ms poll at 10.3 s
+        now[0] = 10.35
+        tx.sendto((vdm(dict(POS, lat=54.3671))[0] + "\r\n").encode(), src.address)
+        time.sleep(0.05)
+        bridge.step(10.0)  # the 1 Hz tick at t_k = floor(10.35)
+    finally:
+        tx.close()
+        src.close()
+    tr = bridge.tracker.tracks[211000001]
+    assert bridge.tracker.drops[DropReason.TIME_BACKWARDS] == 0
+    assert tr.t == 10.35 and tr.lat == pytest.approx(54.3671)
 
 
 # ------------------------------------------------------------------------------- the AIS 6-bit alphabet
