@@ -44,6 +44,11 @@ HEADING_NOT_AVAILABLE = 511
 SOG_NOT_AVAILABLE_KN = 102.3
 COG_NOT_AVAILABLE_DEG = 360.0
 
+# Bytes a sentence may hold (printable ASCII) and the AIS 6-bit payload armour: '0'-'W' and '`'-'w'
+# (ITU-R M.1371-5 Annex 8 as IEC 61162-1 armours it). Deleting them with bytes.translate leaves the bad ones.
+_PRINTABLE = bytes(range(0x20, 0x7F))
+PAYLOAD_ALPHABET = bytes(range(0x30, 0x58)) + bytes(range(0x60, 0x78))
+
 POSITION_TYPES = frozenset({1, 2, 3, 18, 19})
 STATIC_TYPES = frozenset({5, 19, 24})
 NAN = float("nan")
@@ -52,7 +57,8 @@ NAN = float("nan")
 class DropReason(enum.Enum):
     """Why an input line, sentence or report was not used (diagnostic counters)."""
 
-    GARBAGE = "garbage"  # not an NMEA sentence at all (wrong start, non-ASCII bytes, unparsable fields)
+    GARBAGE = "garbage"  # not an NMEA sentence (wrong start, bytes outside printable ASCII, unparsable fields,
+    # payload characters outside the AIS 6-bit alphabet, NUL included: it does not change the checksum)
     NOT_AIS = "not_ais"  # a valid NMEA sentence of another kind ($GPGGA, ...): ignored
     OWN_VESSEL = "own_vessel"  # AIVDO: the own vessel's transponder, never an obstacle: ignored
     CHECKSUM = "checksum"  # NMEA checksum mismatch
@@ -237,6 +243,9 @@ class NmeaDecoder:
         (type 19 gives a position and a static report).
         """
         self.sentences += 1
+        if sentence.translate(None, _PRINTABLE):  # control, NUL or non-ASCII bytes
+            self.drops[DropReason.GARBAGE] += 1
+            return ()
         try:
             s = NMEASentenceFactory.produce(sentence)
         except UnknownMessageException:
@@ -256,6 +265,9 @@ class NmeaDecoder:
             self.drops[DropReason.CHECKSUM] += 1
             return ()
         ais: AISSentence = s  # type: ignore[assignment]  # checked by s.TYPE above
+        if ais.payload.translate(None, PAYLOAD_ALPHABET):  # pyais would decode them into wild bit patterns
+            self.drops[DropReason.GARBAGE] += 1
+            return ()
         if ais.frag_cnt == 1:
             return self._decode(ais, t)
         return self._fragment(ais, t)

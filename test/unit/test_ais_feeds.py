@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import socket
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -128,8 +129,23 @@ def test_udp_reports_are_stamped_with_their_reception_time() -> None:
 
 
 # ------------------------------------------------------------------------------- the AIS 6-bit alphabet
+@pytest.mark.parametrize("bad", ["\x00", "X", "}", "\x7f", " "])
+def test_bytes_outside_the_payload_alphabet_are_garbage(bad: str) -> None:
+    payload = vdm(POS)[0].split(",")[5]
+    body = f"AIVDM,1,1,,A,{payload[:10]}{bad}{payload[11:]},0"
+    dec = NmeaDecoder()
+    assert dec.feed(nmea(body).encode(), 0.0) == ()  # checksum is right (NUL does not even change it)
+    assert dec.drops == Counter({DropReason.GARBAGE: 1})
+    assert dec.feed(nmea(f"AIVDM,1,1,,A,{payload},0").encode(), 0.0)  # the clean sentence decodes
 
 
+def test_control_bytes_anywhere_are_garbage() -> None:
+    good = vdm(POS)[0]
+    dec = NmeaDecoder()
+    for k in (3, 8, 10):  # in the talker, a count field, the channel
+        line = (good[:k] + "\x00" + good[k:]).encode()
+        assert dec.feed(line, 0.0) == ()
+    assert dec.drops == Counter({DropReason.GARBAGE: 3})
 
 
 # --------------------------------------------------------------------------------- absurd time stamps
