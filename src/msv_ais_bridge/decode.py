@@ -71,6 +71,7 @@ class DropReason(enum.Enum):
     POSITION_NOT_AVAILABLE = "position_not_available"  # lat 91 / lon 181 or out of range
     TIME_BACKWARDS = "time_backwards"  # report older than the track's last report (tracks.py)
     NO_TIME = "no_time"  # a timed source line without a usable time
+    TIME_JUMP = "time_jump"  # a time stamp that jumps against both its neighbours (sources.StampGuard)
     BAD_ROW = "bad_row"  # CSV row that cannot be parsed
 
 

@@ -51,6 +51,7 @@ class BridgeNodeConfig:
     log_epoch: float = 0.0  # unix s mapped to time_offset; 0 -> the first time stamp of the file
     time_offset: float = 0.0  # simulated time of log_epoch, s
     untimed_rate: float = 10.0  # lines/s for logs without time stamps
+    max_time_jump: float = 60.0  # s: a recorded time stamp jumping more, unconfirmed by its neighbours, is dropped
     fragment_timeout: float = 5.0  # s
     loop_log: bool = False  # NMEA log: replay it again from the start at its end (1 s after its last line)
     origin_lat: float = 54.36658  # deg, Tab. 10.2 start
@@ -78,7 +79,8 @@ class BridgeNodeConfig:
         return SourceConfig(source_type=self.source_type, path=path, udp_host=self.udp_host,
                             udp_port=self.udp_port, fragment_timeout=self.fragment_timeout, loop=self.loop_log,
                             time_base=TimeBase(epoch=self.log_epoch if self.log_epoch > 0.0 else None,
-                                               offset=self.time_offset, untimed_rate=self.untimed_rate))
+                                               offset=self.time_offset, untimed_rate=self.untimed_rate,
+                                               max_jump=self.max_time_jump))
 
 
 def _validate(cfg: BridgeNodeConfig) -> None:

@@ -16,7 +16,7 @@ import csv
 import enum
 import math
 import socket
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -61,17 +61,79 @@ class TimeBase:
         Simulated time (s) of ``epoch``.
     untimed_rate : float
         Lines per second for logs without any time stamp.
+    max_jump : float
+        Largest jump (s) of a time stamp against its predecessor that is taken without being confirmed by
+        its successor (:class:`StampGuard`).
     """
 
     epoch: float | None = None
     offset: float = 0.0
     untimed_rate: float = 10.0
+    max_jump: float = 60.0
 
     def __post_init__(self) -> None:
         if not self.untimed_rate > 0.0:
             raise ValueError(f"untimed_rate must be > 0 lines/s, got {self.untimed_rate}")
+        if not self.max_jump > 0.0:
+            raise ValueError(f"max_jump must be > 0 s, got {self.max_jump}")
         if not math.isfinite(self.offset) or (self.epoch is not None and not math.isfinite(self.epoch)):
             raise ValueError("time base epoch/offset must be finite")
+
+
+LOOKAHEAD_LINES = 32  # lines a log source reads ahead to judge a suspicious time stamp
+
+
+class StampGuard:
+    """Plausibility of a sequence of recorded time stamps (unix s): one absurd stamp must not stall a replay
+    (every later line "due in the future") or become the time base of a file.
+
+    A stamp ``u`` after the last accepted stamp ``p`` is accepted when
+
+    - ``|u − p| <= s``, with ``s = max(max_jump, 2 × the last accepted forward step)``: a normal step; or
+    - the next stamp ``n`` confirms it, ``|n − u| <= s``: a real gap (the receiver was off for a while); or
+    - it lies between ``p`` and ``n``: a sparse log (one moored ship every 3 min).
+
+    The first stamp (no ``p``) is accepted when the next confirms it, ``|n − u| <= max(max_jump, 2 |n₂ − n|)``,
+    or when fewer than two stamps follow. Anything else is dropped (``TIME_JUMP``). ``ahead(k)`` returns up to
+    ``k`` of the stamps that follow; it is called only for a suspicious stamp.
+    """
+
+    def __init__(self, max_jump: float) -> None:
+        self.max_jump = float(max_jump)
+        self.prev: float | None = None
+        self.step = 0.0
+
+    def accept(self, u: float, ahead: Callable[[int], list[float]]) -> bool:
+        p = self.prev
+        if p is not None:
+            s = max(self.max_jump, 2.0 * self.step)
+            d = u - p
+            if abs(d) <= s:
+                if d > 0.0:
+                    self.step = d
+                self.prev = u
+                return True
+            nxt = ahead(1)
+            if not nxt:
+                return False
+            if min(p, nxt[0]) <= u <= max(p, nxt[0]):  # a sparse log: a step
+                if d > 0.0:
+                    self.step = d
+                self.prev = u
+                return True
+            if abs(nxt[0] - u) <= s:  # a gap (the receiver was off): taken, but not a step
+                self.prev = u
+                return True
+            return False
+        nxt = ahead(2)
+        if len(nxt) < 2 or abs(nxt[0] - u) <= max(self.max_jump, 2.0 * abs(nxt[1] - nxt[0])):
+            self.prev = u
+            return True
+        return False
+
+
+def _list_ahead(stamps: list[float], i: int) -> Callable[[int], list[float]]:
+    return lambda k: stamps[i + 1:i + 1 + k]
 
 
 class Source(Protocol):
@@ -123,6 +185,8 @@ class NmeaLogSource:
     def _open_pass(self) -> None:
         """Start a pass through the file (the first, or the next one of a looped replay)."""
         self._file = self.path.open("rb")
+        self._ahead: deque[tuple[float | None, bytes, DropReason | None]] = deque()
+        self._guard = StampGuard(self.time_base.max_jump)
         self._index = 0
         self._last_t = self._start_t + self._shift
         self._pass_first_t: float | None = None
@@ -130,36 +194,74 @@ class NmeaLogSource:
         self.passes += 1
 
     def _first_time(self, max_lines: int = 1000) -> float | None:
-        """First time stamp among the first ``max_lines`` lines (None: the log is untimed)."""
+        """First plausible time stamp (:class:`StampGuard`) among the first ``max_lines`` lines (None: the log
+        is untimed)."""
+        stamps: list[float] = []
         with self.path.open("rb") as f:
             for k, line in enumerate(f):
                 if k >= max_lines:
                     break
                 t, _, problem = split_time(line)
                 if t is not None and problem is None:
-                    return t
+                    stamps.append(t)
+        guard = StampGuard(self.time_base.max_jump)
+        for i, u in enumerate(stamps):
+            if guard.accept(u, _list_ahead(stamps, i)):
+                return u
         return None
+
+    def _read(self) -> tuple[float | None, bytes, DropReason | None] | None:
+        """The next non-blank line, split (look-ahead first); None at the end of the file."""
+        if self._ahead:
+            return self._ahead.popleft()
+        return self._read_file()
+
+    def _read_file(self) -> tuple[float | None, bytes, DropReason | None] | None:
+        f = self._file
+        if f is None:
+            return None
+        for line in f:
+            item = split_time(line)
+            if item[1] or item[2] is not None:
+                return item
+        self.close()
+        return None
+
+    def _stamps_ahead(self, k: int) -> list[float]:
+        """Up to ``k`` time stamps of the lines that follow (at most ``LOOKAHEAD_LINES`` lines ahead)."""
+        out: list[float] = []
+        i = 0
+        while len(out) < k and i < LOOKAHEAD_LINES:
+            if i == len(self._ahead):
+                item = self._read_file()
+                if item is None:
+                    break
+                self._ahead.append(item)
+            t, _, problem = self._ahead[i]
+            if t is not None and problem is None:
+                out.append(t)
+            i += 1
+        return out
 
     def _next(self) -> tuple[float, bytes, DropReason | None] | None:
         """The next line with its due time, or None at the end of the file (the file is then closed)."""
-        if self._file is None:  # exhausted: a normal state, polled again and again
+        item = self._read()  # exhausted: None again and again (a normal state)
+        if item is None:
             return None
-        for line in self._file:
-            t_unix, sentence, problem = split_time(line)
-            if not sentence and problem is None:
-                continue  # blank line
-            if self.timed:
-                if t_unix is not None:
+        t_unix, sentence, problem = item
+        if self.timed:
+            if t_unix is not None and problem is None:
+                if self._guard.accept(t_unix, self._stamps_ahead):
                     self._last_t = t_unix - self.epoch + self.time_base.offset + self._shift
-            else:
-                self._last_t = self._index / self.time_base.untimed_rate + self.time_base.offset + self._shift
-            self._index += 1
-            self._pass_lines += 1
-            if self._pass_first_t is None:
-                self._pass_first_t = self._last_t
-            return self._last_t, sentence, problem
-        self.close()
-        return None
+                else:
+                    problem = DropReason.TIME_JUMP  # due with the line before, dropped
+        else:
+            self._last_t = self._index / self.time_base.untimed_rate + self.time_base.offset + self._shift
+        self._index += 1
+        self._pass_lines += 1
+        if self._pass_first_t is None:
+            self._pass_first_t = self._last_t
+        return self._last_t, sentence, problem
 
     def _restart(self) -> None:
         """Looped replay: start the next pass ``LOOP_PAUSE`` after the last line of this one."""
@@ -314,6 +416,14 @@ class CsvSource:
                 except (ValueError, TypeError, KeyError):
                     self.drops[DropReason.BAD_ROW] += 1
         rows.sort(key=lambda r: (r[0], r[1]))
+        guard, stamps = StampGuard(self.time_base.max_jump), [r[0] for r in rows]
+        kept: list[tuple[float, int, list[Report]]] = []
+        for i, timed_row in enumerate(rows):  # sorting puts an absurd time first or last: not the time base
+            if guard.accept(timed_row[0], _list_ahead(stamps, i)):
+                kept.append(timed_row)
+            else:
+                self.drops[DropReason.TIME_JUMP] += 1
+        rows = kept
         epoch = self.time_base.epoch if self.time_base.epoch is not None else (rows[0][0] if rows else 0.0)
         self.epoch = epoch
         self._rows = [(u - epoch + self.time_base.offset, reps) for u, _, reps in rows]

@@ -19,7 +19,7 @@ from pyais.util import checksum as xor_checksum
 
 from msv_ais_bridge.core import AisBridge, SourceConfig
 from msv_ais_bridge.decode import DropReason, NmeaDecoder, PositionReport
-from msv_ais_bridge.sources import UdpSource
+from msv_ais_bridge.sources import CsvSource, NmeaLogSource, UdpSource
 from msv_ais_bridge.tracks import TrackerConfig
 from msv_model.frames import ned_to_geodetic
 
@@ -149,12 +149,54 @@ def test_control_bytes_anywhere_are_garbage() -> None:
 
 
 # --------------------------------------------------------------------------------- absurd time stamps
+def test_one_absurd_tag_block_time_does_not_stall_the_replay(tmp_path: Path) -> None:
+    s = [vdm(dict(POS, lat=54.367 + 1e-4 * k))[0] for k in range(5)]
+    lines = [tag(s[0], f"c:{EPOCH}"), tag(s[1], f"c:{EPOCH + 1}"), tag(s[2], "c:99999999999"),
+             tag(s[3], f"c:{EPOCH + 2}"), tag(s[4], f"c:{EPOCH + 3}")]
+    bridge = AisBridge(SourceConfig(path=str(write(tmp_path, lines))), TrackerConfig())
+    bridge.step(3.0)
+    tr = bridge.tracker.tracks[211000001]
+    assert tr.t == 3.0 and tr.lat == pytest.approx(54.3674)  # the lines after it were not held back
+    assert bridge.drops()[DropReason.TIME_JUMP] == 1
+    assert bridge.source.exhausted
 
 
+@pytest.mark.parametrize("bogus", ["c:99999999999", "c:0", "c:1000000000"])
+def test_absurd_first_time_stamp_is_not_the_time_base(tmp_path: Path, bogus: str) -> None:
+    s = [vdm(dict(POS, lat=54.367 + 1e-4 * k))[0] for k in range(4)]
+    lines = [tag(s[0], bogus)] + [tag(s[k], f"c:{EPOCH + 10 * k}") for k in range(1, 4)]
+    src = NmeaLogSource(write(tmp_path, lines), NmeaDecoder())
+    assert src.epoch == EPOCH + 10
+    got = src.poll(20.0)
+    assert [r.t for r in got] == [0.0, 10.0, 20.0]
+    assert src.decoder.drops[DropReason.TIME_JUMP] == 1
 
 
+def test_sparse_logs_and_real_gaps_are_kept(tmp_path: Path) -> None:
+    """A stamp far from its predecessor is kept when its successor confirms it (a receiver was off) or
+    when the stamps just are sparse (one moored ship every 3 minutes)."""
+    s = vdm(POS)[0]
+    sparse = [tag(s, f"c:{EPOCH + 180 * k}") for k in range(4)]
+    src = NmeaLogSource(write(tmp_path, sparse, "sparse.nmea"), NmeaDecoder())
+    assert [r.t for r in src.poll(math.inf)] == [0.0, 180.0, 360.0, 540.0]
+    gap = [tag(s, f"c:{EPOCH}"), tag(s, f"c:{EPOCH + 1}"), tag(s, f"c:{EPOCH + 7200}"),
+           tag(s, f"c:{EPOCH + 7201}")]
+    src = NmeaLogSource(write(tmp_path, gap, "gap.nmea"), NmeaDecoder())
+    assert [r.t for r in src.poll(math.inf)] == [0.0, 1.0, 7200.0, 7201.0]
+    assert sum(src.decoder.drops.values()) == 0
 
 
+def test_csv_row_with_an_absurd_time_is_dropped(tmp_path: Path) -> None:
+    header = "MMSI,BaseDateTime,LAT,LON,SOG,COG,Heading\n"
+    rows = ["367000001,1970-01-01T00:00:05,29.4,-94.9,1.0,1.0,1",
+            "367000001,2023-01-01T00:00:00,29.4,-94.9,1.0,1.0,1",
+            "367000001,2023-01-01T00:00:10,29.4,-94.9,1.0,1.0,1",
+            "367000001,2099-01-01T00:00:10,29.4,-94.9,1.0,1.0,1"]
+    p = tmp_path / "ais.csv"
+    p.write_text(header + "\n".join(rows) + "\n")
+    src = CsvSource(p)
+    assert [r.t for r in src.poll(math.inf)] == [0.0, 10.0]
+    assert src.drops == Counter({DropReason.TIME_JUMP: 2})
 
 
 # ----------------------------------------------------------------------- reasons and acceptance
