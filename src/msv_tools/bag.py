@@ -37,7 +37,7 @@ from mcap.stream_reader import StreamReader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
 DEFAULT_CHUNK_SIZE = 256 * 1024
 _DELIMITER = "=" * 80 + "\n"
@@ -166,30 +166,112 @@ def project_version() -> dict[str, str]:
     return {"version": version, "git_revision": rev}
 
 
-_POLICY_NAMES = {
-    ReliabilityPolicy.RELIABLE: "reliable",
-    ReliabilityPolicy.BEST_EFFORT: "best_effort",
-    DurabilityPolicy.VOLATILE: "volatile",
-    DurabilityPolicy.TRANSIENT_LOCAL: "transient_local",
-    HistoryPolicy.KEEP_LAST: "keep_last",
-    HistoryPolicy.KEEP_ALL: "keep_all",
-}
+# rosbag2's QoS strings (rmw ``rmw_qos_*_policy_to_str``; rosbag2_storage ``qos.cpp``, metadata version 9),
+# one table per policy: the enums' integer values overlap (RELIABLE == KEEP_LAST == 1)
+_HISTORY = {HistoryPolicy.SYSTEM_DEFAULT: "system_default", HistoryPolicy.KEEP_LAST: "keep_last",
+            HistoryPolicy.KEEP_ALL: "keep_all", HistoryPolicy.UNKNOWN: "unknown"}
+_RELIABILITY = {ReliabilityPolicy.SYSTEM_DEFAULT: "system_default", ReliabilityPolicy.RELIABLE: "reliable",
+                ReliabilityPolicy.BEST_EFFORT: "best_effort", ReliabilityPolicy.UNKNOWN: "unknown",
+                ReliabilityPolicy.BEST_AVAILABLE: "best_available"}
+_DURABILITY = {DurabilityPolicy.SYSTEM_DEFAULT: "system_default", DurabilityPolicy.TRANSIENT_LOCAL: "transient_local",
+               DurabilityPolicy.VOLATILE: "volatile", DurabilityPolicy.UNKNOWN: "unknown",
+               DurabilityPolicy.BEST_AVAILABLE: "best_available"}
+_LIVELINESS = {LivelinessPolicy.SYSTEM_DEFAULT: "system_default", LivelinessPolicy.AUTOMATIC: "automatic",
+               LivelinessPolicy.MANUAL_BY_TOPIC: "manual_by_topic", LivelinessPolicy.UNKNOWN: "unknown",
+               LivelinessPolicy.BEST_AVAILABLE: "best_available"}
+ROS_DISTRO = "jazzy"
+METADATA_VERSION = 9  # rosbag2_storage BagMetadata::version of Jazzy
+
+
+def _duration_dict(d: Any) -> dict[str, int]:
+    """An rclpy Duration as rosbag2 writes an ``rmw_time_t``: ``{sec, nsec}`` (infinite = 9223372036 s 854775807 ns,
+    RMW_DURATION_INFINITE)."""
+    ns = int(d.nanoseconds)
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def qos_dict(p: QoSProfile) -> dict[str, Any]:
+    """One QoS profile in rosbag2's metadata-version-9 form (``convert<rclcpp::QoS>::encode``), keys in its order."""
+    return {
+        "history": _HISTORY.get(HistoryPolicy(int(p.history)), "unknown"),
+        "depth": int(p.depth),
+        "reliability": _RELIABILITY.get(ReliabilityPolicy(int(p.reliability)), "unknown"),
+        "durability": _DURABILITY.get(DurabilityPolicy(int(p.durability)), "unknown"),
+        "deadline": _duration_dict(p.deadline),
+        "lifespan": _duration_dict(p.lifespan),
+        "liveliness": _LIVELINESS.get(LivelinessPolicy(int(p.liveliness)), "unknown"),
+        "liveliness_lease_duration": _duration_dict(p.liveliness_lease_duration),
+        "avoid_ros_namespace_conventions": bool(p.avoid_ros_namespace_conventions),
+    }
 
 
 def qos_yaml(profiles: Iterable[QoSProfile]) -> str:
-    """``offered_qos_profiles`` channel metadata (rosbag2's YAML list of profiles, Jazzy form)."""
-    inf = "{sec: 2147483647, nsec: 4294967295}"
-    items = []
-    for p in profiles:
-        items.append(
-            f"- history: {_POLICY_NAMES.get(p.history, 'keep_last')}\n"
-            f"  depth: {int(p.depth)}\n"
-            f"  reliability: {_POLICY_NAMES.get(p.reliability, 'reliable')}\n"
-            f"  durability: {_POLICY_NAMES.get(p.durability, 'volatile')}\n"
-            f"  deadline: {inf}\n  lifespan: {inf}\n  liveliness: automatic\n"
-            f"  liveliness_lease_duration: {inf}\n  avoid_ros_namespace_conventions: false"
-        )
-    return "\n".join(items)
+    """``offered_qos_profiles`` channel metadata: the YAML text rosbag2 Jazzy writes
+    (``serialize_rclcpp_qos_vector``, version 9: policy names as strings, durations as ``sec``/``nsec``), one
+    list entry per publisher."""
+    import yaml
+
+    items = [qos_dict(p) for p in profiles]
+    return yaml.safe_dump(items, sort_keys=False, default_flow_style=False).rstrip("\n") if items else "[]"
+
+
+def _policy(table: dict[Any, str], value: Any, what: str) -> Any:
+    """The policy enum member of a recorded value: a rosbag2 string (version 9) or the enum's integer (<= 8)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        member = next((k for k in table if int(k) == value), None)
+        if member is None:
+            raise BagError(f"offered_qos_profiles: unknown {what} {value!r}")
+        return member
+    inverse = {v: k for k, v in table.items()}
+    if str(value).lower() not in inverse:
+        raise BagError(f"offered_qos_profiles: unknown {what} {value!r}")
+    return inverse[str(value).lower()]
+
+
+def parse_qos_yaml(text: str) -> list[QoSProfile]:
+    """The profiles of an ``offered_qos_profiles`` text (rosbag2's string form, version 9, or <= 8 integers);
+    ``history: unknown`` (what discovery reports: DDS does not carry history and depth) is kept as UNKNOWN."""
+    import yaml
+    from rclpy.duration import Duration
+
+    if not text.strip():
+        return []
+    try:
+        items = yaml.safe_load(text) or []
+    except yaml.YAMLError as e:
+        raise BagError(f"offered_qos_profiles is not YAML: {e}") from None
+    out = []
+    for item in items:
+        def dur(key: str, item: dict = item) -> Duration:
+            d = item.get(key) or {"sec": 0, "nsec": 0}
+            return Duration(nanoseconds=int(d["sec"]) * 1_000_000_000 + int(d["nsec"]))
+
+        history = _policy(_HISTORY, item.get("history", "unknown"), "history")
+        p = QoSProfile(history=history, depth=max(int(item.get("depth", 0)), 0))
+        p.reliability = _policy(_RELIABILITY, item.get("reliability", "unknown"), "reliability")
+        p.durability = _policy(_DURABILITY, item.get("durability", "unknown"), "durability")
+        p.liveliness = _policy(_LIVELINESS, item.get("liveliness", "unknown"), "liveliness")
+        p.deadline, p.lifespan = dur("deadline"), dur("lifespan")
+        p.liveliness_lease_duration = dur("liveliness_lease_duration")
+        p.avoid_ros_namespace_conventions = bool(item.get("avoid_ros_namespace_conventions", False))
+        out.append(p)
+    return out
+
+
+def type_hash(type_name: str) -> str:
+    """The type's RIHS01 hash (REP 2011) as rosidl generated it for the installed package
+    (``share/<pkg>/msg/<Type>.json``, the value the type support hands to the middleware and that
+    ``get_publishers_info_by_topic`` reports); '' if not installed."""
+    import json
+
+    pkg, ns, name = normalize_type(type_name).split("/")
+    for share in _share_dirs():
+        f = share / pkg / ns / f"{name}.json"
+        if f.is_file():
+            for h in json.loads(f.read_text()).get("type_hashes", []):
+                if h.get("type_name") == f"{pkg}/{ns}/{name}":
+                    return str(h["hash_string"])
+    return ""
 
 
 def header_stamp_ns(data: bytes) -> int | None:
@@ -234,13 +316,40 @@ class _FlushingStream:
         self._f.close()
 
 
+def bag_file(path: str | Path) -> Path:
+    """The MCAP file of a bag given as its directory (rosbag2 layout: ``metadata.yaml``'s first relative file
+    path, else the directory's only ``*.mcap``) or as the file itself."""
+    path = Path(path)
+    if not path.is_dir():
+        return path
+    meta = path / "metadata.yaml"
+    if meta.is_file():
+        import yaml
+
+        try:
+            info = (yaml.safe_load(meta.read_text()) or {}).get("rosbag2_bagfile_information") or {}
+            files = [path / Path(f).name for f in info.get("relative_file_paths") or []]
+        except (yaml.YAMLError, AttributeError) as e:
+            raise BagError(f"{meta}: not a rosbag2 metadata file: {e}") from None
+        if len(files) > 1:
+            raise BagError(f"{path}: split bags ({len(files)} files) are not supported")
+        if files:
+            return files[0]
+    files = sorted(path.glob("*.mcap"))
+    if len(files) != 1:
+        raise BagError(f"{path}: not a bag directory (no metadata.yaml and {len(files)} .mcap files)")
+    return files[0]
+
+
 class BagWriter:
-    """Write an MCAP file with the ROS 2 profile.
+    """Write a bag: rosbag2's layout and MCAP with the ROS 2 profile.
 
     Parameters
     ----------
     path : str or Path
-        Output file; parent directories are created.
+        A bag directory (rosbag2's layout: ``<dir>/<dir name>_0.mcap`` and, on :meth:`finish`,
+        ``<dir>/metadata.yaml``; the directory must not exist or be empty, as for ``ros2 bag record -o``), or a
+        path ending in ``.mcap``: that single file, without ``metadata.yaml``. Parents are created.
     chunk_size : int
         Bytes of messages per chunk (a SIGKILL loses at most the current chunk, and at most the time since
         the last :meth:`flush`).
@@ -255,8 +364,17 @@ class BagWriter:
         compression: CompressionType = CompressionType.ZSTD,
     ):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._stream = _FlushingStream(open(self.path, "wb"))  # noqa: SIM115 (closed in finish)
+        if self.path.suffix == ".mcap":
+            self.directory: Path | None = None
+            self.mcap_path = self.path
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        else:
+            if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
+                raise BagError(f"{self.path}: exists and is not an empty directory")
+            self.path.mkdir(parents=True, exist_ok=True)
+            self.directory = self.path
+            self.mcap_path = self.path / f"{self.path.name}_0.mcap"
+        self._stream = _FlushingStream(open(self.mcap_path, "wb"))  # noqa: SIM115 (closed in finish)
         self._writer = McapWriter(
             self._stream,  # type: ignore[arg-type]
             chunk_size=chunk_size,
@@ -267,12 +385,25 @@ class BagWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._types: dict[str, str] = {}
+        self._qos: dict[str, list[dict[str, Any]]] = {}
+        self._hashes: dict[str, str] = {}
         self._seq: dict[int, int] = {}
         self.counts: dict[str, int] = {}
+        self.custom_data: dict[str, str] = {}  # rosbag2 metadata ``custom_data``
+        self.file_name = self.mcap_path.name  # the storage file's name in the rosbag2 metadata
+        self._t_min: int | None = None
+        self._t_max: int | None = None
         self._finished = False
 
-    def add_topic(self, topic: str, type_name: str, qos: Iterable[QoSProfile] = ()) -> int:
-        """Register a channel (and its schema); returns the channel id. Idempotent per topic."""
+    def add_topic(self, topic: str, type_name: str, qos: Iterable[QoSProfile] = (),
+                  topic_type_hash: str | None = None, definition: str | None = None) -> int:
+        """Register a channel (and its schema); returns the channel id. Idempotent per topic.
+
+        ``qos``: the publishers' offered profiles, one per publisher (rosbag2 records each publisher's
+        profile as discovered); ``topic_type_hash``: the RIHS01 hash the publishers announce (default: the
+        installed type's, :func:`type_hash`); ``definition``: the schema text (default: the installed type's,
+        :func:`message_definition`).
+        """
         if topic in self._channels:
             if self._types[topic] != normalize_type(type_name):
                 raise BagError(f"{topic}: type {type_name} differs from {self._types[topic]}")
@@ -280,14 +411,19 @@ class BagWriter:
         t = normalize_type(type_name)
         if t not in self._schemas:
             self._schemas[t] = self._writer.register_schema(
-                name=t, encoding=SchemaEncoding.ROS2, data=message_definition(t).encode()
+                name=t, encoding=SchemaEncoding.ROS2,
+                data=(message_definition(t) if definition is None else definition).encode()
             )
-        metadata = {"offered_qos_profiles": qos_yaml(qos)}
+        profiles = list(qos)
+        digest = type_hash(t) if topic_type_hash is None else topic_type_hash
+        metadata = {"offered_qos_profiles": qos_yaml(profiles), "topic_type_hash": digest}
         cid = self._writer.register_channel(
             topic=topic, message_encoding=MessageEncoding.CDR, schema_id=self._schemas[t], metadata=metadata
         )
         self._channels[topic] = cid
         self._types[topic] = t
+        self._qos[topic] = [qos_dict(p) for p in profiles]
+        self._hashes[topic] = digest
         self._seq[cid] = 0
         self.counts[topic] = 0
         return cid
@@ -304,6 +440,10 @@ class BagWriter:
             sequence=seq,
         )
         self.counts[topic] += 1
+        if self._t_min is None or log_time_ns < self._t_min:
+            self._t_min = log_time_ns
+        if self._t_max is None or log_time_ns > self._t_max:
+            self._t_max = log_time_ns
 
     def write(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Serialize and write a message; registers the topic on first use. publish_time defaults to the
@@ -353,15 +493,54 @@ class BagWriter:
         if finalize is not None:
             finalize()
 
+    def rosbag2_metadata(self) -> dict[str, Any]:
+        """rosbag2's ``BagMetadata`` of what was written (``rosbag2_storage/yaml.hpp`` encode, version 9)."""
+        start = self._t_min or 0
+        duration = (self._t_max - start) if self._t_max is not None else 0
+        total = sum(self.counts.values())
+        name = self.file_name
+        return {
+            "version": METADATA_VERSION,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": total,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": topic, "type": self._types[topic], "serialization_format": "cdr",
+                                    "offered_qos_profiles": self._qos[topic],
+                                    "type_description_hash": self._hashes[topic]},
+                 "message_count": self.counts[topic]}
+                for topic in self._channels
+            ],
+            "compression_format": "",  # MCAP chunk compression is the storage's, not rosbag2's file/message mode
+            "compression_mode": "",
+            "relative_file_paths": [name],
+            "files": [{"path": name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration}, "message_count": total}],
+            "custom_data": dict(self.custom_data),
+            "ros_distro": ROS_DISTRO,
+        }
+
     def finish(self) -> None:
-        """Write the summary section and close the file (idempotent)."""
+        """Write the ``rosbag2`` metadata record, the summary section and close the file; in a bag directory
+        write ``metadata.yaml`` (idempotent)."""
+        import yaml
+
         if self._finished:
             return
-        self._finished = True
+        meta = self.rosbag2_metadata()
         try:
+            # as rosbag2's MCAP storage (update_metadata at close): name "rosbag2", key "serialized_metadata"
+            self._writer.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(meta, sort_keys=False)})
+            self._finished = True
             self._writer.finish()
         finally:
+            self._finished = True
             self._stream.close()
+        if self.directory is not None:
+            tmp = self.directory / "metadata.yaml.tmp"
+            tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": meta}, sort_keys=False))
+            os.replace(tmp, self.directory / "metadata.yaml")
 
     close = finish
 
@@ -382,7 +561,8 @@ class TopicInfo:
     name: str
     type: str
     count: int = 0
-    qos: str = ""
+    qos: str = ""  # offered_qos_profiles (rosbag2's YAML text)
+    type_hash: str = ""  # topic_type_hash (RIHS01)
 
 
 @dataclass
@@ -409,6 +589,7 @@ class Bag:
     """
 
     path: Path
+    file: Path | None = None  # the MCAP file (``path`` itself, or the one in the bag directory)
     topics: dict[str, TopicInfo] = field(default_factory=dict)
     raw: dict[str, list[RawMessage]] = field(default_factory=dict)
     schemas: dict[str, str] = field(default_factory=dict)
@@ -566,12 +747,22 @@ def read_bag(path: str | Path) -> Bag:
     complete record; ``Bag.truncated`` tells. Raises :class:`BagError` if the file is not MCAP at all.
     """
     path = Path(path)
-    bag = Bag(path=path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file or directory")
+    file = bag_file(path)
+    if not file.is_file():
+        raise FileNotFoundError(f"{file}: no such file (the bag directory's metadata.yaml names it)")
+    size = file.stat().st_size
+    if size == 0:
+        raise BagError(f"{file}: empty file (0 bytes), not an MCAP bag")
+    bag = Bag(path=path, file=file)
     schemas: dict[int, Schema] = {}
+    seen_header = False
     channels: dict[int, Channel] = {}
     seen_footer = False
     try:
-        for rec in _iter_records(path):
+        for rec in _iter_records(file):
+            seen_header = True
             if isinstance(rec, Message):
                 ch = channels.get(rec.channel_id)
                 if ch is None:
@@ -588,7 +779,8 @@ def read_bag(path: str | Path) -> Bag:
                 if schema is not None:
                     bag.schemas[type_name] = schema.data.decode()
                 bag.topics.setdefault(rec.topic, TopicInfo(rec.topic, type_name, 0,
-                                                           rec.metadata.get("offered_qos_profiles", "")))
+                                                           rec.metadata.get("offered_qos_profiles", ""),
+                                                           rec.metadata.get("topic_type_hash", "")))
                 bag.raw.setdefault(rec.topic, [])
             elif isinstance(rec, Metadata):
                 bag.metadata[rec.name] = dict(rec.metadata)
@@ -597,8 +789,9 @@ def read_bag(path: str | Path) -> Bag:
     except FileNotFoundError:
         raise
     except Exception as e:  # truncated or corrupt tail: keep what was read
-        if isinstance(e, InvalidMagic) or not (bag.topics or isinstance(e, McapError | EOFError)):
-            raise BagError(f"{path}: not a readable MCAP file: {type(e).__name__}: {e}") from e
+        if isinstance(e, InvalidMagic) or not seen_header or not (
+                bag.topics or isinstance(e, McapError | EOFError)):
+            raise BagError(f"{file}: not a readable MCAP file: {type(e).__name__}: {e}") from e
         bag.truncated = True
         bag.error = f"{type(e).__name__}: {e}"
     if not seen_footer:
@@ -617,7 +810,7 @@ def mcap_reader(path: str | Path) -> McapReader:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    return make_reader(open(path, "rb"), decoder_factories=[DecoderFactory()])  # noqa: SIM115
+    return make_reader(open(bag_file(path), "rb"), decoder_factories=[DecoderFactory()])  # noqa: SIM115
 
 
 __all__ = [
@@ -629,6 +822,7 @@ __all__ = [
     "VERSION_RECORD",
     "RawMessage",
     "TopicInfo",
+    "bag_file",
     "content_digest",
     "has_leading_stamp",
     "header_stamp_ns",
@@ -637,6 +831,9 @@ __all__ = [
     "message_definition",
     "normalize_type",
     "params_yaml",
+    "parse_qos_yaml",
+    "qos_dict",
+    "type_hash",
     "project_version",
     "qos_yaml",
     "read_bag",

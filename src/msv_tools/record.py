@@ -1,4 +1,10 @@
-"""``msv-record``: record topics of the ROS graph to an MCAP bag (in place of ``ros2 bag record``).
+"""``msv-record``: record topics of the ROS graph to a bag (in place of ``ros2 bag record``).
+
+The bag is what ``ros2 bag record -s mcap`` (Jazzy) writes: a directory ``<name>/`` with ``<name>_0.mcap``
+and ``metadata.yaml`` (``-o x.mcap`` writes the single MCAP file). Each channel carries the publishers'
+offered QoS profiles, one per publisher as discovered when the topic's first message arrived, in rosbag2's
+text form, and the type's RIHS01 hash (``topic_type_hash``) as the publishers announce it; see
+:mod:`msv_tools.bag`.
 
 Raw subscriptions (``raw=True``): messages are never deserialized, their CDR bytes go straight into the
 bag, so the recorder costs the graph little. ``log_time`` is the receive time (DDS reception timestamp,
@@ -7,13 +13,18 @@ Time, else the receive time.
 
 Topics: the ones given on the command line (``name`` or ``name:pkg/msg/Type``), with ``--known`` every
 topic of :mod:`msv_tools.topics` in ``--namespace`` (subscribed at start, so nothing published before
-discovery is lost), and with ``--all`` (the default without topics) every topic discovered on the domain,
-polled every ``--discover-period`` seconds, subscribed with the advertised type and a QoS compatible with
-its publishers (TRANSIENT_LOCAL if they all are, BEST_EFFORT if any is).
+discovery is lost; ``/parameter_events`` among them, so runtime parameter changes are in the bag), and with
+``--all`` (the default without topics) every topic discovered on the domain but ``/rosout``, polled every
+``--discover-period`` seconds, subscribed with the advertised type and a QoS compatible with its publishers
+(TRANSIENT_LOCAL if they all are, BEST_EFFORT if any is).
 
-The bag is finished (summary and index written) on Ctrl-C, SIGTERM and normal exit; chunks are flushed
-every ``--flush-period`` seconds of wall time, so even SIGKILL leaves a readable prefix (see
-:mod:`msv_tools.bag`). On exit it prints the per-topic message counts.
+The run's parameters: ``--run-params FILE`` (every node's resolved parameters, a params file) and
+``--scenario-file FILE`` are written at start as metadata records (see :meth:`BagWriter.add_run_parameters`).
+
+The bag is finished (summary, index, ``metadata.yaml``) on Ctrl-C, SIGTERM and normal exit. Chunks are
+closed and written every ``--flush-period`` seconds of wall time (1 s) or when they reach ``--chunk-size``,
+so a SIGKILL loses at most the messages of the last ``--flush-period`` (plus up to 50 ms of the loop):
+``msv-bag recover`` rewrites such a bag with its summary. On exit it prints the per-topic message counts.
 """
 
 from __future__ import annotations
@@ -36,10 +47,18 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.subscription import Subscription
 
 from msv_ros import qos as msv_qos
-from msv_tools.bag import BagError, BagWriter, has_leading_stamp, header_stamp_ns, message_class, normalize_type
+from msv_tools.bag import (
+    BagError,
+    BagWriter,
+    has_leading_stamp,
+    header_stamp_ns,
+    message_class,
+    normalize_type,
+    type_hash,
+)
 from msv_tools.topics import known_topics
 
-DEFAULT_EXCLUDE = r"^/(rosout|parameter_events)$"
+DEFAULT_EXCLUDE = r"^/rosout$"
 
 
 def utc_stamp() -> str:
@@ -48,12 +67,13 @@ def utc_stamp() -> str:
 
 
 def default_bag_path(bag_dir: str | Path, name: str) -> Path:
-    """``<bag_dir>/<name>-<UTC time>.mcap`` (a numeric suffix if it exists already)."""
+    """``<bag_dir>/<name>-<UTC time>``: a bag directory as ``ros2 bag record`` makes one (``metadata.yaml`` and
+    ``<name>-<UTC time>_0.mcap`` inside); a numeric suffix if it exists already."""
     base = Path(bag_dir) / f"{name}-{utc_stamp()}"
-    path = base.with_suffix(".mcap")
+    path = base
     k = 1
     while path.exists():
-        path = Path(f"{base}-{k}.mcap")
+        path = Path(f"{base}-{k}")
         k += 1
     return path
 
@@ -71,6 +91,31 @@ def adapted_qos(publisher_profiles: list[QoSProfile], depth: int = msv_qos.RECOR
                       durability=durability)
 
 
+def offered_profiles(infos: list[Any], spec: QoSProfile | None = None) -> list[QoSProfile]:
+    """The publishers' offered profiles as discovered (one per publisher, as ``ros2 bag record`` stores them),
+    with history and depth filled from ``spec`` (the project's topic table) where discovery reports them
+    UNKNOWN and the discovered reliability and durability are the table's: DDS discovery does not carry
+    history and depth (a local policy of the writer), and the project's publishers take their profile from
+    the table."""
+    out = []
+    for info in infos:
+        p = info.qos_profile
+        if (spec is not None and p.history == HistoryPolicy.UNKNOWN and p.reliability == spec.reliability
+                and p.durability == spec.durability):
+            p.history, p.depth = spec.history, spec.depth
+        out.append(p)
+    return out
+
+
+def announced_type_hash(infos: list[Any], type_name: str) -> str:
+    """The RIHS01 type hash the publishers announce (as rosbag2's recorder: one hash if all agree, '' if they
+    conflict); the installed type's when no publisher announces one."""
+    hashes = {str(i.topic_type_hash) for i in infos if str(i.topic_type_hash).startswith("RIHS01_")}
+    if len(hashes) > 1:
+        return ""
+    return hashes.pop() if hashes else type_hash(type_name)
+
+
 class Recorder(Node):
     """Subscribes raw to topics and writes every message to a :class:`BagWriter`."""
 
@@ -79,6 +124,7 @@ class Recorder(Node):
         writer: BagWriter,
         topics: dict[str, str | None],
         known: dict[str, tuple[str, QoSProfile]] | None = None,
+        specs: dict[str, QoSProfile] | None = None,
         discover: bool = True,
         discover_period: float = 0.5,
         flush_period: float = 1.0,
@@ -92,6 +138,7 @@ class Recorder(Node):
         self._subs: dict[str, Subscription | None] = {}
         self._pending: dict[str, None] = {}  # explicit topics whose type is not known yet
         self._version = 0  # bumped when subscriptions change
+        self._specs = dict(specs or {})  # topic -> the publishers' profile by the project's topic table
         for name, (type_name, profile) in (known or {}).items():
             self._subscribe(name, type_name, profile)
         for name, explicit_type in topics.items():
@@ -180,23 +227,30 @@ class Recorder(Node):
             return
         stamped = has_leading_stamp(cls)
         self._subs[topic] = self.create_subscription(
-            cls, topic, self._make_callback(topic, type_name, profile, stamped),  # type: ignore[arg-type]
+            cls, topic, self._make_callback(topic, type_name, stamped),  # type: ignore[arg-type]
             profile, raw=True,
         )
         self._version += 1
         self.get_logger().debug(f"subscribed to {topic} [{type_name}]")
 
-    def _make_callback(
-        self, topic: str, type_name: str, profile: QoSProfile, stamped: bool
-    ) -> Callable[[bytes, dict], None]:
-        writer = self.writer
-        write = writer.write_raw
+    def register_topic(self, topic: str, type_name: str) -> None:
+        """Create the topic's channel with the offered profiles and type hash of its publishers as discovered
+        now (the first message has arrived, so its publisher is known)."""
+        infos = self.get_publishers_info_by_topic(topic)
+        spec = self._specs.get(topic)
+        profiles = offered_profiles(infos, spec)
+        if not profiles and spec is not None:  # not discovered (yet): the table's profile
+            profiles = [spec]
+        self.writer.add_topic(topic, type_name, profiles, announced_type_hash(infos, type_name))
+
+    def _make_callback(self, topic: str, type_name: str, stamped: bool) -> Callable[[bytes, dict], None]:
+        write = self.writer.write_raw
         registered = False
 
         def on_message(data: bytes, info: dict) -> None:
             nonlocal registered
             if not registered:  # channels are created on the first message: no empty topics in the bag
-                writer.add_topic(topic, type_name, [profile])
+                self.register_topic(topic, type_name)
                 registered = True
             received = info.get("received_timestamp", 0) or time.time_ns()
             write(topic, data, received, header_stamp_ns(data) if stamped else None)
@@ -242,7 +296,8 @@ def parse_topics(items: list[str]) -> dict[str, str | None]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="msv-record", description=__doc__.split("\n\n")[0])
     p.add_argument("topics", nargs="*", help="topics to record, NAME or NAME:pkg/msg/Type")
-    p.add_argument("-o", "--output", help="bag file (default <bag-dir>/<name>-<UTC>.mcap)")
+    p.add_argument("-o", "--output", help="bag directory (rosbag2 layout; default <bag-dir>/<name>-<UTC>), or a "
+                                          "path ending in .mcap for a single MCAP file without metadata.yaml")
     p.add_argument("--bag-dir", default="bags")
     p.add_argument("--name", default="record", help="file name prefix")
     p.add_argument("-a", "--all", action="store_true", help="record every discovered topic (default without topics)")
@@ -296,7 +351,11 @@ def main(args: list[str] | None = None) -> int:
     topics = parse_topics(opts.topics)
     discover = opts.all or not (topics or opts.known)
     path = Path(opts.output) if opts.output else default_bag_path(opts.bag_dir, opts.name)
-    writer = BagWriter(path, chunk_size=opts.chunk_size)
+    try:
+        writer = BagWriter(path, chunk_size=opts.chunk_size)
+    except (BagError, OSError) as e:
+        print(f"msv-record: {e}", file=sys.stderr)
+        return 2
     meta = dict(kv.partition("=")[::2] for kv in opts.metadata)
     try:
         write_run_metadata(writer, opts.run_params, opts.scenario_file,
@@ -310,10 +369,11 @@ def main(args: list[str] | None = None) -> int:
     node = None
     try:
         known = None
+        table = known_topics(opts.namespace)
         if opts.known:
-            known = {name: (spec.type, adapted_qos([spec.qos.profile]))
-                     for name, spec in known_topics(opts.namespace).items()}
-        node = Recorder(writer, topics, known=known, discover=discover, discover_period=opts.discover_period,
+            known = {name: (spec.type, adapted_qos([spec.qos.profile])) for name, spec in table.items()}
+        node = Recorder(writer, topics, known=known, specs={n: t.qos.profile for n, t in table.items()},
+                        discover=discover, discover_period=opts.discover_period,
                         flush_period=opts.flush_period, exclude=opts.exclude, status_file=opts.status_file)
         node.get_logger().info(f"recording to {path}")
         if opts.ready_file:

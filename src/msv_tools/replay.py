@@ -1,16 +1,23 @@
 """``msv-replay BAG``: republish a bag on its original topics with their types (in place of ``ros2 bag play``).
 
-Messages go out in ``log_time`` order, paced like the recording (``--rate N`` plays N times faster;
-``--rate 0`` as fast as possible). The CDR bytes are republished unchanged (no deserialization). Each topic
-gets a publisher with the recorded QoS durability (TRANSIENT_LOCAL topics stay latched), RELIABLE.
-``/clock`` is only replayed with ``--clock`` or when listed in ``--topics`` (so that a replay does not
-fight a running simulator); nodes on ``use_sim_time`` then follow the bag's time.
+BAG is a bag directory (``metadata.yaml`` + ``*_0.mcap``, as ``msv-record`` and ``ros2 bag record`` write it)
+or an ``.mcap`` file. Messages go out in ``log_time`` order, paced like the recording: ``--rate N`` scales the
+recorded *wall-clock* receive times (N times faster; ``--rate 0`` as fast as possible), not the simulated
+time; a lockstep run recorded at 4x real time replays at 4x with ``--rate 1``. The CDR bytes are republished
+unchanged (no deserialization).
+
+Each topic's publisher offers the recorded publishers' QoS (:func:`replay_qos`): their reliability, durability
+and history depth, so ``TRANSIENT_LOCAL`` topics (``guidance/reference``) stay latched for late subscribers.
+``/clock`` is only replayed with ``--clock`` or when listed in ``--topics`` (so that a replay does not fight a
+running simulator); nodes on ``use_sim_time`` then follow the bag's time.
+
+A missing, empty or non-MCAP bag is refused with one line and exit code 2; a truncated one (recorder killed)
+is replayed up to its last complete chunk, with a warning naming the simulated time it ends at.
 """
 
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import time
 from pathlib import Path
@@ -19,16 +26,41 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from msv_tools.bag import Bag, message_class, read_bag
+from msv_tools.bag import Bag, BagError, message_class, parse_qos_yaml, read_bag
+
+EXIT_OK, EXIT_BAD_BAG = 0, 2
+DEFAULT_DEPTH = 100  # KEEP_LAST depth where the bag does not say (discovery leaves history unknown)
 
 
 def replay_qos(offered: str) -> QoSProfile:
-    """Publisher QoS from a channel's ``offered_qos_profiles`` text (durability only; RELIABLE, depth 100)."""
-    latched = bool(re.search(r"durability:\s*(transient_local|1)\b", offered))
+    """Publisher QoS from a channel's ``offered_qos_profiles`` text (rosbag2's form).
+
+    One recorded profile, or several that agree: its reliability and durability, and its KEEP_LAST depth (or
+    KEEP_ALL) where the bag records the history; with history unknown (what discovery reports for foreign
+    publishers) KEEP_LAST 1 for a TRANSIENT_LOCAL topic, else :data:`DEFAULT_DEPTH`. Publishers that differ:
+    RELIABLE, TRANSIENT_LOCAL if any of them was (such an offer matches every subscriber any of them
+    matched), the deepest recorded history. Deadline, lifespan and liveliness are not replayed. No profile
+    (a bag without QoS metadata): RELIABLE, VOLATILE, KEEP_LAST :data:`DEFAULT_DEPTH`.
+    """
+    try:
+        profiles = parse_qos_yaml(offered)
+    except BagError:
+        profiles = []
+    latched = any(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in profiles)
+    reliability = ReliabilityPolicy.RELIABLE
+    if profiles and all(p.reliability == ReliabilityPolicy.BEST_EFFORT for p in profiles):
+        reliability = ReliabilityPolicy.BEST_EFFORT
+    known = [p for p in profiles if p.history in (HistoryPolicy.KEEP_LAST, HistoryPolicy.KEEP_ALL)]
+    if any(p.history == HistoryPolicy.KEEP_ALL for p in known):
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=max([p.depth for p in known] + [1]),
+                          reliability=reliability,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+    depth = max(p.depth for p in known) if known and max(p.depth for p in known) > 0 else (
+        1 if latched else DEFAULT_DEPTH)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=1 if latched else 100,
-        reliability=ReliabilityPolicy.RELIABLE,
+        depth=depth,
+        reliability=reliability,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
 
@@ -94,8 +126,9 @@ def replay(
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="msv-replay", description=__doc__.split("\n\n")[0])
-    p.add_argument("bag", type=Path)
-    p.add_argument("-r", "--rate", type=float, default=1.0, help="speed-up factor (0 = as fast as possible)")
+    p.add_argument("bag", type=Path, help="bag directory or .mcap file")
+    p.add_argument("-r", "--rate", type=float, default=1.0,
+                   help="speed-up of the recorded wall-clock receive times (0 = as fast as possible)")
     p.add_argument("--topics", nargs="+", help="only these topics")
     p.add_argument("--clock", action="store_true", help="also republish the recorded /clock")
     p.add_argument("--wait", type=float, default=2.0, help="s to wait for subscribers before starting")
@@ -104,16 +137,43 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def open_bag(path: Path, prog: str) -> Bag | None:
+    """The bag, or None after a one-line error on stderr (missing, empty, not MCAP); warns if truncated."""
+    from msv_tools.recover import truncation_note
+
+    try:
+        bag = read_bag(path)
+    except FileNotFoundError:
+        print(f"{prog}: {path}: no such file or directory", file=sys.stderr)
+        return None
+    except (BagError, OSError) as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return None
+    note = truncation_note(bag)
+    if note:
+        print(f"{prog}: {path}: {note}; using what it holds", file=sys.stderr)
+    return bag
+
+
 def main(args: list[str] | None = None) -> int:
     argv = sys.argv[1:] if args is None else args
     from rclpy.utilities import remove_ros_args
 
     opts = build_parser().parse_args(remove_ros_args(["msv-replay", *argv])[1:])
-    bag = read_bag(opts.bag)
-    if bag.truncated:
-        print(f"msv-replay: {opts.bag} is truncated ({bag.error or 'no summary'}); replaying what it holds",
-              file=sys.stderr)
-    topics = select_topics(bag, opts.topics, opts.clock)
+    if opts.rate < 0:
+        print("msv-replay: --rate must be >= 0", file=sys.stderr)
+        return EXIT_BAD_BAG
+    bag = open_bag(opts.bag, "msv-replay")
+    if bag is None:
+        return EXIT_BAD_BAG
+    try:
+        topics = select_topics(bag, opts.topics, opts.clock)
+    except KeyError as e:
+        print(f"msv-replay: {e.args[0]}", file=sys.stderr)
+        return EXIT_BAD_BAG
+    if not topics:
+        print(f"msv-replay: {opts.bag}: no messages to replay", file=sys.stderr)
+        return EXIT_BAD_BAG
     rclpy.init(args=["msv-replay", *argv])
     node = Node("replay")
     try:
@@ -127,7 +187,7 @@ def main(args: list[str] | None = None) -> int:
     print(f"msv-replay: {sum(counts.values())} messages on {len(counts)} topics from {opts.bag}")
     for name, c in sorted(counts.items()):
         print(f"  {name:<45} {c:>8}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

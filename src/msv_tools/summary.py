@@ -74,9 +74,12 @@ def summarize(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
 
 def _bag_summary(bag: Bag, scenario_cfg: Mapping[str, Any]) -> str:
     """:func:`summarize` of a bag already read (the DP and PF summaries read it once for both parts)."""
+    from msv_tools.recover import truncation_note
+
     name = scenario_cfg.get("name", "?")
+    note = truncation_note(bag)
     lines = [f"scenario {name}: {sum(i.count for i in bag.topics.values())} messages on "
-             f"{len(bag.topics)} topics" + (" (bag truncated)" if bag.truncated else "")]
+             f"{len(bag.topics)} topics" + (f" (TRUNCATED BAG: {note})" if note else "")]
     span = sim_time_span(bag)
     if span is not None:
         lines.append(f"  simulated time {span[0]:.2f} .. {span[1]:.2f} s")
@@ -96,7 +99,7 @@ def summarize_dp(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
 
     run = load_dp_run(bag_path)
     kpis, _ = dp_run_kpis(run)
-    return "\n".join([*kpis.lines(), _bag_summary(run.bag, scenario_cfg)])
+    return "\n".join([*_banner(run.bag), *kpis.lines(), _bag_summary(run.bag, scenario_cfg)])
 
 
 def summarize_pf(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
@@ -106,7 +109,15 @@ def summarize_pf(bag_path: str | Path, scenario_cfg: Mapping[str, Any]) -> str:
     from msv_tools.pf_analysis import compute_kpis, load_pf_run
 
     run = load_pf_run(bag_path)
-    return "\n".join([*compute_kpis(run).lines(), _bag_summary(run.bag, scenario_cfg)])
+    return "\n".join([*_banner(run.bag), *compute_kpis(run).lines(), _bag_summary(run.bag, scenario_cfg)])
+
+
+def _banner(bag: Bag) -> list[str]:
+    """The first line of a KPI printout of a bag that ends early (none for a complete bag)."""
+    from msv_tools.recover import truncation_note
+
+    note = truncation_note(bag)
+    return [f"TRUNCATED BAG: {note}; the KPIs below cover only the recorded part"] if note else []
 
 
 __all__ = ["real_time_factor", "sim_time_span", "summarize", "summarize_dp", "summarize_pf", "topic_rates",

@@ -10,7 +10,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from rclpy.qos import QoSProfile
+from rclpy.qos import QoSProfile, qos_profile_parameter_events
 
 from msv_ros import qos
 
@@ -22,12 +22,14 @@ class QosKind(enum.Enum):
     COMMAND = "command"
     LATCHED = "latched"
     CLOCK = "clock"
+    PARAMETER_EVENTS = "parameter_events"
 
     @property
     def profile(self) -> QoSProfile:
-        return {"sensor": qos.SENSOR, "command": qos.COMMAND, "latched": qos.LATCHED, "clock": qos.CLOCK}[
-            self.value
-        ]
+        """The profile the topic's publishers offer (and the recorder records where discovery leaves history
+        and depth unknown)."""
+        return {"sensor": qos.SENSOR, "command": qos.COMMAND, "latched": qos.LATCHED, "clock": qos.CLOCK,
+                "parameter_events": qos_profile_parameter_events}[self.value]
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,10 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("allocation/tau_realized", "geometry_msgs/msg/WrenchStamped", _C, "g(x_hat, u*)"),
     TopicSpec("ais/obstacles", "visualization_msgs/msg/MarkerArray", _C, "AIS targets: footprints, velocities"),
     TopicSpec("launcher/start", "std_msgs/msg/Empty", _L, "start signal of msv-launch (sim: wait_for_start)"),
+    TopicSpec("launcher/matched", "diagnostic_msgs/msg/DiagnosticStatus", _L,
+              "per node: publishers matched by each subscription (msv-launch's start gate), one publisher per node"),
+    TopicSpec("/parameter_events", "rcl_interfaces/msg/ParameterEvent", QosKind.PARAMETER_EVENTS,
+              "parameter changes of every node (rclpy's parameter events: runtime `ros2 param set` in the bag)"),
 )
 
 # Nodes publishing <node>/diagnostics (diagnostic_msgs/DiagnosticArray, COMMAND QoS).

@@ -90,7 +90,10 @@ def test_round_trip_with_ros_types(tmp_path):
     # no header: publish_time = log_time
     (r,) = bag.raw["/msv/ais/obstacles"]
     assert r.publish_time == r.log_time
-    assert "reliability" in bag.topics["/clock"].qos or bag.topics["/clock"].qos == ""
+    # written without profiles: rosbag2's empty list; the type hash of the installed type
+    assert bag.topics["/clock"].qos == "[]" and bagmod.parse_qos_yaml(bag.topics["/clock"].qos) == []
+    assert bag.topics["/clock"].type_hash == bagmod.type_hash("rosgraph_msgs/msg/Clock")
+    assert bag.topics["/clock"].type_hash.startswith("RIHS01_")
 
 
 def test_schema_is_ros2_profile_and_decodable_by_mcap_ros2(tmp_path):
