@@ -79,6 +79,22 @@ class EstimatorConfig:
     # a measurement stamped further ahead of the filter time is rejected (a bogus future stamp would otherwise
     # make every later, correct stamp look "backwards")
     max_future_stamp: float = 1.0
+    # divergence (docs/ESTIMATOR.md, "Divergence and recovery"): the estimate is re-initialised from the next
+    # pose measurement when a state is not finite or absurd (|value| beyond divergence_max_abs, a speed beyond
+    # divergence_max_speed m/s, a yaw rate beyond divergence_max_yaw_rate rad/s), a standard deviation of P beyond
+    # divergence_max_std (in the state's unit; not checked while coasting, where P grows by design), or after
+    # divergence_max_failures consecutive numerically failed predictions or updates
+    divergence_max_abs: float = 1e7
+    divergence_max_speed: float = 50.0
+    divergence_max_yaw_rate: float = 5.0
+    divergence_max_std: float = 1e3
+    divergence_max_failures: int = 10
+    # velocity std [m/s, m/s, rad/s] of the re-initialised estimate (mean: the nu of x0); the pose starts at the
+    # measurement with the initial R, d and wind at their initial means and P_0 blocks
+    reinit_nu_std: list[float] = field(default_factory=lambda: _d(1.0, 1.0, 0.1))
+    # a sensor repeating exactly the same values this many times in a row is frozen: its repeats are rejected
+    # (counted, frozen_<channel> flag) until the value changes; 0 turns the check off
+    frozen_repeats: int = 10
     # x_0 = scenario initial state [x m, y m, psi rad, u, v, r], Tab. 9.2
     x0: list[float] = field(default_factory=lambda: _d(-1.0, -1.0, math.radians(30.0), 0.0, 0.0, 0.0))
     # mean of the initial disturbance estimate d_-1^+ (NED) [N, N, N m]; Tab. 9.3 uses 0
@@ -122,6 +138,14 @@ def validate(cfg: EstimatorConfig) -> None:
         raise ValueError(f"max_future_stamp must be > 0 s, got {cfg.max_future_stamp}")
     if not cfg.measurement_timeout > 0.0:
         raise ValueError(f"measurement_timeout must be > 0 s, got {cfg.measurement_timeout}")
+    for name in ("divergence_max_abs", "divergence_max_speed", "divergence_max_yaw_rate", "divergence_max_std"):
+        v = getattr(cfg, name)
+        if not (math.isfinite(v) and v > 0.0):
+            raise ValueError(f"{name} must be a finite value > 0, got {v}")
+    if cfg.divergence_max_failures < 1:
+        raise ValueError(f"divergence_max_failures must be >= 1, got {cfg.divergence_max_failures}")
+    if cfg.frozen_repeats < 0:
+        raise ValueError(f"frozen_repeats must be >= 0 (0: off), got {cfg.frozen_repeats}")
     lengths = {
         "p0_state_std": 6,
         "p0_disturbance_std": 3,
@@ -132,6 +156,7 @@ def validate(cfg: EstimatorConfig) -> None:
         "q_eta_std": 3,
         "r_pose_std": 3,
         "r_wind_std": 2,
+        "reinit_nu_std": 3,
         "x0": 6,
         "initial_disturbance": 3,
         "initial_wind": 2,
@@ -144,7 +169,7 @@ def validate(cfg: EstimatorConfig) -> None:
             raise ValueError(f"{name} has a non-finite value: {v}")
         if name.endswith("_std") and any(a < 0.0 for a in v):
             raise ValueError(f"{name} must be >= 0, got {v}")
-    for name in ("r_pose_std", "r_wind_std", "p0_state_std"):
+    for name in ("r_pose_std", "r_wind_std", "p0_state_std", "reinit_nu_std"):
         if any(a <= 0.0 for a in getattr(cfg, name)):
             raise ValueError(f"{name} must be > 0, got {getattr(cfg, name)}")
     if not all(math.isfinite(a) for a in cfg.u0):

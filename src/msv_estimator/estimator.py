@@ -10,6 +10,16 @@ each buffered stamp <= t_k and fuse it, and finally propagate to t_k. Measuremen
 the same stamp are fused in one (stacked) update. Bad input never raises: it is rejected and counted in
 :attr:`Estimator.counters`.
 
+The input of the propagation is what the plant applies of the commands, not the commands: the actuator state
+is stepped with the vessel model's bounds and rate limits (:func:`msv_model.actuators.limited_ca`, the same
+expression as the simulator's plant step) at every propagation step, so a command the actuators cannot follow
+(a shaft speed of 1e9) moves the estimate exactly as far as it moves the vessel.
+
+Divergence: after each tick the estimate is checked (non-finite or absurd values, a covariance beyond its bound,
+``divergence_max_failures`` consecutive numerical failures); a diverged estimate is re-initialised at the last
+pose measurement with a wide covariance and the gate opened for the next one (:meth:`Estimator.diagnostics`
+says so: ``divergences``, ``reinitialisations``, ``last_divergence``, ``recovering``).
+
 Look-ahead (:meth:`Estimator.prepare`): the first propagation step from the filter time depends only on the
 estimate and the input, so it can be computed as soon as the command of the step is in, before the next tick
 arrives (in a node: off the closed loop's critical path). The tick then uses it if it propagates from the same
@@ -35,6 +45,7 @@ from msv_estimator.models import (
     initial_mean,
     measurement_covariance,
 )
+from msv_model.actuators import ActuatorLimits, out_of_bounds, within_bounds
 
 NS = 1_000_000_000
 
@@ -54,6 +65,8 @@ class MeasurementStatus(enum.Enum):
     BACKWARDS = "backwards_stamp"  # older than the last one of the channel
     LATE = "late"  # older than the filter time: can no longer be fused
     FUTURE = "future_stamp"  # more than max_future_stamp ahead of the filter time
+    BAD_COVARIANCE = "bad_covariance"  # the message's covariance is not finite, symmetric, PSD (refused)
+    FROZEN = "frozen"  # the sensor repeats exactly the same values (frozen_repeats times in a row): refused
 
 
 class TickStatus(enum.Enum):
@@ -138,7 +151,8 @@ class _Ahead:
 
     t_ns: int  # filter time it starts at
     dt_ns: int
-    key: bytes  # x, P and u it was computed from, exactly
+    key: bytes  # x, P, actuator state and command it was computed from, exactly
+    u_applied: np.ndarray  # actuator state after the step (what the plant applies over it)
     x: np.ndarray
     P: np.ndarray
     A: np.ndarray
@@ -172,8 +186,34 @@ COUNTER_KEYS = (
     "backwards_ticks",
     "timeouts",
     "numerical_failures",
+    "stale_inputs",
+    "saturated_inputs",
+    "bad_covariances",
+    "zero_covariances",
+    "frozen_measurements",
+    "divergences",
+    "reinitialisations",
     "updates",
 )
+
+
+def covariance_problem(R: np.ndarray) -> str | None:
+    """Why a measurement's covariance cannot be a covariance (None if it can): not finite, not symmetric,
+    a negative variance or not positive semi-definite. An all-zero matrix is a covariance (counted apart:
+    publishers use it for "unknown"); the estimator uses its own (adaptive) R either way."""
+    a = np.asarray(R, dtype=float)
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        return f"covariance of shape {a.shape} is not square"
+    if not np.isfinite(a).all():
+        return "covariance is not finite"
+    scale = max(1.0, float(np.abs(a).max()))
+    if not np.allclose(a, a.T, rtol=0.0, atol=1e-9 * scale):
+        return "covariance is not symmetric"
+    if np.any(np.diag(a) < 0.0):
+        return f"negative variance {np.diag(a).tolist()}"
+    if float(np.linalg.eigvalsh(0.5 * (a + a.T)).min()) < -1e-9 * scale:
+        return "covariance is not positive semi-definite"
+    return None
 
 
 class Estimator:
@@ -196,6 +236,12 @@ class Estimator:
         self.u = np.asarray(cfg.u0, dtype=float)
         if self.u.shape != (self.model.n_u,):
             raise ValueError(f"u0 must have {self.model.n_u} values for {cfg.model.name}")
+        vessel = self.model.vessel
+        if vessel is None:
+            raise ValueError("the observer model has no vessel (its actuator bounds and rate limits are needed)")
+        self.limits = ActuatorLimits(vessel)  # type: ignore[arg-type]
+        # actuator state: what the plant applied over the last step (starts at the initial controls u_0)
+        self.u_applied = within_bounds(vessel, self.u)  # type: ignore[arg-type]
         self.counters: dict[str, int] = dict.fromkeys(COUNTER_KEYS, 0)
         self._dt_ns = to_ns(cfg.dt_ekf)
         self._timeout_ns = to_ns(cfg.measurement_timeout)
@@ -206,6 +252,16 @@ class Estimator:
         self._last_fused: dict[Channel, int] = {}
         self._timed_out: dict[Channel, bool] = dict.fromkeys(self.channels, False)
         self._u_ns: int | None = None
+        self._u_stamp_ns: int | None = None  # stamp of the last accepted command (older ones: the plant drops them)
+        self._lead_ns = to_ns(cfg.dt_y)  # a stamp this far ahead of the filter time is a normal, early arrival
+        self._last_processed: dict[Channel, int] = {}
+        self._last_value: dict[Channel, tuple[bytes, int]] = {}  # last values of the channel and repeats
+        self._frozen: dict[Channel, bool] = dict.fromkeys(self.channels, False)
+        self._failed_predictions = 0  # consecutive
+        self._failed_updates = 0  # consecutive
+        self._recovering = False  # re-initialised: the next pose measurement is fused without the gate
+        self._last_pose: np.ndarray | None = None  # last pose measurement that reached the filter
+        self.last_divergence = ""
         self._seq = 0
         self._ahead: _Ahead | None = None  # prepare()
 
@@ -250,8 +306,32 @@ class Estimator:
 
     @property
     def coasting(self) -> bool:
-        """True while the pose measurements have been missing for more than ``measurement_timeout``."""
+        """True while no pose measurement has been fused for more than ``measurement_timeout`` (prediction only):
+        either none arrived (:meth:`receiving` False) or all that arrived were gated or failed."""
         return self._timed_out.get(Channel.POSE, False)
+
+    def receiving(self, channel: Channel) -> bool:
+        """True if measurements of ``channel`` reached the filter within the last ``measurement_timeout`` (fused
+        or not): tells a dropout from measurements that arrive but are rejected."""
+        if self._t_ns is None:
+            return False
+        last = self._last_processed.get(channel)
+        return last is not None and self._t_ns - last <= self._timeout_ns
+
+    @property
+    def recovering(self) -> bool:
+        """True from a re-initialisation (divergence) to the next fused pose measurement."""
+        return self._recovering
+
+    def frozen(self, channel: Channel) -> bool:
+        """True while ``channel`` repeats exactly the same values (``frozen_repeats`` in a row)."""
+        return self._frozen.get(channel, False)
+
+    def is_ahead(self, t: float) -> bool:
+        """True if a stamp ``t`` is further ahead of the filter time than one measurement period (``dt_y``):
+        such a measurement is buffered but does not become the channel's latest stamp (a future stamp must not
+        make the next real ones look backwards)."""
+        return self._t_ns is not None and to_ns(t) > self._t_ns + self._lead_ns
 
     def R_std(self, channel: Channel) -> np.ndarray:
         """Standard deviations of the channel's current (adaptive) R."""
@@ -275,7 +355,16 @@ class Estimator:
         if cfg.sample_initial:
             rng = np.random.default_rng(cfg.seed)
             mean = rng.multivariate_normal(mean, P0)
-        self.filter = ExtendedKalmanFilter(
+        self.filter = self._new_filter(mean, P0)
+        self._t_ns = to_ns(t0)
+        for c in self.channels:
+            self._last_fused[c] = self._t_ns
+        if self.history is not None:
+            self.history.append(t0, self.filter.x, self.filter.P)
+
+    def _new_filter(self, mean: np.ndarray, P0: np.ndarray) -> ExtendedKalmanFilter:
+        cfg = self.cfg
+        return ExtendedKalmanFilter(
             self.model,
             mean,
             P0,
@@ -286,14 +375,12 @@ class Estimator:
             gate_probability=cfg.gate_probability if cfg.gating else None,
             gate_max_consecutive=cfg.gate_max_consecutive,
         )
-        self._t_ns = to_ns(t0)
-        for c in self.channels:
-            self._last_fused[c] = self._t_ns
-        if self.history is not None:
-            self.history.append(t0, self.filter.x, self.filter.P)
 
     def set_input(self, u: np.ndarray, t: float | None = None) -> bool:
-        """Actuator command used for the propagation from now on; False (counted) if rejected."""
+        """Actuator command the propagation steps the actuator state towards from now on (through the bounds
+        and rate limits, as the plant does); False (counted) if rejected: wrong length, not finite, or stamped
+        at or before the last accepted command (the simulator ignores such a command too). A command beyond
+        the actuator bounds is accepted and saturated like in the plant (counted: ``saturated_inputs``)."""
         a = np.asarray(u, dtype=float)
         if a.shape != (self.model.n_u,):
             self.counters["malformed_inputs"] += 1
@@ -301,12 +388,27 @@ class Estimator:
         if not np.isfinite(a).all():
             self.counters["non_finite_inputs"] += 1
             return False
+        stamp = to_ns(t) if t is not None and math.isfinite(t) else None
+        if stamp is not None and self._u_stamp_ns is not None and stamp <= self._u_stamp_ns:
+            self.counters["stale_inputs"] += 1
+            return False
+        if out_of_bounds(self.limits.model, a):
+            self.counters["saturated_inputs"] += 1
         self.u = a.copy()
-        self._u_ns = to_ns(t) if t is not None and math.isfinite(t) else self._t_ns
+        if stamp is not None:
+            self._u_stamp_ns = stamp
+        self._u_ns = stamp if stamp is not None else self._t_ns
         return True
 
-    def add_measurement(self, channel: Channel, t: float, y: np.ndarray) -> MeasurementStatus:
-        """Buffer a measurement for the next :meth:`step`, or reject it (counted)."""
+    def add_measurement(self, channel: Channel, t: float, y: np.ndarray, R: np.ndarray | None = None
+                        ) -> MeasurementStatus:
+        """Buffer a measurement for the next :meth:`step`, or reject it (counted).
+
+        ``R`` is the covariance the message carries (optional). The filter uses its own (adaptive) R; a
+        covariance that cannot be one (:func:`covariance_problem`) marks a broken publisher, whose measurement
+        is refused (``bad_covariances``); an all-zero one ("unknown") is accepted and counted
+        (``zero_covariances``).
+        """
         if channel not in self.channels:
             self.counters["malformed_measurements"] += 1
             return MeasurementStatus.MALFORMED
@@ -317,12 +419,18 @@ class Estimator:
         if not (math.isfinite(t) and np.isfinite(a).all()):
             self.counters["non_finite_measurements"] += 1
             return MeasurementStatus.NON_FINITE
+        if R is not None:
+            if covariance_problem(R) is not None:
+                self.counters["bad_covariances"] += 1
+                return MeasurementStatus.BAD_COVARIANCE
+            if not np.any(np.asarray(R)):
+                self.counters["zero_covariances"] += 1
         t_ns = to_ns(t)
         if self._t_ns is not None and t_ns > self._t_ns + self._future_ns:
             self.counters["future_stamps"] += 1
             return MeasurementStatus.FUTURE
         last = self._last_stamp.get(channel)
-        if last is not None and t_ns == last:
+        if (last is not None and t_ns == last) or any(p[0] == t_ns and p[2] is channel for p in self._pending):
             self.counters["duplicate_stamps"] += 1
             return MeasurementStatus.DUPLICATE
         if last is not None and t_ns < last:
@@ -331,10 +439,26 @@ class Estimator:
         if self._t_ns is not None and t_ns < self._t_ns:
             self.counters["late_measurements"] += 1
             return MeasurementStatus.LATE
-        self._last_stamp[channel] = t_ns
+        if self._is_frozen(channel, a):
+            self.counters["frozen_measurements"] += 1
+            return MeasurementStatus.FROZEN
+        if not self.is_ahead(t):  # a stamp far ahead of the clock is fused in its turn, but is not "latest"
+            self._last_stamp[channel] = t_ns
         self._seq += 1
         self._pending.append((t_ns, self._seq, channel, a.copy()))
         return MeasurementStatus.BUFFERED
+
+    def _is_frozen(self, channel: Channel, a: np.ndarray) -> bool:
+        """Track exact repeats of the channel's values; True once ``frozen_repeats`` repeats came in a row."""
+        n = self.cfg.frozen_repeats
+        if n <= 0:
+            return False
+        key = a.tobytes()
+        prev = self._last_value.get(channel)
+        repeats = prev[1] + 1 if prev is not None and prev[0] == key else 0
+        self._last_value[channel] = (key, repeats)
+        self._frozen[channel] = repeats >= n
+        return self._frozen[channel]
 
     # ----------------------------------------------------------------------- tick
     def prepare(self) -> tuple[float, np.ndarray, np.ndarray] | None:
@@ -350,20 +474,22 @@ class Estimator:
             return None
         f, model = self.filter, self.model
         n0 = model.jacobian_fallbacks
+        dt = self._dt_ns / NS
+        u_applied = self.limits(self.u_applied, self.u, dt)
         try:
             with np.errstate(over="ignore", invalid="ignore"):
-                x, P, A = f.prediction(self.u, self._dt_ns / NS)
+                x, P, A = f.prediction(u_applied, dt)
         except (np.linalg.LinAlgError, RuntimeError, ValueError):
             return None
         finally:
             fallbacks, model.jacobian_fallbacks = model.jacobian_fallbacks - n0, n0
         finite = bool(np.isfinite(x).all() and np.isfinite(P).all())
-        self._ahead = _Ahead(self._t_ns, self._dt_ns, self._input_key(), x, P, A, finite, fallbacks)
+        self._ahead = _Ahead(self._t_ns, self._dt_ns, self._input_key(), u_applied, x, P, A, finite, fallbacks)
         return (self._t_ns + self._dt_ns) / NS, x, P
 
     def _input_key(self) -> bytes:
         f = self._f
-        return f.x.tobytes() + f.P.tobytes() + self.u.tobytes()
+        return f.x.tobytes() + f.P.tobytes() + self.u_applied.tobytes() + self.u.tobytes()
 
     def _prepared(self, dt_ns: int) -> _Ahead | None:
         """The prepared step if it is the one from the current time, state and input over ``dt_ns``; consumed."""
@@ -402,6 +528,7 @@ class Estimator:
             report.steps += self._propagate_to(stamp)
             self._fuse(group, report)
         report.steps += self._propagate_to(t_ns)
+        self._check_divergence()
         self._check_timeouts()
         report.coasting = self.coasting
         return report
@@ -414,16 +541,20 @@ class Estimator:
             while self._t_ns < t_ns:
                 dt_ns = min(self._dt_ns, t_ns - self._t_ns)
                 x_old, P_old = f.x, f.P  # predict() binds new arrays, it does not write into these
+                a = self._prepared(dt_ns)
+                # what the plant applies over this step: the actuator state moves whether or not the step succeeds
+                u_applied = self.limits(self.u_applied, self.u, dt_ns / NS) if a is None else a.u_applied
                 try:
-                    a = self._prepared(dt_ns)
                     if a is None:
-                        f.predict(self.u, dt_ns / NS)
+                        f.predict(u_applied, dt_ns / NS)
                         ok = bool(np.isfinite(f.x).all() and np.isfinite(f.P).all())
                     else:
                         f.apply_prediction(a.x, a.P, a.A)
                         ok = a.finite
                 except (np.linalg.LinAlgError, RuntimeError, ValueError):
                     ok = False
+                self.u_applied = u_applied
+                self._failed_predictions = 0 if ok else self._failed_predictions + 1
                 if not ok:  # keep the last finite estimate, let time advance
                     self.counters["numerical_failures"] += 1
                     f.x, f.P = x_old, P_old
@@ -443,29 +574,104 @@ class Estimator:
             channels = channels[:1]
             group = group[:1]
         y = np.concatenate([p[3] for p in group])
+        assert self._t_ns is not None
+        for c, p in zip(channels, group, strict=True):
+            self._last_processed[c] = self._t_ns
+            if c is Channel.POSE:
+                self._last_pose = p[3]
+        if self._recovering and Channel.POSE in channels:  # re-acquisition: this measurement is not gated
+            for c in channels:
+                f.channels[c].consecutive_rejections = f.gate_max_consecutive
         x_old, P_old = f.x.copy(), f.P.copy()
         try:
-            accepted = f.update(y, channels)
+            with np.errstate(over="ignore", invalid="ignore"):
+                accepted = f.update(y, channels)
         except (np.linalg.LinAlgError, ValueError):
-            self.counters["numerical_failures"] += 1
-            f.x, f.P = x_old, P_old
+            self._update_failed(x_old, P_old)
             return
         if not (np.isfinite(f.x).all() and np.isfinite(f.P).all()):
-            self.counters["numerical_failures"] += 1
-            f.x, f.P = x_old, P_old
+            self._update_failed(x_old, P_old)
             return
+        self._failed_updates = 0
         if not accepted:
             self.counters["gate_rejections"] += 1
             report.gated += 1
             return
         self.counters["updates"] += 1
         report.fused += 1
-        assert self._t_ns is not None
+        if Channel.POSE in channels:
+            self._recovering = False
         for c in channels:
             self._last_fused[c] = self._t_ns
             self._timed_out[c] = False
         if self.history is not None:
             self.history.set_posterior(f.x, f.P)
+
+    def _update_failed(self, x_old: np.ndarray, P_old: np.ndarray) -> None:
+        f = self._f
+        self.counters["numerical_failures"] += 1
+        self._failed_updates += 1
+        f.x, f.P = x_old, P_old
+
+    # ----------------------------------------------------------------------- divergence
+    def divergence(self) -> str | None:
+        """Why the current estimate counts as diverged (None if it does not); module docstring."""
+        cfg, f = self.cfg, self._f
+        x, P = f.x, f.P
+        n = cfg.divergence_max_failures
+        if self._failed_predictions >= n:
+            return f"{self._failed_predictions} consecutive predictions failed numerically"
+        if self._failed_updates >= n:
+            return f"{self._failed_updates} consecutive updates failed numerically"
+        if not (np.isfinite(x).all() and np.isfinite(P).all()):
+            return "non-finite estimate"
+        big = np.flatnonzero(np.abs(x) > cfg.divergence_max_abs)
+        if big.size:
+            k = int(big[0])
+            return f"{self.model.state_names[k]} = {x[k]:.3g} beyond {cfg.divergence_max_abs:g}"
+        speed = float(np.hypot(x[3], x[4]))
+        if speed > cfg.divergence_max_speed:
+            return f"speed {speed:.3g} m/s beyond {cfg.divergence_max_speed:g} m/s"
+        if abs(x[5]) > cfg.divergence_max_yaw_rate:
+            return f"yaw rate {x[5]:.3g} rad/s beyond {cfg.divergence_max_yaw_rate:g} rad/s"
+        var = np.diag(P)
+        if np.any(var < 0.0):
+            return "negative variance in P"
+        if not self.coasting:  # while coasting P grows by design; checked again once measurements are fused
+            k = int(np.argmax(var))
+            if var[k] > cfg.divergence_max_std**2:
+                return (f"std of {self.model.state_names[k]} {math.sqrt(var[k]):.3g} beyond "
+                        f"{cfg.divergence_max_std:g}")
+        return None
+
+    def _check_divergence(self) -> None:
+        why = self.divergence()
+        if why is None:
+            return
+        self.counters["divergences"] += 1
+        self.last_divergence = f"t = {self.t:.3f} s: {why}"
+        self.reinitialise()
+
+    def reinitialise(self) -> None:
+        """Start the filter again at the last pose measurement (or x0's pose before any): pose covariance the
+        initial R, velocity the nu of x0 with ``reinit_nu_std``, disturbance and wind at their initial means and
+        P_0 blocks, the initial (adaptive) R; the next pose measurement is fused without the gate."""
+        cfg, model = self.cfg, self.model
+        mean = initial_mean(cfg)
+        P0 = initial_covariance(cfg)
+        rows = model.channels[Channel.POSE]
+        if self._last_pose is not None:
+            mean[rows] = self._last_pose
+        R0 = measurement_covariance(cfg, model)[Channel.POSE]
+        P0[np.ix_(rows, rows)] = R0
+        P0[3:6, 3:6] = np.diag(np.square(cfg.reinit_nu_std))
+        self.filter = self._new_filter(mean, P0)
+        self._failed_predictions = self._failed_updates = 0
+        self._recovering = True
+        self.counters["reinitialisations"] += 1
+        if self.history is not None:  # the smoother must not smooth across the restart: a fresh prior
+            self.history.set_jacobian(np.eye(model.n_x))
+            self.history.set_posterior(self.filter.x, self.filter.P)
 
     def _check_timeouts(self) -> None:
         assert self._t_ns is not None
@@ -484,9 +690,14 @@ class Estimator:
         out["iterations"] = f.iterations
         out["coasting"] = self.coasting
         out["input_stale"] = self.input_stale()
+        out["recovering"] = self.recovering
+        out["last_divergence"] = self.last_divergence
+        out["u_applied"] = self.u_applied.tolist()
         for c in self.channels:
             out[f"r_std_{c.value}"] = f.R_std(c).tolist()
             out[f"timed_out_{c.value}"] = self.timed_out(c)
+            out[f"receiving_{c.value}"] = self.receiving(c)
+            out[f"frozen_{c.value}"] = self.frozen(c)
         out["p_std"] = np.sqrt(np.clip(np.diag(f.P), 0.0, None)).tolist()
         out["model"] = self.cfg.model.value
         if self.cfg.model is ModelKind.MARINER:

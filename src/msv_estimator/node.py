@@ -2,11 +2,17 @@
 
 Topics (relative to the node's namespace, docs/INTERFACES.md):
 
-- in  ``sim/pose_measurement`` (PoseWithCovarianceStamped, map): y = eta + v (9.4d). The message covariance
-  (the simulator's true R) is not used: the estimator's R is its own (adaptive) estimate.
+- in  ``sim/pose_measurement`` (PoseWithCovarianceStamped, map): y = eta + v (9.4d). A frame_id other than
+  ``map`` is refused (``rejected_pose``). The message covariance (the simulator's true R) is not used for the
+  update (the estimator's R is its own adaptive estimate), but checked: one that is not finite, symmetric and
+  positive semi-definite marks a broken publisher and its measurement is refused (``bad_covariances``); an
+  all-zero one ("unknown") is accepted and counted (``zero_covariances``).
 - in  ``sim/wind_measurement`` (Vector3Stamped, base_link): apparent wind velocity; converted to
   [V_wa, gamma_wa] (9.10f) with ``msv_model.wind.apparent_wind_from_vector``. Combined model only.
-- in  ``allocation/actuators`` (JointState): u, propagated through tau_c = g(x_hat, u) (5.64)-(5.71).
+- in  ``allocation/actuators`` (JointState): u; the actuator state follows it through the vessel's bounds and
+  rate limits (the simulator's own expression, ``msv_model.actuators``) and is propagated through
+  tau_c = g(x_hat, u) (5.64)-(5.71). A command beyond the bounds is saturated as in the plant
+  (``saturated_inputs``); one stamped at or before the last accepted one is ignored, as the plant ignores it.
 - in  ``/clock`` (rosgraph_msgs/Clock): each tick t_k propagates to t_k and fuses the measurements stamped
   <= t_k. The measurement subscriptions are created before the clock subscription (lockstep protocol).
 - out ``estimator/disturbance`` (WrenchStamped, map ENU): d_hat, stamped t_k (lumped / combined).
@@ -58,15 +64,32 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from msv_estimator.config import EstimatorConfig, ModelKind, config_from_parameters, validate
-from msv_estimator.estimator import COUNTER_KEYS, Estimator, MeasurementStatus, StepReport, TickStatus
+from msv_estimator.estimator import (
+    COUNTER_KEYS,
+    Estimator,
+    MeasurementStatus,
+    StepReport,
+    TickStatus,
+    covariance_problem,
+)
 from msv_estimator.models import Channel, ObserverModel
 from msv_model.wind import apparent_wind_from_vector
 from msv_ros import qos, wire
-from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame, MessageError
+from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame, Level, MessageError
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
 
-# estimator counters that are problems (logged, level WARN) when they grow
-_PROBLEMS = tuple(k for k in COUNTER_KEYS if k != "updates")
+# estimator counters that are problems (logged, level WARN) when they grow; divergences are logged with their
+# reason (level ERROR), bad covariances by on_pose
+_PROBLEMS = tuple(k for k in COUNTER_KEYS if k not in ("updates", "divergences", "reinitialisations",
+                                                         "bad_covariances"))
+_MESSAGES = {
+    "saturated_inputs": "command beyond the actuator bounds: propagating with the saturated input the plant "
+                        "applies",
+    "stale_inputs": "command stamped at or before the last accepted one: ignored (as the plant ignores it)",
+    "zero_covariances": "pose measurement with an all-zero covariance ('unknown'): accepted, the estimator uses "
+                        "its own R",
+    "frozen_measurements": "sensor repeats exactly the same values: frozen, its repeats are refused",
+}
 
 
 @dataclass
@@ -151,7 +174,7 @@ class EstimatorNode(Node):
         self.est = Estimator(cfg)
         self.layout = MARINER_ACTUATORS if cfg.model is ModelKind.MARINER else CYBERSHIP2_ACTUATORS
         self.diag = Diagnostics(self, period=cfg.diagnostics_period)
-        self._reported = dict.fromkeys(_PROBLEMS, 0)
+        self._reported = dict.fromkeys(COUNTER_KEYS, 0)
         self._schedules = {c: _Schedule(self.params.config.dt_y) for c in self.est.channels}
         self._pending_tick: tuple[float, float] | None = None  # (t, wall time it arrived)
         self._diag_t: float | None = None  # sim time the diagnostics values were last filled
@@ -194,18 +217,23 @@ class EstimatorNode(Node):
             self._report_counters()
             self.get_logger().debug(f"{channel.value} stamped {t:.6f} s: {status.value}")
             return
-        self._schedules[channel].note(t)
+        if not self.est.is_ahead(t):  # a stamp from the future must not move the channel's schedule
+            self._schedules[channel].note(t)
         # release only when nothing else is missing either (the command of the step may still be on its way)
         if self._pending_tick is not None and not self._waiting_for(self._pending_tick[0]):
             self._release_tick()
 
     def on_pose(self, msg: bytes | PoseWithCovarianceStamped) -> None:
         try:
-            t, eta, _R = wire.decode_pose_measurement(msg)
+            t, eta, R = wire.decode_pose_measurement(msg)
         except MessageError as e:
             self.diag.problem("rejected_pose", str(e))
             return
-        self._status(Channel.POSE, self.est.add_measurement(Channel.POSE, t, eta), t)
+        status = self.est.add_measurement(Channel.POSE, t, eta, R)
+        if status is MeasurementStatus.BAD_COVARIANCE:
+            self.diag.problem("bad_covariances", f"pose measurement stamped {t:.6f} s refused: "
+                              f"{covariance_problem(R)}")
+        self._status(Channel.POSE, status, t)
 
     def on_wind(self, msg: bytes | Vector3Stamped) -> None:
         try:
@@ -314,7 +342,7 @@ class EstimatorNode(Node):
             self.diag.problem("restarts", f"clock jumped back from {self.est.t:.3f} s to {t:.3f} s: "
                               "simulation restarted, the filter starts again")
             self.est = Estimator(self.params.config, model=self.est.model)
-            self._reported = dict.fromkeys(_PROBLEMS, 0)
+            self._reported = dict.fromkeys(COUNTER_KEYS, 0)
             self._schedules = {c: _Schedule(self.params.config.dt_y) for c in self.est.channels}
             self._u_stamp, self._u_answered = None, True
         if self.est.started and t > self.est.t + 1e-9 and self._u_stamp is not None \
@@ -354,7 +382,17 @@ class EstimatorNode(Node):
         dg = self.diag
         self._step_max_s = max(self._step_max_s, step_s)
         if est.coasting:  # raises the published level to WARN while it lasts (log throttled)
-            dg.problem("coasting", f"no pose measurement for > {est.cfg.measurement_timeout} s: predicting only")
+            if est.receiving(Channel.POSE):
+                c = est.counters
+                dg.problem("coasting", f"pose measurements arrive but none was fused for > "
+                           f"{est.cfg.measurement_timeout} s (gate rejections {c['gate_rejections']}, numerical "
+                           f"failures {c['numerical_failures']}): predicting only")
+            else:
+                dg.problem("coasting", f"no usable pose measurement for > {est.cfg.measurement_timeout} s: "
+                           "predicting only")
+        if est.recovering:
+            dg.problem("recovering", f"re-initialised after a divergence ({est.last_divergence}): waiting for "
+                       "the next pose measurement", Level.ERROR)
         last = self._diag_t
         if last is None or t - last >= self.params.config.diagnostics_period or t < last:  # due (as Diagnostics)
             self._diag_t = t
@@ -373,8 +411,14 @@ class EstimatorNode(Node):
         c = self.est.counters
         for k in _PROBLEMS:
             if c[k] > self._reported[k]:
-                self.diag.problem(k, f"{c[k]} so far (estimator core)")
+                self.diag.problem(k, f"{c[k]} so far (estimator core)" + (f": {_MESSAGES[k]}" if k in _MESSAGES
+                                                                           else ""))
                 self._reported[k] = c[k]
+        if c["divergences"] > self._reported["divergences"]:
+            self._reported["divergences"] = c["divergences"]
+            self.diag.error("divergences", f"estimate diverged ({self.est.last_divergence}); re-initialised "
+                            f"from the last pose measurement, the next one is fused ungated "
+                            f"(#{c['reinitialisations']})")
 
 
 def _estimate_key(t: float, x: np.ndarray, P: np.ndarray) -> tuple[float, bytes, bytes]:

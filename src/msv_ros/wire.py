@@ -418,14 +418,27 @@ def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.nda
     return t, eta, nu, P
 
 
-def decode_pose_measurement(data: object) -> tuple[float, np.ndarray, np.ndarray]:
-    """:func:`msv_ros.convert.from_pose_measurement` of serialized bytes (or of a message): ``(t, eta, R)``."""
+def decode_pose_measurement(data: object, frame_id: str = MAP_FRAME) -> tuple[float, np.ndarray, np.ndarray]:
+    """:func:`msv_ros.convert.from_pose_measurement` of serialized bytes (or of a message): ``(t, eta, R)``.
+
+    The header's frame_id must be ``frame_id`` (default ``map``, the world frame the pose is given in); a pose
+    in another frame (``base_link``, ``odom``, a typo, empty) cannot be fused and is a :class:`MessageError`
+    naming both. The covariance is returned as it is (its checks belong to the user of R).
+    """
     r = _reader(data, "pose_measurement")
     if r is None:
-        return convert.from_pose_measurement(_message(data, PoseWithCovarianceStamped, "pose_measurement"))
-    t, _, v = _stamped_doubles(r, 43)  # frame_id not checked (as convert.from_pose_measurement)
+        msg = _message(data, PoseWithCovarianceStamped, "pose_measurement")
+        _check_frame("pose_measurement", msg.header.frame_id, frame_id)
+        return convert.from_pose_measurement(msg)
+    t, got, v = _stamped_doubles(r, 43, frame_id)
+    _check_frame("pose_measurement", got, frame_id)
     eta, R = convert.pose_with_cov_from_fields("pose_measurement", v[0:7].tolist(), v[7:43])
     return t, eta, R
+
+
+def _check_frame(name: str, got: str, expected: str) -> None:
+    if got != expected:
+        raise MessageError(f"{name}: frame_id {got!r}, expected {expected!r}")
 
 
 def decode_wrench(data: object, expected: Frame | None = None) -> tuple[float, np.ndarray, Frame]:

@@ -150,13 +150,22 @@ def test_two_second_dropout_coasts_flags_and_recovers():
     assert np.abs(X[k_gap, :3] - RUN.x[k_gap, :3]).max() < 0.5
 
 
-def test_numerical_failure_keeps_last_finite_estimate():
+def test_numerical_failure_keeps_last_finite_estimate(monkeypatch):
     est = _est()
     est.step(0.0)
-    est.set_input(np.full(5, 1e200), 0.0)  # finite but overflows the propulsion model
+    # a finite command that would overflow the propulsion model is saturated first (as the plant does it) ...
+    assert est.set_input(np.full(5, 1e200), 0.0)
     est.step(0.05)
-    assert est.counters["numerical_failures"] >= 1
-    assert np.all(np.isfinite(est.x)) and np.all(np.isfinite(est.P))
+    assert est.counters["numerical_failures"] == 0 and est.counters["saturated_inputs"] == 1
+    np.testing.assert_allclose(est.u_applied, np.minimum(np.array(CFG.u0) + 5 * 0.01 * CS.u_rate_max, CS.u_max),
+                               rtol=1e-12)
+    # ... so a failing step needs a failing model: the step is undone, time goes on
+    x = est.x.copy()
+    monkeypatch.setattr(MODEL, "propagate", lambda x, u, dt: (np.full(MODEL.n_x, np.nan), np.eye(MODEL.n_x)))
+    est.step(0.08)
+    assert est.counters["numerical_failures"] == 3
+    np.testing.assert_array_equal(est.x, x)
+    assert np.all(np.isfinite(est.x)) and np.all(np.isfinite(est.P)) and est.t == pytest.approx(0.08)
 
 
 def test_off_grid_measurement_is_fused_at_its_stamp():

@@ -103,7 +103,9 @@ def test_a_failing_prepared_step_is_counted_once():
     a, b = Estimator(CFG, model=MODEL), Estimator(CFG, model=MODEL)
     for e in (a, b):
         e.step(0.0)
-        e.set_input(np.full(5, 1e200), 0.0)  # finite but overflows the propulsion model
+        e.set_input(RUN.u[0], 0.0)
+        e.filter.x = e.filter.x.copy()
+        e.filter.x[3] = 1e200  # finite but overflows the model (a command cannot: it is saturated first)
     a.prepare()
     for e in (a, b):
         e.step(0.01)

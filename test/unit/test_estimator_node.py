@@ -291,3 +291,42 @@ def test_tick_waits_for_the_command_that_drives_it(harness):
         core.step(t)
         _, eta, nu, _ = convert.from_odometry([e for e in harness.events if e[0] == "odom"][-1][2])
         np.testing.assert_allclose(nu, core.x[3:6], atol=1e-12)
+
+
+def test_node_refuses_foreign_frames_and_impossible_covariances(harness):
+    """A pose in another frame than map and one with a negative variance are refused with a named diagnostic;
+    an all-zero covariance is accepted and counted; the filter goes on with the good ones."""
+    R = np.eye(3) * 0.05**2
+    harness.tick(0.0)
+    odom_frame = convert.pose_measurement_msg(0.05, np.array([-1.0, -1.0, 0.5]), R, frame_id="odom")
+    harness.pub_pose.publish(odom_frame)
+    harness.pub_pose.publish(wire.encode_pose_measurement(0.05, np.array([-1.0, -1.0, 0.5]), R,
+                                                          frame_id="base_link"))
+    harness.pub_pose.publish(convert.pose_measurement_msg(0.05, np.array([-1.0, -1.0, 0.5]), np.diag([1, -1, 1.0])))
+    harness.pub_pose.publish(convert.pose_measurement_msg(0.05, np.array([-1.0, -1.0, 0.5]), np.zeros((3, 3))))
+    c = harness.node.diag.counters
+    harness.spin_until(lambda: c.get("rejected_pose", 0) == 2 and c.get("bad_covariances", 0) == 1)
+    harness.tick(0.05)
+    harness.tick(0.10)
+    harness.settle(0.3)
+    d = harness.diag[-1]
+    assert d["rejected_pose"] == "2" and d["bad_covariances"] == "1" and d["zero_covariances"] == "1"
+    assert d["updates"] == "1"
+
+
+def test_node_propagates_a_1e9_command_as_the_plant_applies_it(harness):
+    """Shaft speeds of +-1e9 on allocation/actuators: saturated as in the plant, counted, the estimate finite."""
+    harness.tick(0.0)
+    u = np.array([1e9, 0.0, -1e9, 0.0, 1e9])
+    harness.pub_u.publish(convert.actuators_msg(0.0, u))
+    harness.spin_until(lambda: harness.node.est.counters["saturated_inputs"] == 1)
+    for k in range(1, 11):
+        harness.pub_u.publish(convert.actuators_msg(0.01 * k, u))
+        harness.tick(0.01 * k)
+    est = harness.node.est
+    cs = CyberShip2()
+    assert np.all(np.isfinite(est.x)) and est.counters["divergences"] == 0
+    assert np.all(est.u_applied <= cs.u_max) and np.all(est.u_applied >= cs.u_min)
+    assert est.u_applied[0] == pytest.approx(min(15.0 + 10 * 0.15, 33.0))  # 10 steps of the 15/s rate limit
+    harness.settle(0.3)
+    assert int(harness.diag[-1]["saturated_inputs"]) >= 10

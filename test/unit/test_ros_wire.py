@@ -314,3 +314,17 @@ def test_encoded_bytes_round_trip_through_rclpy(cls, raw):
            WrenchStamped: wire.decode_wrench, Vector3Stamped: wire.decode_vector3_stamped,
            JointState: wire.decode_actuators}[cls]
     _same(dec(b), dec(again))
+
+
+def test_pose_measurement_in_another_frame_is_refused_on_both_paths():
+    R = np.eye(3) * 0.01
+    for frame in ("odom", "base_link", ""):
+        raw = wire.encode_pose_measurement(1.0, np.ones(3), R, frame_id=frame)
+        with pytest.raises(MessageError, match=f"frame_id '{frame}', expected 'map'"):
+            wire.decode_pose_measurement(raw)
+        with pytest.raises(MessageError, match=f"frame_id '{frame}', expected 'map'"):
+            wire.decode_pose_measurement(cv.pose_measurement_msg(1.0, np.ones(3), R, frame_id=frame))
+        t, eta, _ = wire.decode_pose_measurement(raw, frame_id=frame)  # a user that expects that frame
+        assert t == 1.0 and np.allclose(eta, 1.0)
+    t, eta, R2 = wire.decode_pose_measurement(wire.encode_pose_measurement(1.0, np.ones(3), R))
+    assert np.allclose(R2, R)
