@@ -48,6 +48,8 @@ COG_NOT_AVAILABLE_DEG = 360.0
 # (ITU-R M.1371-5 Annex 8 as IEC 61162-1 armours it). Deleting them with bytes.translate leaves the bad ones.
 _PRINTABLE = bytes(range(0x20, 0x7F))
 PAYLOAD_ALPHABET = bytes(range(0x30, 0x58)) + bytes(range(0x60, 0x78))
+_FILL_BITS = b"012345"
+_VDM_VDO = (b"VDM", b"VDO")
 
 POSITION_TYPES = frozenset({1, 2, 3, 18, 19})
 STATIC_TYPES = frozenset({5, 19, 24})
@@ -68,6 +70,7 @@ class DropReason(enum.Enum):
     FRAGMENT_MISSING = "fragment_missing"  # a multi-part message abandoned: a fragment never arrived
     FRAGMENT_OUT_OF_ORDER = "fragment_out_of_order"  # a fragment without its predecessor / wrong number
     UNSUPPORTED_TYPE = "unsupported_type"  # decodable AIS type the bridge does not use (4, 15, 20, ...)
+    INVALID = "invalid"  # a field value the standard does not allow (fill bits not 0-5, type 24 part 2/3)
     POSITION_NOT_AVAILABLE = "position_not_available"  # lat 91 / lon 181 or out of range
     TIME_BACKWARDS = "time_backwards"  # report older than the track's last report (tracks.py)
     NO_TIME = "no_time"  # a timed source line without a usable time
@@ -165,11 +168,13 @@ def split_time(line: bytes) -> tuple[float | None, bytes, DropReason | None]:
                     return None, sentence, DropReason.TAG_BLOCK
         return t, sentence, None
     if first == 0x21 or first == 0x24:  # '!' or '$'
-        star = line.rfind(b"*")
-        comma = line.find(b",", star) if star >= 0 else -1
-        if comma > 0:  # trailing time column after the checksum
-            return _parse_unix_time(line[comma + 1 :]), line[:comma], None
-        return None, line, None
+        star = line.find(b"*")
+        if star < 0 or len(line) <= star + 3:
+            return None, line, None
+        end = star + 3  # '*' and two hex digits
+        if line[end] == 0x2C:  # ',': trailing time column after the checksum
+            return _parse_unix_time(line[end + 1 :]), line[:end], None
+        return None, line[:end], None  # text a logger wrote after the checksum (e.g. a literal "\x0d\x0a")
     # leading time column
     for sep in (b" ", b";", b"\t", b","):
         k = line.find(sep)
@@ -247,6 +252,16 @@ class NmeaDecoder:
         if sentence.translate(None, _PRINTABLE):  # control, NUL or non-ASCII bytes
             self.drops[DropReason.GARBAGE] += 1
             return ()
+        if sentence[:1] == b"!" and sentence[3:6] in _VDM_VDO:
+            star = sentence.find(b"*")
+            if star > 1 and (sentence[star - 2] != 0x2C or sentence[star - 1] not in _FILL_BITS):
+                # fill bits must be one digit 0-5 ('', 'x', '1.5' would silently be 0 in pyais)
+                try:
+                    ok = int(sentence[star + 1 : star + 3], 16) == _xor_checksum(sentence[1:star])
+                except ValueError:
+                    ok = False
+                self.drops[DropReason.INVALID if ok else DropReason.CHECKSUM] += 1
+                return ()
         try:
             s = NMEASentenceFactory.produce(sentence)
         except UnknownMessageException:
@@ -318,7 +333,10 @@ class NmeaDecoder:
         except MissingPayloadException:
             self.drops[DropReason.EMPTY_PAYLOAD] += 1
             return ()
-        except (UnknownMessageException, UnknownPartNoException):
+        except UnknownPartNoException:  # type 24 part number 2 or 3
+            self.drops[DropReason.INVALID] += 1
+            return ()
+        except UnknownMessageException:
             self.drops[DropReason.UNSUPPORTED_TYPE] += 1
             return ()
         except Exception:  # noqa: BLE001 - pyais raises assorted errors on corrupt payloads

@@ -200,10 +200,35 @@ def test_csv_row_with_an_absurd_time_is_dropped(tmp_path: Path) -> None:
 
 
 # ----------------------------------------------------------------------- reasons and acceptance
+def test_type24_with_an_invalid_part_number_is_invalid() -> None:
+    a = vdm({"type": 24, "mmsi": 211000010, "partno": 0, "shipname": "YACHT"})[0]
+    payload = a.split(",")[5]
+    # part number: bits 38-39 of the payload = bits 2 and 3 (weights 8 and 4) of the 7th 6-bit character
+    v = ord(payload[6]) - 48
+    v = (v - 8 if v > 40 else v) | 12  # part number 3
+    armoured = payload[:6] + chr(v + 48 if v < 40 else v + 56) + payload[7:]
+    dec = NmeaDecoder()
+    assert dec.feed(nmea(f"AIVDM,1,1,,A,{armoured},0").encode(), 0.0) == ()
+    assert dec.drops == Counter({DropReason.INVALID: 1})
 
 
+@pytest.mark.parametrize("trailer", ["\\x0d\\x0a", "\\r\\n", " ", "<EOL>"])
+def test_text_after_a_correct_checksum_is_ignored(trailer: str) -> None:
+    dec = NmeaDecoder()
+    from msv_ais_bridge.decode import split_time
+
+    t, sentence, problem = split_time((vdm(POS)[0] + trailer).encode())
+    assert problem is None and t is None
+    (r,) = dec.feed(sentence, 0.0)
+    assert r.mmsi == 211000001 and sum(dec.drops.values()) == 0
 
 
+@pytest.mark.parametrize("fill", ["", "x", "1.5", "6", "-1", "00"])
+def test_bad_fill_bits_are_refused(fill: str) -> None:
+    payload = vdm(POS)[0].split(",")[5]
+    dec = NmeaDecoder()
+    assert dec.feed(nmea(f"AIVDM,1,1,,A,{payload},{fill}").encode(), 0.0) == ()
+    assert dec.drops == Counter({DropReason.INVALID: 1})
 
 
 # -------------------------------------------------------------------------------------- two talkers
