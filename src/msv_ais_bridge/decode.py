@@ -6,8 +6,9 @@ bridge needs around it:
 - splitting a raw log line into its time and its sentence: an NMEA 4.10 tag block ``\\c:<unix s>,...*hh\\``
   (seconds or milliseconds), a leading time column (``<unix s> !AIVDM...`` or ``<unix s>;!AIVDM...``) or a
   trailing one (``!AIVDM...*hh,<unix s>``), see :func:`split_time`;
-- multi-part assembly per (channel, sequence id), strictly in fragment order, with abandoned and orphan
-  fragments counted (:class:`NmeaDecoder`);
+- multi-part assembly per (talker, sentence type, channel, sequence id), strictly in fragment order, with
+  abandoned and orphan fragments counted (:class:`NmeaDecoder`): two receivers (``!AIVDM`` and ``!ABVDM``)
+  interleaved in one feed are never mixed;
 - checksum failures, garbage, truncated sentences and payloads counted by :class:`DropReason` and dropped;
 - message types 1/2/3 (class A position), 5 (class A static, two-part), 18/19 (class B position, 19 with
   static data) and 24 (class B static, parts A/B) mapped to :class:`PositionReport` / :class:`StaticReport` in
@@ -200,7 +201,7 @@ def _dims(a: int | None, b: int | None, c: int | None, d: int | None) -> tuple[f
 
 
 class _Slot:
-    """A multi-part message being assembled (one per channel and sequence id)."""
+    """A multi-part message being assembled (one per talker, sentence type, channel and sequence id)."""
 
     __slots__ = ("count", "parts", "t")
 
@@ -226,7 +227,8 @@ class NmeaDecoder:
 
     Notes
     -----
-    Fragments must arrive in order on their (channel, sequence id) slot, as AIS receivers emit them.
+    Fragments must arrive in order on their (talker, sentence type, channel, sequence id) slot, as AIS
+    receivers emit them.
     A first fragment arriving on a slot that still waits for fragments abandons the old message
     (``FRAGMENT_MISSING``); a later fragment with no message in assembly, or with a fragment number or count
     that does not fit, is dropped (``FRAGMENT_OUT_OF_ORDER``) and abandons its slot.
@@ -239,7 +241,7 @@ class NmeaDecoder:
         self.drops: Counter[DropReason] = Counter()
         self.decoded_by_type: Counter[int] = Counter()
         self.sentences = 0  # sentences fed (lines that reached the decoder)
-        self._slots: dict[tuple[str, int], _Slot] = {}
+        self._slots: dict[tuple[str, str, str, int], _Slot] = {}
 
     # -- sentence layer ------------------------------------------------------------------------------
     def feed(self, sentence: bytes, t: float) -> tuple[Report, ...]:
@@ -289,7 +291,7 @@ class NmeaDecoder:
         return self._fragment(ais, t)
 
     def _fragment(self, s: AISSentence, t: float) -> tuple[Report, ...]:
-        key = (s.channel, -1 if s.seq_id is None else s.seq_id)
+        key = (s.talker_id, s.type, s.channel, -1 if s.seq_id is None else s.seq_id)  # as pyais's streams
         slot = self._slots.get(key)
         if slot is not None and slot.t is not None and t - slot.t > self.fragment_timeout:
             del self._slots[key]

@@ -232,6 +232,19 @@ def test_bad_fill_bits_are_refused(fill: str) -> None:
 
 
 # -------------------------------------------------------------------------------------- two talkers
+def test_fragments_of_two_talkers_are_not_mixed() -> None:
+    a1, a2 = vdm(STATIC5, talker="AI", channel="A", seq_id=3)
+    other = dict(STATIC5, mmsi=211000002, shipname="SECOND", to_bow=10, to_stern=10, to_port=2, to_starboard=3)
+    b1, b2 = vdm(other, talker="AB", channel="A", seq_id=3)  # same channel and sequence id, other talker
+    dec = NmeaDecoder()
+    out = []
+    for s in (a1, b1, a2, b2):
+        out.extend(dec.feed(s.encode(), 0.0))
+    assert {r.mmsi: (r.name, r.dims) for r in out} == {
+        211000001: ("FIRST", (100.0, 20.0, 5.0, 5.0)),
+        211000002: ("SECOND", (10.0, 10.0, 2.0, 3.0)),
+    }
+    assert sum(dec.drops.values()) == 0 and dec.pending == 0
 
 
 # ---------------------------------------------------------------------------------------- track lifetime
