@@ -8,7 +8,7 @@ import math
 from dataclasses import dataclass, field
 
 from msv_model.registry import make_vessel
-from msv_sim.core import Plant, SensorConfig, SimConfig, WindConfig, WindMode
+from msv_sim.core import Plant, SensorConfig, SensorFaults, SimConfig, WindConfig, WindMode
 
 
 class Mode(enum.Enum):
@@ -47,6 +47,20 @@ class SimNodeConfig:
     startup_timeout: float = 60.0  # s (wall) to wait for the first command of the graph
     wind_truth_period: float = 0.05  # s between sim/wind_force and sim/wind_true samples (slowly varying)
     wait_for_start: bool = False  # hold t = 0 until the launcher's latched launcher/start (every node discovered)
+    # sensor faults (docs/RELIABILITY.md, "Fault options of the simulator"): flat lists of windows in s of
+    # simulated time, [start, end) each; empty = none. dropout / frozen: [start, end, start, end, ...];
+    # outlier: [start, end, k, ...] (each measurement displaced by k sigma of the sensor noise, random signs);
+    # stamp_jitter: [start, end, std_s, ...] (stamp + N(0, std_s), clipped at 0). Drawn from their own generator
+    # (seed, fault_seed): the measurements outside the windows are those of the run without faults.
+    fault_pose_dropout: list[float] = field(default_factory=list)
+    fault_pose_outlier: list[float] = field(default_factory=list)
+    fault_pose_frozen: list[float] = field(default_factory=list)
+    fault_pose_stamp_jitter: list[float] = field(default_factory=list)
+    fault_wind_dropout: list[float] = field(default_factory=list)
+    fault_wind_outlier: list[float] = field(default_factory=list)
+    fault_wind_frozen: list[float] = field(default_factory=list)
+    fault_wind_stamp_jitter: list[float] = field(default_factory=list)
+    fault_seed: int = 0
 
 
 def validate_sim_config(c: SimNodeConfig) -> None:
@@ -60,6 +74,31 @@ def validate_sim_config(c: SimNodeConfig) -> None:
     _vec3("extra_disturbance_amplitude", c.extra_disturbance_amplitude)
     if c.realtime_factor <= 0 or c.lockstep_timeout <= 0 or c.lockstep_retries < 0:
         raise ValueError("realtime_factor and lockstep_timeout must be positive, lockstep_retries >= 0")
+    sensor_faults(c, "pose")
+    sensor_faults(c, "wind")
+
+
+def _windows(name: str, values: list[float], width: int) -> tuple[tuple[float, ...], ...]:
+    if len(values) % width:
+        what = "start, end" if width == 2 else "start, end, value"
+        raise ValueError(f"{name} needs groups of {width} values ({what}), got {len(values)} values")
+    out = tuple(tuple(float(v) for v in values[i : i + width]) for i in range(0, len(values), width))
+    for w in out:
+        if not (0.0 <= w[0] < w[1]):
+            raise ValueError(f"{name}: window [{w[0]}, {w[1]}) must have 0 <= start < end")
+        if width == 3 and not w[2] >= 0.0:
+            raise ValueError(f"{name}: the value of window [{w[0]}, {w[1]}) must be >= 0, got {w[2]}")
+    return out
+
+
+def sensor_faults(c: SimNodeConfig, sensor: str) -> SensorFaults:
+    """The :class:`SensorFaults` of ``sensor`` (``pose`` or ``wind``) from the flat ``fault_<sensor>_*`` lists."""
+    def get(kind: str, width: int) -> tuple[tuple[float, ...], ...]:
+        name = f"fault_{sensor}_{kind}"
+        return _windows(name, getattr(c, name), width)
+
+    return SensorFaults(dropout=get("dropout", 2), outlier=get("outlier", 3),  # type: ignore[arg-type]
+                        frozen=get("frozen", 2), stamp_jitter=get("stamp_jitter", 3))  # type: ignore[arg-type]
 
 
 
@@ -75,6 +114,7 @@ def build_plant(c: SimNodeConfig) -> Plant:
         extra_disturbance_ned=_vec3("extra_disturbance_ned", c.extra_disturbance_ned),
         extra_disturbance_amplitude=_vec3("extra_disturbance_amplitude", c.extra_disturbance_amplitude),
         extra_disturbance_period=c.extra_disturbance_period,
+        pose_faults=sensor_faults(c, "pose"), wind_faults=sensor_faults(c, "wind"), fault_seed=c.fault_seed,
     ))
 
 

@@ -3,6 +3,13 @@ extra disturbance and noisy sensors. Pure (no ROS); ``msv_sim.node`` wraps it.
 
 Equations: plant (5.72)-(5.75) with tau = g(x, u) + tau_w + R(psi)^T d_extra; wind (5.56)-(5.62); pose
 measurement y = eta + v_eta (9.4d); apparent-wind measurement y_w = h_w(x) + v_w (9.10f)-(9.11).
+
+Sensor faults (:class:`SensorFaults`, per sensor, in windows of simulated time [start, end)): dropout (no
+measurement), outlier burst (each measurement displaced by k sigma, random sign per component), frozen sensor
+(the last value before the window repeated, stamps advancing) and stamp jitter (the stamp moved by N(0, std)).
+They draw from their own generator (seeded from ``seed`` and ``fault_seed``), and the sensor noise is drawn for
+a dropped or frozen sample too, so a run with faults has, outside the faults, the measurements of the same run
+without them; a run without faults is the run it always was.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from msv_model.actuators import limited_ca, within_bounds
 from msv_model.base import VesselModel, rotation_ca
 from msv_model.fastcall import BufferedFunction
 from msv_model.frames import wrap_angle
@@ -46,6 +54,34 @@ class SensorConfig:
     wind_std: tuple[float, float] = (1e-1, 5e-2)  # Tab. 9.3 sqrt(R_c,w): speed (m/s), angle (rad)
 
 
+Window2 = tuple[float, float]  # (start, end) s
+Window3 = tuple[float, float, float]  # (start, end, value)
+
+
+@dataclass
+class SensorFaults:
+    """Faults of one sensor (module docstring); windows [start, end) in s of simulated time."""
+
+    dropout: tuple[Window2, ...] = ()
+    outlier: tuple[Window3, ...] = ()  # (start, end, k): each measurement displaced by k sigma of the sensor noise
+    frozen: tuple[Window2, ...] = ()
+    stamp_jitter: tuple[Window3, ...] = ()  # (start, end, std [s]) of the stamp
+
+    @property
+    def any(self) -> bool:
+        return bool(self.dropout or self.outlier or self.frozen or self.stamp_jitter)
+
+
+def _active(windows: tuple[tuple[float, ...], ...], t: float) -> tuple[float, ...] | None:
+    for w in windows:
+        if w[0] <= t < w[1]:
+            return w
+    return None
+
+
+FAULT_COUNTERS = ("dropped", "outliers", "frozen", "jittered")
+
+
 @dataclass
 class SimConfig:
     dt: float = 0.01  # s, integration step (100 Hz)
@@ -57,6 +93,9 @@ class SimConfig:
     extra_disturbance_amplitude: tuple[float, float, float] = (0.0, 0.0, 0.0)  # sinusoidal part
     extra_disturbance_period: float = 20.0  # s
     seed: int = 0
+    pose_faults: SensorFaults = field(default_factory=SensorFaults)
+    wind_faults: SensorFaults = field(default_factory=SensorFaults)
+    fault_seed: int = 0
 
 
 @dataclass
@@ -71,6 +110,8 @@ class StepOutput:
     wind_true: tuple[float, float]  # (V_w,t, beta_w,t)
     pose_measurement: np.ndarray | None  # y = eta + v (9.4d), when due
     wind_measurement: tuple[float, float] | None  # (V_w,a, gamma_w,a) + noise (9.10f), when due
+    pose_stamp: float | None = None  # stamp of the pose measurement (t unless a stamp-jitter fault moves it)
+    wind_stamp: float | None = None
 
 
 class Plant:
@@ -87,9 +128,8 @@ class Plant:
         self.u = np.asarray(config.u0, dtype=float).copy() if len(config.u0) else np.zeros(model.n_u)
         if self.u.shape != (model.n_u,):
             raise ValueError(f"u0 must have {model.n_u} elements for {model.name}, got {self.u.shape}")
-        self.u = np.clip(self.u, model.u_min, model.u_max)
+        self.u = within_bounds(model, self.u)
         self.u_cmd = self.u.copy()
-        self._du_max = model.u_rate_max * config.dt  # rate limit per step
         self._forces_fn, self._step_fn = self._compile()
         self._forces_cache: tuple[int, tuple[np.ndarray, ...]] = (-1, ())
         self._pose_every = self._ratio(config.sensors.pose_period)
@@ -98,6 +138,9 @@ class Plant:
         self.wind_true = (config.wind.speed, config.wind.direction)
         if config.wind.mode is WindMode.RANDOM:
             self.wind_true = self._sample_wind()
+        self.fault_rng = np.random.default_rng([config.seed, 0xFA, config.fault_seed])
+        self.fault_counts = {f"{s}_{c}": 0 for s in ("pose", "wind") for c in FAULT_COUNTERS}
+        self._held: dict[str, np.ndarray] = {}  # last value before a frozen window, per sensor
 
     def _compile(self) -> tuple[BufferedFunction, BufferedFunction]:
         """The forces at a state and one step as compiled casadi functions (one call each per step):
@@ -115,8 +158,7 @@ class Plant:
         R = rotation_ca(x[2])
         forces = ca.Function("plant_forces", [x, V_w, beta_w, t], [tau_w, R @ tau_w + extra, tau_w + R.T @ extra])
         u, u_cmd, tau = ca.SX.sym("u", m.n_u), ca.SX.sym("u_cmd", m.n_u), ca.SX.sym("tau_ext", 3)
-        du_max = ca.DM(self._du_max)
-        u_new = ca.fmin(ca.fmax(u + ca.fmin(ca.fmax(u_cmd - u, -du_max), du_max), ca.DM(m.u_min)), ca.DM(m.u_max))
+        u_new = limited_ca(m, u, u_cmd, c.dt)  # the estimator propagates with the same (msv_model.actuators)
         rk4 = rk4_step(m.casadi_dynamics(), c.dt)
         step = ca.Function("plant_step", [x, u, u_cmd, tau], [u_new, rk4(x, u_new, tau)])
         return BufferedFunction(forces, copy=True), BufferedFunction(step)
@@ -159,14 +201,48 @@ class Plant:
         tau_w, d_ned, _ = self._forces()
         pose = wind = None
         s = self.cfg.sensors
+        t = self.t
+        pose_stamp = wind_stamp = None
         if self.k % self._pose_every == 0:
             pose = x[:3] + self.rng.normal(0.0, s.pose_std)
             pose[2] = wrap_angle(pose[2])
+            pose, pose_stamp = self._faulty("pose", self.cfg.pose_faults, pose, np.asarray(s.pose_std), (2,))
         if s.wind_enabled and self.k % self._wind_every == 0:
             V_wa, g_wa = apparent_wind(x[:3], x[3:], *self.wind_true)
-            wind = (float(V_wa) + self.rng.normal(0.0, s.wind_std[0]),
-                    float(wrap_angle(float(g_wa) + self.rng.normal(0.0, s.wind_std[1]))))
-        return StepOutput(self.t, x.copy(), self.u.copy(), tau_w, d_ned, self.wind_true, pose, wind)
+            w = np.array([float(V_wa) + self.rng.normal(0.0, s.wind_std[0]),
+                          float(wrap_angle(float(g_wa) + self.rng.normal(0.0, s.wind_std[1])))])
+            w_f, wind_stamp = self._faulty("wind", self.cfg.wind_faults, w, np.asarray(s.wind_std), (1,))
+            wind = None if w_f is None else (float(w_f[0]), float(w_f[1]))
+        return StepOutput(t, x.copy(), self.u.copy(), tau_w, d_ned, self.wind_true, pose, wind, pose_stamp,
+                          wind_stamp)
+
+    def _faulty(self, name: str, f: SensorFaults, y: np.ndarray, std: np.ndarray, angles: tuple[int, ...]
+                ) -> tuple[np.ndarray | None, float | None]:
+        """The measurement ``y`` of sensor ``name`` at the current time and its stamp, after its faults."""
+        t = self.t
+        if not f.any:
+            return y, t
+        counts = self.fault_counts
+        if _active(f.dropout, t) is not None:
+            counts[f"{name}_dropped"] += 1
+            return None, None
+        if _active(f.frozen, t) is not None:
+            counts[f"{name}_frozen"] += 1
+            y = self._held.setdefault(name, y).copy()
+        else:
+            self._held[name] = y.copy()
+        w = _active(f.outlier, t)
+        if w is not None:
+            counts[f"{name}_outliers"] += 1
+            y = y + w[2] * std * self.fault_rng.choice((-1.0, 1.0), size=y.size)
+            for i in angles:
+                y[i] = wrap_angle(y[i])
+        stamp = t
+        w = _active(f.stamp_jitter, t)
+        if w is not None:
+            counts[f"{name}_jittered"] += 1
+            stamp = max(0.0, t + float(self.fault_rng.normal(0.0, w[2])))
+        return y, stamp
 
     def step(self) -> None:
         """Advance one dt: rate-limit and saturate the command, then RK4 with zero-order-hold inputs."""

@@ -141,10 +141,12 @@ class SimNode(Node):
         t = out.t
         msgs: list[tuple[object, object]] = []
         if out.pose_measurement is not None:
-            msgs.append((self.pub_pose, wire.encode_pose_measurement(t, out.pose_measurement, self.R_pose)))
+            stamp = t if out.pose_stamp is None else out.pose_stamp  # a stamp-jitter fault moves it
+            msgs.append((self.pub_pose, wire.encode_pose_measurement(stamp, out.pose_measurement, self.R_pose)))
         if out.wind_measurement is not None:
             vec = apparent_wind_vector_body(*out.wind_measurement)
-            msgs.append((self.pub_wind, wire.encode_vector3_stamped(t, vec, Frame.BODY)))
+            stamp = t if out.wind_stamp is None else out.wind_stamp
+            msgs.append((self.pub_wind, wire.encode_vector3_stamped(stamp, vec, Frame.BODY)))
         msgs.append((self.pub_clock, wire.encode_clock(t)))  # the tick of this step, right after its sensors
         return msgs
 
@@ -195,6 +197,9 @@ class SimNode(Node):
 
     def _set_stats(self, t: float, wall: float) -> None:
         self.diag.set("step", self.plant.k)
+        if self.plant.cfg.pose_faults.any or self.plant.cfg.wind_faults.any:  # what the fault options injected
+            for k, n in self.plant.fault_counts.items():
+                self.diag.set(f"fault_{k}", n)
         self.diag.set("real_time_factor", t / wall if wall > 0 else 0.0)
         if self.n_latency:
             lat = self.latencies[: self.n_latency]
