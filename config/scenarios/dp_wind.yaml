@@ -12,18 +12,20 @@ scenario:
     - {name: msv_allocation, executable: msv-allocation}
   record: true
   summary: msv_tools.summary:summarize_dp   # KPIs of Sec. 9.2 (final pose error, convergence times, RTF)
+# Values several nodes must agree on, written once (msv_tools.scenario.SHARED: u0 -> the simulator's, the
+# estimator's and the allocation's u0; pose_period -> the simulator's pose_period and the estimator's dt_y).
+shared:
+  u0: [15.0, 0.0017453292519943296, 15.0, 0.0017453292519943296, -10.0]  # Tab. 9.2 initial controls
+  pose_period: 0.05  # 5 dt_ekf
 parameters:
   msv_sim:
     ros__parameters:
       vessel: cybership2
       dt: 0.01
-      final_time: 35.0
       x0: [-1.0, -1.0, 0.5235987755982988, 0.0, 0.0, 0.0]   # Tab. 9.2 [-1, -1, 30 deg, 0, 0, 0]
-      u0: [15.0, 0.0017453292519943296, 15.0, 0.0017453292519943296, -10.0]  # Tab. 9.2 initial controls
       wind_mode: CONSTANT
       wind_speed: 2.0                      # Tab. 9.2 V_w,t
       wind_direction: -1.5707963267948966  # Tab. 9.2 beta_w,t = -pi/2 (from the west)
-      pose_period: 0.05                    # 5 dt_ekf
       pose_std: [0.05, 0.05, 0.05]         # Tab. 9.2 sqrt(R_c,eta) = 1e-2 diag(5, 5, 5)
       wind_sensor: true
       wind_sensor_period: 0.05
@@ -35,7 +37,6 @@ parameters:
       model: COMBINED
       sync_timeout: 0.5                    # s (wall) a tick waits for its measurement / command (lockstep determinism)
       x0: [-1.0, -1.0, 0.5235987755982988, 0.0, 0.0, 0.0]
-      u0: [15.0, 0.0017453292519943296, 15.0, 0.0017453292519943296, -10.0]
       seed: 2
   msv_guidance:
     ros__parameters:
@@ -53,7 +54,6 @@ parameters:
       diagnostics_period: 1.0              # counters + last values once per simulated second
       pair_timeout: 0.5                    # s (wall) a tau* waits for the odometry of its stamp
       nlp_max_cpu_time: 0.5                # the fallback ends on its iteration limit, not on the machine's load
-      u0: [15.0, 0.0017453292519943296, 15.0, 0.0017453292519943296, -10.0]
 # Real-time runs (msv-launch --realtime): an answer after its step is worth nothing, so the nonlinear fallback of
 # the allocation gets a per-solve CPU limit and a wall budget below the 10 ms step (lockstep keeps them unbounded
 # for determinism). Measured: the fallback runs on ~8 % of the steps of the first 5 s, 2.6 ms per IPOPT solve

@@ -21,21 +21,23 @@ scenario:
     - {name: msv_mpc, executable: msv-mpc}
   record: true
   summary: msv_tools.summary:summarize_pf   # KPIs of Sec. 10.2 (RMS cross-track error, clearance, culling)
+# Values several nodes must agree on, written once (msv_tools.scenario.SHARED: u0 -> the simulator's, the
+# estimator's and the allocation's u0; pose_period -> the simulator's pose_period and the estimator's dt_y).
+shared:
+  u0: [0.0]  # rudder midships
+  pose_period: 0.05  # Delta t_y = Delta t_ekf (Tab. 10.2)
 parameters:
   msv_sim:
     ros__parameters:
       vessel: mariner
       dt: 0.05                             # = Delta t_ekf (Tab. 10.2), one MPC answer per step
-      final_time: 100.0                    # CI variant (Tab. 10.2: 400 s)
       x0: [0.0, 0.0, -1.3089969389957472, 7.7175, 0.0, 0.0]   # Tab. 10.2: origin, psi = -75 deg, u = u0, v = r = 0
-      u0: [0.0]                            # rudder midships
       wind_mode: RANDOM                    # Sec. 10.1.1: V_w,t ~ W(2, 1), beta_w,t ~ N(pi, 10 deg)
       wind_speed: 2.0                      # Weibull scale
       wind_weibull_shape: 1.0
       wind_direction: 3.141592653589793    # normal mean
       wind_direction_std: 0.17453292519943295
       wind_resample_period: 1.0
-      pose_period: 0.05                    # Delta t_y = Delta t_ekf (Tab. 10.2)
       pose_std: [3.87, 3.87, 0.32]         # Tab. 10.2 sqrt(R_c,eta)
       wind_sensor: false
       lockstep_timeout: 10.0               # s (wall): longer than the MPC's CPU budget below
@@ -45,7 +47,6 @@ parameters:
       vessel: mariner
       model: MARINER                       # Sec. 10.1.3: standard EKF, N_iekf = 1, no adaptation, dt 0.05 s
       x0: [0.0, 0.0, -1.3089969389957472, 7.7175, 0.0, 0.0]
-      u0: [0.0]
       r_pose_std: [3.87, 3.87, 0.32]       # Tab. 10.2
       sync_timeout: 0.5                    # s (wall) a tick waits for its due measurement (lockstep determinism)
       seed: 2

@@ -18,9 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
-from msv_estimator.config import EstimatorConfig, ModelKind, config_from_parameters
+from msv_estimator.config import EstimatorConfig, ModelKind
 from msv_estimator.estimator import Estimator
 from msv_estimator.models import Channel
 from msv_estimator.smoother import SmootherResult, smooth_recorded
@@ -28,8 +27,6 @@ from msv_model.wind import apparent_wind_from_vector
 from msv_ros import convert
 from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame
 from msv_tools.bag import Bag, read_bag
-
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "config" / "scenarios"
 
 
 @dataclass
@@ -41,17 +38,20 @@ class RecordedInputs:
     inputs: tuple[np.ndarray, np.ndarray]  # (t (L,), u (L, n_u))
 
 
-def scenario_config(bag: Bag, scenario_dir: Path = SCENARIO_DIR) -> EstimatorConfig | None:
-    """The estimator configuration of the scenario named in the bag's metadata, if the file exists."""
-    name = next((md.get("scenario") for md in bag.metadata.values() if "scenario" in md), None)
+def scenario_config(bag: Bag, scenario_dir: Path | None = None) -> EstimatorConfig | None:
+    """The estimator configuration of the scenario named in the bag's metadata, if the scenario is found (in
+    ``scenario_dir``, else on :func:`msv_tools.scenario.search_path`), resolved as the launcher resolves it."""
+    from msv_tools.scenario import ScenarioError, load_scenario, scenario_of_bag
+
+    name = scenario_of_bag(bag.metadata)
     if not name:
         return None
-    path = scenario_dir / f"{name}.yaml"
-    if not path.exists():
+    try:
+        sc = load_scenario(scenario_dir / f"{name}.yaml" if scenario_dir is not None else name, check=False)
+        cfg: EstimatorConfig = sc.config("msv_estimator")
+    except (ScenarioError, KeyError, OSError):
         return None
-    doc = yaml.safe_load(path.read_text()) or {}
-    params = ((doc.get("parameters") or {}).get("msv_estimator") or {}).get("ros__parameters") or {}
-    return config_from_parameters(params)
+    return cfg
 
 
 def recorded_inputs(bag: Bag, model: ModelKind = ModelKind.LUMPED) -> RecordedInputs:

@@ -32,30 +32,25 @@ Typical node::
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import enum
 import math
 import os
 import time
-import types
-import typing
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.subscription import Subscription
 from rclpy.timer import Timer
 
 from msv_ros import qos
 from msv_ros.convert import Level, MessageError, diagnostics_msg
+from msv_ros.params import ParameterBinding, config_from_parameters, declare_dataclass_parameters
 from msv_ros.trace import Trace
 
 T = TypeVar("T")
@@ -547,186 +542,7 @@ class Diagnostics:
 
 
 # ---------------------------------------------------------------------------------------- parameters
-
-
-_SCALARS = (bool, int, float, str)
-
-
-class ParameterBinding(typing.Generic[T]):
-    """Parameters declared from a dataclass; ``config`` is a new dataclass instance after each accepted set."""
-
-    def __init__(self, config: T):
-        self.config = config
-
-
-def _field_kind(tp: Any) -> tuple[str, Any]:
-    """('scalar', type) | ('list', elem type) | ('enum', Enum class) | ('dataclass', class)."""
-    origin = typing.get_origin(tp)
-    if origin in (list, tuple):
-        args = [a for a in typing.get_args(tp) if a is not Ellipsis]
-        elem = args[0] if args else float
-        if elem not in _SCALARS:
-            raise TypeError(f"list parameters must hold bool/int/float/str, got {elem}")
-        return "list", elem
-    if origin in (typing.Union, types.UnionType):
-        raise TypeError(f"optional/union parameter types are not supported: {tp}")
-    if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        return "enum", tp
-    if dataclasses.is_dataclass(tp):
-        return "dataclass", tp
-    if tp in _SCALARS:
-        return "scalar", tp
-    raise TypeError(f"unsupported parameter type {tp}")
-
-
-def _flatten(cfg: Any, prefix: str = "") -> list[tuple[str, str, Any, Any]]:
-    """(name, kind, type, default value) for every leaf of a dataclass instance."""
-    hints = typing.get_type_hints(type(cfg))
-    out = []
-    for f in dataclasses.fields(cfg):
-        kind, tp = _field_kind(hints[f.name])
-        value = getattr(cfg, f.name)
-        name = f"{prefix}{f.name}"
-        if kind == "dataclass":
-            out.extend(_flatten(value, name + "."))
-        else:
-            out.append((name, kind, tp, value))
-    return out
-
-
-def _to_param_value(kind: str, tp: Any, value: Any) -> Any:
-    if kind == "enum":
-        return value.name
-    if kind == "list":
-        if tp is float:
-            return [float(v) for v in value]
-        return list(value)
-    if tp is float:
-        return float(value)
-    return value
-
-
-def _from_param_value(name: str, kind: str, tp: Any, value: Any) -> Any:
-    """Convert a parameter value to the field's type; ValueError with a clear message if impossible."""
-    if kind == "enum":
-        # by member name, case-insensitively, or by member value (``LOCKSTEP``, ``lockstep``)
-        text = str(value)
-        for member in tp:
-            if text.upper() == member.name.upper() or text == str(member.value):
-                return member
-        raise ValueError(f"{name}: {value!r} is not one of {[m.name for m in tp]}")
-    if kind == "list":
-        seq = list(value) if value is not None else []
-        if tp is float:
-            if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in seq):
-                raise ValueError(f"{name}: expected a list of numbers, got {value!r}")
-            vals = [float(v) for v in seq]
-            if not all(math.isfinite(v) for v in vals):
-                raise ValueError(f"{name}: non-finite value in {vals}")
-            return vals
-        if not all(isinstance(v, tp) for v in seq):
-            raise ValueError(f"{name}: expected a list of {tp.__name__}, got {value!r}")
-        return seq
-    if tp is float:
-        if not isinstance(value, int | float) or isinstance(value, bool):
-            raise ValueError(f"{name}: expected a number, got {value!r}")
-        if not math.isfinite(float(value)):
-            raise ValueError(f"{name}: non-finite value {value}")
-        return float(value)
-    if tp is int and (not isinstance(value, int) or isinstance(value, bool)):
-        raise ValueError(f"{name}: expected an integer, got {value!r}")
-    if tp is bool and not isinstance(value, bool):
-        raise ValueError(f"{name}: expected true/false, got {value!r}")
-    if tp is str and not isinstance(value, str):
-        raise ValueError(f"{name}: expected a string, got {value!r}")
-    return value
-
-
-def _rebuild(cfg: Any, values: dict[str, Any], prefix: str = "") -> Any:
-    hints = typing.get_type_hints(type(cfg))
-    changes = {}
-    for f in dataclasses.fields(cfg):
-        name = f"{prefix}{f.name}"
-        kind, tp = _field_kind(hints[f.name])
-        if kind == "dataclass":
-            changes[f.name] = _rebuild(getattr(cfg, f.name), values, name + ".")
-        elif name in values:
-            v = values[name]
-            if typing.get_origin(hints[f.name]) is tuple:
-                v = tuple(v)
-            changes[f.name] = v
-    return dataclasses.replace(cfg, **changes)
-
-
-def config_from_parameters(defaults: T, params: dict[str, Any], validate: Callable[[T], None] | None = None) -> T:
-    """The dataclass a node would hold after declaring ``defaults`` with the parameter values ``params``.
-
-    For tools that build a node's core without ROS (the in-process runner): ``params`` is the
-    ``ros__parameters`` mapping of a scenario file (dotted names for nested fields); unknown keys are ignored,
-    values are checked exactly as :func:`declare_dataclass_parameters` checks them.
-    """
-    specs = {name: (kind, tp) for name, kind, tp, _ in _flatten(defaults)}
-    values = {name: _from_param_value(name, *specs[name], value) for name, value in params.items() if name in specs}
-    config = _rebuild(defaults, values)
-    if validate is not None:
-        validate(config)
-    return config  # type: ignore[no-any-return]
-
-
-def declare_dataclass_parameters(
-    node: Node,
-    defaults: T,
-    validate: Callable[[T], None] | None = None,
-    prefix: str = "",
-) -> ParameterBinding[T]:
-    """Declare one ROS parameter per (nested) dataclass field, with the dataclass defaults.
-
-    Nested dataclasses give dotted names (``wind.speed``); enums are declared as their member name; float
-    fields accept integers from YAML (``final_time: 35``). The parameter files/overrides given to the node
-    are read at declaration and must pass the type checks and ``validate`` (called with the new dataclass,
-    raising ``ValueError`` to reject), else the node fails to start with the message. Later
-    ``set_parameters`` calls are validated the same way and rejected with the reason.
-
-    Returns
-    -------
-    ParameterBinding
-        ``binding.config`` is the dataclass of the current, validated values.
-    """
-    leaves = _flatten(defaults, prefix="")
-    specs = {f"{prefix}{name}": (name, kind, tp) for name, kind, tp, _ in leaves}
-    values: dict[str, Any] = {}
-    for name, kind, tp, default in leaves:
-        full = f"{prefix}{name}"
-        descriptor = ParameterDescriptor(dynamic_typing=(kind == "scalar" and tp is float)
-                                         or (kind == "list" and tp is float))
-        param = node.declare_parameter(full, _to_param_value(kind, tp, default), descriptor)
-        values[name] = _from_param_value(full, kind, tp, param.value)
-    config = _rebuild(defaults, values)
-    if validate is not None:
-        validate(config)
-    binding: ParameterBinding[T] = ParameterBinding(config)
-
-    def on_set(params: list[Parameter]) -> SetParametersResult:
-        new_values: dict[str, Any] = {}
-        try:
-            for p in params:
-                if p.name not in specs:
-                    continue
-                name, kind, tp = specs[p.name]
-                new_values[name] = _from_param_value(p.name, kind, tp, p.value)
-            if not new_values:
-                return SetParametersResult(successful=True)
-            candidate = _rebuild(binding.config, new_values)
-            if validate is not None:
-                validate(candidate)
-        except ValueError as e:
-            return SetParametersResult(successful=False, reason=str(e))
-        binding.config = candidate
-        return SetParametersResult(successful=True)
-
-    node.add_on_set_parameters_callback(on_set)
-    return binding
-
+# (the dataclass binding lives in msv_ros.params; imported here for the nodes)
 
 __all__ = [
     "Diagnostics",

@@ -16,38 +16,39 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from msv_allocation.config import AllocationConfig
-from msv_allocation.config import validate as validate_allocation
 from msv_allocation.core import Allocator
 from msv_controller.feedback_linearization import FeedbackLinearizationController, ReferencePoint, saturate
-from msv_controller.node import ControllerNodeConfig
-from msv_controller.node import validate_config as validate_controller
-from msv_estimator.config import config_from_parameters as estimator_config
 from msv_estimator.estimator import Estimator
 from msv_estimator.models import Channel
-from msv_guidance.node import GuidanceNodeConfig, build_reference
+from msv_guidance.node import build_reference
 from msv_model import CyberShip2
-from msv_ros.node_utils import config_from_parameters
-from msv_sim.config import SimNodeConfig, build_plant
-
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "config" / "scenarios"
+from msv_sim.config import build_plant
+from msv_tools import scenario as scenarios
 
 
 def load_scenario(name_or_path: str | Path) -> dict[str, Any]:
-    p = Path(name_or_path)
-    if not p.exists():
-        p = SCENARIO_DIR / f"{name_or_path}.yaml"
-    with p.open() as fh:
-        data = yaml.safe_load(fh)
-    if not isinstance(data, dict) or "parameters" not in data:
-        raise ValueError(f"{p}: not a scenario file (needs 'scenario:' and 'parameters:')")
-    return data
+    """The scenario document (name or path, found as :func:`msv_tools.scenario.find_scenario` finds it), for a
+    caller that changes it before :func:`run_inprocess`."""
+    doc, _, _ = scenarios.read_document(name_or_path)
+    if "parameters" not in doc:
+        raise scenarios.ScenarioError(f"{name_or_path}: not a scenario file (needs 'scenario:' and 'parameters:')")
+    return doc
+
+
+def resolve(scenario: str | Path | dict[str, Any] | scenarios.Scenario, duration: float | None = None,
+            overrides: dict[str, dict[str, Any]] | None = None) -> scenarios.Scenario:
+    """The scenario with every node's parameters resolved and checked as the launcher does (name, path,
+    document or an already resolved scenario)."""
+    if isinstance(scenario, scenarios.Scenario):
+        return scenario
+    return scenarios.load_scenario(scenario, overrides, duration=duration)
 
 
 def node_parameters(scenario: dict[str, Any], node: str) -> dict[str, Any]:
-    return dict((scenario["parameters"].get(node) or {}).get("ros__parameters") or {})
+    """Every resolved parameter of ``node`` (defaults, shared values and the file's)."""
+    return scenarios.node_parameters_of(scenario, node)
 
 
 @dataclass
@@ -64,24 +65,23 @@ class InprocessResult:
         return float(self.t[-1] / self.wall_time) if self.wall_time > 0 else float("nan")
 
 
-def run_inprocess(scenario: str | Path | dict[str, Any], duration: float | None = None) -> InprocessResult:
-    """Run a DP scenario's loop in this process (plant, estimator, guidance, controller, allocation).
+def run_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
+                  duration: float | None = None) -> InprocessResult:
+    """Run a DP scenario's loop in this process (plant, estimator, guidance, controller, allocation), each core
+    built from the configuration its node would hold (:mod:`msv_tools.scenario`).
 
-    ``scenario`` is a scenario name, a path, or an already loaded (possibly modified) scenario mapping.
+    ``scenario`` is a scenario name, a path, an already loaded (possibly modified) scenario mapping or a
+    resolved :class:`~msv_tools.scenario.Scenario`.
     """
-    sc = scenario if isinstance(scenario, dict) else load_scenario(scenario)
-    sim_cfg = config_from_parameters(SimNodeConfig(), node_parameters(sc, "msv_sim"))
+    sc = resolve(scenario, duration)
+    sim_cfg = sc.config("msv_sim")
     plant = build_plant(sim_cfg)
-    est = Estimator(estimator_config(node_parameters(sc, "msv_estimator")))
-    gcfg = config_from_parameters(GuidanceNodeConfig(), node_parameters(sc, "msv_guidance"))
-    reference = build_reference(gcfg)
-    ccfg = config_from_parameters(ControllerNodeConfig(), node_parameters(sc, "msv_controller"),
-                                  validate_controller)
+    est = Estimator(sc.config("msv_estimator"))
+    reference = build_reference(sc.config("msv_guidance"))
+    ccfg = sc.config("msv_controller")
     model = CyberShip2(ccfg.vessel)
     ctrl = FeedbackLinearizationController(model, ccfg.control())
-    acfg = config_from_parameters(AllocationConfig(), node_parameters(sc, "msv_allocation"),
-                                  lambda c: validate_allocation(c, model.n_u))
-    alloc = Allocator(model, acfg)
+    alloc = Allocator(model, sc.config("msv_allocation", AllocationConfig))
     final = float(duration if duration is not None else sim_cfg.final_time)
     n = int(round(final / sim_cfg.dt)) + 1
     t = np.empty(n)

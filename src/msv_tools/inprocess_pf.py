@@ -27,20 +27,19 @@ import numpy as np
 import yaml
 
 from msv_ais_bridge.core import AisBridge
-from msv_ais_bridge.node import DEFAULT_LOG, BridgeNodeConfig
+from msv_ais_bridge.node import DEFAULT_LOG
 from msv_ais_bridge.traffic import TruthTrack, truth_tracks
 from msv_controller.mpc_node import MPCNodeParams
 from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC, next_mpc_time
 from msv_controller.obstacle_memory import ObstacleMemory
-from msv_estimator.config import config_from_parameters as estimator_config
 from msv_estimator.estimator import Estimator
 from msv_estimator.models import Channel
 from msv_guidance.path import WaypointPath
 from msv_model.mariner import Mariner
-from msv_ros.node_utils import config_from_parameters
-from msv_sim.config import SimNodeConfig, build_plant
+from msv_sim.config import build_plant
+from msv_tools import scenario as scenarios
 from msv_tools.dp_analysis import Series
-from msv_tools.inprocess import load_scenario, node_parameters
+from msv_tools.inprocess import load_scenario, resolve
 from msv_tools.pf_analysis import TRUTH_CSV, min_signed_distances
 
 
@@ -76,33 +75,35 @@ def scenario_with(scenario: str | Path | dict[str, Any], seed: int | None = None
         params.setdefault("msv_sim", {}).setdefault("ros__parameters", {})["seed"] = int(seed)
         params.setdefault("msv_estimator", {}).setdefault("ros__parameters", {})["seed"] = int(seed) + 1000
     for node, values in (overrides or {}).items():
+        if node == "shared":  # values several nodes take (msv_tools.scenario.SHARED)
+            sc.setdefault("shared", {}).update(values)
+            continue
         params.setdefault(node, {}).setdefault("ros__parameters", {}).update(values)
     return sc
 
 
-def mpc_configs(scenario: str | Path | dict[str, Any]) -> tuple[MPCNodeParams, NMPCConfig]:
+def mpc_configs(scenario: str | Path | dict[str, Any] | scenarios.Scenario) -> tuple[MPCNodeParams, NMPCConfig]:
     """The ``msv_mpc`` node's own parameters and its ``mpc.*`` NMPCConfig, as the node reads them."""
-    sc = load_scenario(scenario) if not isinstance(scenario, dict) else scenario
-    mp = node_parameters(sc, "msv_mpc")
-    ncfg = config_from_parameters(MPCNodeParams(), {k: v for k, v in mp.items() if not k.startswith("mpc.")})
-    return ncfg, config_from_parameters(NMPCConfig(), {k[4:]: v for k, v in mp.items() if k.startswith("mpc.")})
+    sc = resolve(scenario)
+    return sc.config("msv_mpc", MPCNodeParams), sc.config("msv_mpc", "mpc.")
 
 
-def run_pf_inprocess(scenario: str | Path | dict[str, Any], duration: float | None = None,
+def run_pf_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario, duration: float | None = None,
                      truth_csv: str | Path = TRUTH_CSV) -> PFInprocessResult:
-    """Run a PF scenario's loop in this process; see the module docstring for the protocol."""
-    sc = load_scenario(scenario) if not isinstance(scenario, dict) else scenario
-    sim_cfg = config_from_parameters(SimNodeConfig(), node_parameters(sc, "msv_sim"))
+    """Run a PF scenario's loop in this process; see the module docstring for the protocol. Each core is built
+    from the configuration its node would hold (:mod:`msv_tools.scenario`)."""
+    sc = resolve(scenario, duration)
+    sim_cfg = sc.config("msv_sim")
     plant = build_plant(sim_cfg)
-    est = Estimator(estimator_config(node_parameters(sc, "msv_estimator")))
-    bcfg = config_from_parameters(BridgeNodeConfig(), node_parameters(sc, "msv_ais_bridge"))
+    est = Estimator(sc.config("msv_estimator"))
+    bcfg = sc.config("msv_ais_bridge")
     if not bcfg.source_path:
         bcfg = dataclasses.replace(bcfg, source_path=str(DEFAULT_LOG))
     bridge = AisBridge(bcfg.source(), bcfg.tracker())
     ncfg, mcfg = mpc_configs(sc)
     model = Mariner()
     mpc = PathFollowingNMPC(mcfg, model)
-    wp = node_parameters(sc, "msv_guidance").get("waypoints") or ncfg.waypoints
+    wp = sc.config("msv_guidance").waypoints or ncfg.waypoints
     mpc.set_path(WaypointPath.from_waypoints(np.reshape(np.asarray(wp, dtype=float), (-1, 2))))
     memory = ObstacleMemory()
     final = float(duration if duration is not None else sim_cfg.final_time)

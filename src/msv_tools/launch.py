@@ -1,29 +1,11 @@
 """``msv-launch SCENARIO``: run a named scenario as separate node processes (in place of ``ros2 launch``).
 
-A scenario is ``config/scenarios/<name>.yaml`` (or a path to a YAML file)::
-
-    scenario:
-      name: dp_lumped
-      final_time: 35.0          # [s] simulated time at which the run stops
-      mode: lockstep            # default mode, parameter `mode` of the sim node (realtime | lockstep)
-      sim_node: sim             # the node owning time (default: sim, msv_sim or the msv-sim node): gets
-                                # parameters `mode`, `final_time` and (--seed) `seed`; its exit ends the run
-      record: true              # record every topic to <bag-dir>/<name>-<UTC>.mcap
-      namespace: /msv
-      summary: msv_tools.summary:summarize   # module:function(bag_path, scenario_cfg) -> str
-      nodes:                    # started in this order, after the recorder
-        - name: sim
-          executable: msv-sim   # console script (venv bin or PATH) ...
-        - name: estimator
-          module: msv_estimator.node   # ... or `python -m module`
-          args: []              # extra arguments before --ros-args
-          use_sim_time: true    # default true
-    parameters:                 # standard params-file form, keys are node names
-      sim:
-        ros__parameters: {dt: 0.01}
-    realtime_parameters:        # optional: merged over `parameters` in real-time runs only (solver budgets
-      allocation:               # that lockstep runs leave unbounded so that they do not depend on the load)
-        ros__parameters: {nlp_deadline: 0.004}
+A scenario is a YAML file found by name (``config/scenarios/<name>.yaml``, the ``MSV_SCENARIO_PATH``
+directories or the packaged scenarios) or given as a path; its format, how each node's parameters are resolved
+(dataclass defaults, ``shared:`` values, ``parameters:``, ``--set``) and how they are checked are described in
+:mod:`msv_tools.scenario`. Every node's resolved configuration is checked before anything starts: an unknown
+parameter (with the nearest known names), a wrong type, a value out of range or refused by the node's own
+validation, or shared values that disagree end the launch with one line per error and exit code 2.
 
 Each node runs as ``<exe> [args] --ros-args -r __ns:=/msv -r __node:=NAME --params-file F
 -p use_sim_time:=true`` with ``ROS_DOMAIN_ID`` (``--domain-id``, default derived from the pid) and
@@ -47,7 +29,6 @@ import enum
 import importlib
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -58,27 +39,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-import yaml
-
-from msv_ros.container import registered_components
 from msv_tools.record import default_bag_path, utc_stamp
+from msv_tools.scenario import (
+    Mode,
+    NodeSpec,  # noqa: F401 (the launcher's API since before msv_tools.scenario)
+    Scenario,
+    ScenarioError,
+    find_scenario,
+    load_scenario,
+    parse_set,
+    search_path,  # noqa: F401
+)
 
-REPO = Path(__file__).resolve().parents[2]
-SCENARIO_DIR = REPO / "config" / "scenarios"
+REPO = Path(__file__).resolve().parents[2]  # the source tree (default bag and log directories)
 RECORDER = "recorder"
 CONTAINER = "container"  # the process of --compose
 START_TOPIC = "launcher/start"  # std_msgs/msg/Empty, latched: the sim's `wait_for_start` gate
-
-
-class ScenarioError(ValueError):
-    """A scenario file or override that cannot be used."""
-
-
-class Mode(enum.Enum):
-    """Simulator pacing (parameter ``mode`` of the sim node)."""
-
-    REALTIME = "realtime"
-    LOCKSTEP = "lockstep"
 
 
 class StopReason(enum.Enum):
@@ -88,31 +64,6 @@ class StopReason(enum.Enum):
     INTERRUPTED = "interrupted"
     STALLED = "simulated time stalled"
     TIMEOUT = "wall-time limit reached"
-
-
-@dataclass(frozen=True)
-class NodeSpec:
-    name: str
-    command: tuple[str, ...]
-    use_sim_time: bool = True
-    component: str = ""  # the node class for --compose (msv_ros.container): registered name or module:Class
-
-
-@dataclass
-class Scenario:
-    """A scenario file after overrides."""
-
-    name: str
-    final_time: float
-    mode: Mode
-    sim_node: str
-    record: bool
-    namespace: str
-    nodes: list[NodeSpec]
-    parameters: dict[str, dict[str, Any]]
-    summary: str
-    raw: dict[str, Any]
-    compose: bool = False
 
 
 @dataclass
@@ -137,143 +88,13 @@ class LaunchResult:
 
 
 def scenario_path(name_or_path: str | Path) -> Path:
-    p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml") and p.is_file():
-        return p
-    for d in (SCENARIO_DIR, Path.cwd() / "config" / "scenarios"):
-        f = d / f"{name_or_path}.yaml"
-        if f.is_file():
-            return f
-    available = sorted(f.stem for f in SCENARIO_DIR.glob("*.yaml")) if SCENARIO_DIR.is_dir() else []
-    raise ScenarioError(f"no scenario {name_or_path!r} (available: {', '.join(available) or 'none'})")
-
-
-def _resolve_executable(entry: Mapping[str, Any]) -> tuple[str, ...]:
-    args = tuple(str(a) for a in entry.get("args", []) or [])
-    if "module" in entry:
-        return (sys.executable, "-m", str(entry["module"]), *args)
-    exe = entry.get("executable")
-    if not exe:
-        raise ScenarioError(f"node {entry.get('name')!r}: needs `executable` or `module`")
-    venv_bin = Path(sys.executable).parent / str(exe)
-    found = str(venv_bin) if venv_bin.is_file() else shutil.which(str(exe))
-    if found is None:
-        raise ScenarioError(f"node {entry.get('name')!r}: executable {exe!r} not found")
-    return (found, *args)
-
-
-def _component_of(entry: Mapping[str, Any]) -> str:
-    """The node class of a scenario entry for a container: its ``component`` key, else its executable's name
-    (registered in the ``msv_gnc.components`` entry points), else the registered component of its module."""
-    if entry.get("component"):
-        return str(entry["component"])
-    if entry.get("executable"):
-        return str(entry["executable"])
-    module = str(entry.get("module", ""))
-    for name, target in registered_components().items():
-        if target.partition(":")[0] == module:
-            return name
-    return ""
-
-
-def parse_set(items: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """``["sim.wind.speed=3", "estimator.model=WIND"]`` -> ``{"sim": {"wind.speed": 3}, ...}`` (YAML values)."""
-    out: dict[str, dict[str, Any]] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        node, dot, param = key.partition(".")
-        if not sep or not dot or not node or not param:
-            raise ScenarioError(f"--set {item!r}: expected NODE.PARAM=VALUE")
-        out.setdefault(node, {})[param] = yaml.safe_load(value)
-    return out
-
-
-def load_scenario(
-    name_or_path: str | Path,
-    overrides: Mapping[str, Mapping[str, Any]] | None = None,
-    duration: float | None = None,
-    mode: Mode | None = None,
-    seed: int | None = None,
-) -> Scenario:
-    """Read a scenario file and apply overrides (``{node: {param: value}}``), duration, mode and seed."""
-    path = scenario_path(name_or_path)
-    try:
-        doc = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"{path}: invalid YAML: {e}") from None
-    sc = doc.get("scenario")
-    if not isinstance(sc, dict):
-        raise ScenarioError(f"{path}: missing `scenario:` section")
-    nodes_cfg = sc.get("nodes") or []
-    if not isinstance(nodes_cfg, list) or not nodes_cfg:
-        raise ScenarioError(f"{path}: `scenario: nodes:` must be a non-empty list")
-    nodes = []
-    for entry in nodes_cfg:
-        if not isinstance(entry, dict) or "name" not in entry:
-            raise ScenarioError(f"{path}: every node needs a `name` ({entry!r})")
-        nodes.append(NodeSpec(str(entry["name"]), _resolve_executable(entry), bool(entry.get("use_sim_time", True)),
-                              _component_of(entry)))
-    names = [n.name for n in nodes]
-    if len(set(names)) != len(names) or RECORDER in names or CONTAINER in names:
-        raise ScenarioError(f"{path}: node names must be unique and not {RECORDER!r} or {CONTAINER!r}: {names}")
-    try:
-        run_mode = mode or Mode(str(sc.get("mode", "lockstep")))
-    except ValueError:
-        raise ScenarioError(f"{path}: mode must be one of {[m.value for m in Mode]}") from None
-    params: dict[str, dict[str, Any]] = {}
-    sections = ["parameters"] + (["realtime_parameters"] if run_mode is Mode.REALTIME else [])
-    for key in sections:  # realtime_parameters: values that differ in real-time runs (e.g. solver budgets)
-        for node, section in (doc.get(key) or {}).items():
-            rp = (section or {}).get("ros__parameters", {}) if isinstance(section, dict) else None
-            if not isinstance(rp, dict):
-                raise ScenarioError(f"{path}: {key}.{node} must hold `ros__parameters:` mapping")
-            if key != "parameters" and str(node) not in names:
-                raise ScenarioError(f"{path}: {key} for unknown node {node!r} (nodes: {', '.join(names)})")
-            params.setdefault(str(node), {}).update(rp)
-    for node, values in (overrides or {}).items():
-        if node not in names and node != "/**":
-            raise ScenarioError(f"override for unknown node {node!r} (nodes: {', '.join(names)})")
-        params.setdefault(node, {}).update(values)
-    final_time = float(duration if duration is not None else sc.get("final_time", 0.0))
-    if not final_time > 0:
-        raise ScenarioError(f"{path}: final_time must be > 0 (or give --duration)")
-    sim_node = str(sc["sim_node"]) if "sim_node" in sc else _guess_sim_node(nodes)
-    if sim_node in names:
-        params.setdefault(sim_node, {})["mode"] = run_mode.value
-        params[sim_node].setdefault("final_time", final_time)
-        params[sim_node].setdefault("wait_for_start", bool(sc.get("start_gate", True)))
-        if duration is not None:
-            params[sim_node]["final_time"] = final_time
-        if seed is not None:
-            params[sim_node]["seed"] = int(seed)
-    return Scenario(
-        name=str(sc.get("name", path.stem)), final_time=final_time, mode=run_mode, sim_node=sim_node,
-        record=bool(sc.get("record", True)), namespace=str(sc.get("namespace", "/msv")), nodes=nodes,
-        parameters=params, summary=str(sc.get("summary", "msv_tools.summary:summarize")), raw=dict(sc),
-        compose=bool(sc.get("compose", False)),
-    )
-
-
-def _guess_sim_node(nodes: Sequence[NodeSpec]) -> str:
-    """The node owning time when the scenario does not name it: ``sim``/``msv_sim``, or the one running
-    ``msv-sim``, or the first node."""
-    for n in nodes:
-        if n.name in ("sim", "msv_sim"):
-            return n.name
-    for n in nodes:
-        if any(Path(c).name == "msv-sim" or c == "msv_sim.node" for c in n.command):
-            return n.name
-    return nodes[0].name
+    """The file of a scenario name or path (:func:`msv_tools.scenario.find_scenario`)."""
+    return find_scenario(name_or_path)
 
 
 def write_params_file(scenario: Scenario, path: Path) -> None:
-    """The params file of all nodes, keyed by fully qualified node names (``/msv/sim``)."""
-    ns = scenario.namespace.rstrip("/")
-    doc = {}
-    for node, values in scenario.parameters.items():
-        key = node if node == "/**" else f"{ns}/{node}"
-        doc[key] = {"ros__parameters": values}
-    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    """The params file of all nodes (the values given to them), keyed by fully qualified node names."""
+    scenario.write_params_file(path)
 
 
 def _summary_function(spec: str) -> Callable[[Path, Mapping[str, Any]], str]:
@@ -591,6 +412,7 @@ def launch_scenario(
     """
     console = console or sys.stdout
     sc = load_scenario(name, overrides, duration=duration, mode=mode, seed=seed)
+    commands = {spec.name: spec.command for spec in sc.nodes}  # every executable found before anything starts
     composed = sc.compose if compose is None else compose
     if busy_poll and not composed:
         raise ScenarioError("busy polling needs the nodes composed (--compose): one polling process per node "
@@ -607,7 +429,11 @@ def launch_scenario(
     logs = Path(log_dir) if log_dir is not None else REPO / "build" / "logs" / stem
     logs.mkdir(parents=True, exist_ok=True)
     params_file = logs / "params.yaml"
-    write_params_file(sc, params_file)
+    write_params_file(sc, params_file)  # what each node is given
+    run_params = sc.write_params_file(logs / "run_params.yaml", resolved=True)  # every value each node will hold
+    scenario_file = sc.path if sc.path is not None else logs / "scenario.yaml"
+    if sc.path is None:
+        scenario_file.write_text(sc.text)
     env = child_env(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # the launcher's own /clock subscription
     stop = stop_event or threading.Event()
@@ -634,7 +460,9 @@ def launch_scenario(
                    "-o", str(bag), "--ready-file", str(ready), "--status-file", str(status_file),
                    "--metadata", f"scenario={sc.name}", "--metadata", f"mode={sc.mode.value}",
                    "--metadata", f"seed={'' if seed is None else seed}",
-                   "--metadata", f"final_time={sc.final_time}", "--metadata", f"domain_id={domain}"]
+                   "--metadata", f"final_time={sc.final_time}", "--metadata", f"domain_id={domain}",
+                   "--run-params", str(run_params), "--scenario-file", str(scenario_file),
+                   "--scenario-name", sc.name]
             recorder = _Proc(RECORDER, cmd, env, logs, quiet, console)
             deadline = time.monotonic() + ready_timeout
             while not ready.exists():
@@ -651,7 +479,7 @@ def launch_scenario(
             say(f"nodes composed in one process ({CONTAINER}): {', '.join(s.name for s in sc.nodes)}")
         else:
             for spec in sc.nodes:
-                cmd = [*spec.command, *ros_args, "-r", f"__node:={spec.name}"]
+                cmd = [*commands[spec.name], *ros_args, "-r", f"__node:={spec.name}"]
                 if spec.use_sim_time:
                     cmd += ["-p", "use_sim_time:=true"]
                 procs.append(_Proc(spec.name, cmd, env, logs, quiet, console))
@@ -793,7 +621,8 @@ def _fmt(t: float | None) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="msv-launch", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", help="scenario name (config/scenarios/<name>.yaml) or YAML path")
+    p.add_argument("scenario", help="scenario name (config/scenarios/<name>.yaml, MSV_SCENARIO_PATH, the packaged "
+                                    "scenarios) or YAML path")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--realtime", dest="mode", action="store_const", const=Mode.REALTIME)
     g.add_argument("--lockstep", dest="mode", action="store_const", const=Mode.LOCKSTEP)
@@ -804,7 +633,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="bag file (default <bag-dir>/<scenario>-<UTC>.mcap)")
     p.add_argument("--no-record", action="store_true")
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
-                   help="override a node parameter (YAML value), repeatable")
+                   help="override a node parameter (YAML value), repeatable; shared.NAME=VALUE sets a shared "
+                        "value (u0, pose_period) for every node that takes it. Unknown names and invalid values "
+                        "are refused before anything starts")
     p.add_argument("--log-dir", help="node logs (default build/logs/<run>)")
     p.add_argument("-q", "--quiet", action="store_true", help="node output only to the log files")
     p.add_argument("--timeout", type=float, help="wall-time limit [s]")
@@ -843,7 +674,8 @@ def main(args: list[str] | None = None) -> int:
             compose=opts.compose, busy_poll=opts.busy_poll,
         )
     except ScenarioError as e:
-        print(f"msv-launch: {e}", file=sys.stderr)
+        for line in str(e).splitlines():
+            print(f"msv-launch: {line}", file=sys.stderr)
         return 2
     return result.returncode
 

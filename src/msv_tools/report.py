@@ -29,7 +29,6 @@ matplotlib.use("Agg")  # files only, never a display
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
@@ -43,8 +42,6 @@ from msv_tools.bag import Bag, BagError, read_bag  # noqa: E402
 from msv_tools.dp_analysis import DPKpis, DPRun, Series, compute_kpis, load_dp_run  # noqa: E402
 from msv_tools.pf_analysis import TRUTH_CSV, PFKpis, PFRun, load_pf_run  # noqa: E402
 from msv_tools.pf_analysis import compute_kpis as compute_pf_kpis  # noqa: E402
-
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "config" / "scenarios"
 
 EXIT_OK, EXIT_BAD_BAG = 0, 2
 
@@ -109,6 +106,9 @@ class Report:
     lines: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     kpis: DPKpis | None = None
+    banner: str = ""  # "truncated at t = ... s ..." of a bag that ends early: first KPI line, on every figure
+    warnings: list[str] = field(default_factory=list)  # one line each, printed to stderr
+    sim_parameters: dict[str, Any] = field(default_factory=dict)  # msv_sim's parameters of the run
 
 
 # ------------------------------------------------------------------------------------------ detection
@@ -155,13 +155,52 @@ def detect_family(bag: Bag) -> Family:
 
 
 def _scenario_sim_parameters(bag: Bag) -> dict[str, Any]:
-    """``msv_sim: ros__parameters`` of the scenario named in the bag's metadata ({} if unknown)."""
-    name = next((md.get("scenario") for md in bag.metadata.values() if "scenario" in md), None)
-    path = SCENARIO_DIR / f"{name}.yaml" if name else None
-    if path is None or not path.exists():
+    """Every parameter of ``msv_sim`` in the scenario named in the bag's metadata ({} if unknown)."""
+    from msv_tools.scenario import ScenarioError, node_parameters_of, scenario_of_bag
+
+    name = scenario_of_bag(bag.metadata)
+    try:
+        return node_parameters_of(name, "msv_sim") if name else {}
+    except ScenarioError:
         return {}
-    doc = yaml.safe_load(path.read_text()) or {}
-    return ((doc.get("parameters") or {}).get("msv_sim") or {}).get("ros__parameters") or {}
+
+
+# the simulator parameters a report states (what the run was made with; units for the line)
+REPORTED_SIM_PARAMETERS = (("wind_mode", ""), ("wind_speed", " m/s"), ("wind_direction", " rad"),
+                           ("pose_std", ""), ("wind_sensor_std", ""), ("extra_disturbance_ned", " N"),
+                           ("dt", " s"), ("seed", ""))
+
+
+def run_sim_parameters(bag: Bag, report: Report) -> dict[str, Any]:
+    """``msv_sim``'s parameters of the run, as recorded in the bag at its start (defaults, scenario file and
+    ``--set`` overrides applied). A bag recorded without them: the scenario file named in the bag as it is
+    now, with a warning in ``report.warnings``."""
+    params = bag.node_parameters("msv_sim")
+    if params is not None:
+        report.lines.append("run parameters (from the bag): msv_sim " + _parameter_text(params))
+        return params
+    params = _scenario_sim_parameters(bag)
+    report.warnings.append(f"{bag.path.name}: no run parameters recorded in the bag; using the scenario file "
+                           f"as it is now ({'found' if params else 'not found'}), which may differ from the run")
+    if params:
+        report.lines.append("run parameters (from today's scenario file, not the bag): msv_sim "
+                            + _parameter_text(params))
+    return params
+
+
+def _parameter_text(params: dict[str, Any]) -> str:
+    return ", ".join(f"{k} {params[k]}{unit}" for k, unit in REPORTED_SIM_PARAMETERS if k in params)
+
+
+def _begin(report: Report, bag: Bag) -> None:
+    """What every report states first: the truncation banner, the run's parameters."""
+    from msv_tools.recover import truncation_note
+
+    note = truncation_note(bag)
+    if note:
+        report.banner = f"TRUNCATED BAG: {note}; KPIs and figures cover only the recorded part"
+        report.lines.append(report.banner)
+    report.sim_parameters = run_sim_parameters(bag, report)
 
 
 def _reference(run: DPRun) -> convert.ReferenceSamples | None:
@@ -191,6 +230,9 @@ def _deg_cols(a: np.ndarray, cols: Sequence[int]) -> np.ndarray:
 
 
 def _save(fig: Figure, path: Path, dpi: int, report: Report) -> None:
+    if report.banner:
+        fig.text(0.5, 0.995, report.banner, ha="center", va="top", fontsize=9, color="white", weight="bold",
+                 bbox={"facecolor": "tab:red", "edgecolor": "none", "pad": 3})
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     report.figures.append(path)
@@ -449,7 +491,7 @@ def _true_std(cfg_value: tuple[float, ...] | None, scenario: dict[str, Any], key
 
 def _fig_adaptive_r(run: DPRun, cfg: ReportConfig, out: Path, report: Report) -> None:
     """Fig. 9.4 / 9.8: adaptive sqrt(diag R) (EWMA (8.20)) against the true noise std."""
-    scenario = _scenario_sim_parameters(run.bag)
+    scenario = report.sim_parameters
     r_pose = run.diag_series("msv_estimator", "r_std_pose")
     r_wind = run.diag_series("msv_estimator", "r_std_wind")
     if r_pose.t.size == 0:
@@ -512,6 +554,7 @@ def dp_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
     report = Report(Family.DP, out)
     if run.truth.t.size == 0:
         raise ReportError(f"{path.name}: no sim/ground_truth messages")
+    _begin(report, run.bag)
     vessel = CyberShip2()
     kpis, ref = dp_run_kpis(run, vessel)
     if ref is None:
@@ -967,6 +1010,7 @@ def pf_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
     out = cfg.out_dir or path.with_name(f"{path.stem}_report")
     out.mkdir(parents=True, exist_ok=True)
     report = Report(Family.PF, out)
+    _begin(report, run.bag)
     report.lines.extend(kpis.lines())
     ais = ais_tracks(run.bag)
     _fig_ne_plane(run, ais, cfg, out, report)
@@ -996,7 +1040,7 @@ def make_report(path: str | Path, cfg: ReportConfig | None = None, family: Famil
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="msv-report", description=__doc__.split("\n", 1)[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("bag", type=Path, help="an MCAP bag recorded by msv-launch / msv-record")
+    ap.add_argument("bag", type=Path, help="a bag (directory or .mcap) recorded by msv-launch / msv-record")
     ap.add_argument("-o", "--out", type=Path, default=None, help="figure directory (default: <bag stem>_report/)")
     ap.add_argument("--family", choices=[f.value for f in Family], default=None,
                     help="skip the detection (dp / pf)")
@@ -1016,14 +1060,19 @@ def main(argv: list[str] | None = None) -> int:
                        pose_std_true=tuple(opts.pose_std) if opts.pose_std else None,
                        wind_std_true=tuple(opts.wind_std) if opts.wind_std else None,
                        snapshots=tuple(opts.snapshots) if opts.snapshots else None, truth_csv=opts.truth)
-    if not opts.bag.is_file():
-        print(f"msv-report: {opts.bag}: no such file", file=sys.stderr)
+    if not opts.bag.exists():
+        print(f"msv-report: {opts.bag}: no such file or directory", file=sys.stderr)
         return EXIT_BAD_BAG
     try:
         report = make_report(opts.bag, cfg, Family(opts.family) if opts.family else None)
     except ReportError as e:
         print(f"msv-report: {e}", file=sys.stderr)
         return EXIT_BAD_BAG
+    except (BagError, OSError) as e:
+        print(f"msv-report: {opts.bag}: cannot read the bag: {e}", file=sys.stderr)
+        return EXIT_BAD_BAG
+    for w in report.warnings:
+        print(f"msv-report: warning: {w}", file=sys.stderr)
     print(f"{opts.bag.name}: {report.family.value.upper()} run, figures in {report.out_dir}")
     for line in report.lines:
         print(f"  {line}")
@@ -1036,3 +1085,7 @@ def main(argv: list[str] | None = None) -> int:
 
 __all__ = ["Family", "Report", "ReportConfig", "ReportError", "detect_family", "dp_report", "main", "make_report",
            "ais_tracks", "pf_report"]
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -51,8 +51,17 @@ def test_launch_runs_to_final_time_and_records(tmp_path, ros_domain):
     assert 0.9 * bag.count("sim/ground_truth") <= int(count_file.read_text()) <= bag.count("sim/ground_truth")
     assert "real-time factor" in res.summary and "/msv/sim/ground_truth" in res.summary
     params = yaml.safe_load((tmp_path / "logs" / "params.yaml").read_text())
-    assert params["/msv/sim"]["ros__parameters"]["mode"] == "realtime"
+    assert params["/msv/sim"]["ros__parameters"]["final_time"] == 2.0  # --duration, given to the sim node
     assert params["/msv/listener"]["ros__parameters"]["count_file"] == str(count_file)
+    # every node's resolved parameters (defaults included) and the scenario's text are in the bag
+    from msv_tools.scenario import find_scenario
+    from msv_tools.smoke import SmokeSimConfig
+
+    sim = bag.node_parameters("sim")
+    assert sim is not None and sim["speed"] == 4.0 and sim["final_time"] == 2.0 and sim["use_sim_time"] is True
+    assert sim["crash_at"] == SmokeSimConfig().crash_at  # a default nobody set
+    assert bag.node_parameters("listener")["count_file"] == str(count_file)
+    assert bag.scenario_text == find_scenario("_smoke").read_text()
 
 
 def test_launch_reports_a_crashing_node(tmp_path, ros_domain):
@@ -210,5 +219,5 @@ def test_realtime_parameters_apply_only_in_realtime_runs(tmp_path):
     bad.write_text("scenario:\n  final_time: 1.0\n  nodes:\n    - {name: msv_sim, executable: msv-sim}\n"
                    "realtime_parameters:\n  nobody:\n    ros__parameters: {x: 1}\n")
     load_scenario(bad, mode=Mode.LOCKSTEP)  # not read in lockstep
-    with pytest.raises(ScenarioError, match="unknown node 'nobody'"):
+    with pytest.raises(ScenarioError, match="realtime_parameters.nobody: no such node"):
         load_scenario(bad, mode=Mode.REALTIME)
