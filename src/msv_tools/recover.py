@@ -20,6 +20,7 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from msv_tools.bag import Bag, BagError, BagWriter, bag_file, parse_qos_yaml, read_bag
 
@@ -28,26 +29,41 @@ EXIT_OK, EXIT_BAD_BAG = 0, 2
 
 
 def last_sim_time(bag: Bag) -> float | None:
-    """The simulated time the bag's data ends at [s]: the last ``/clock``, else the latest publish time of the
-    stamped topics (publish_time = header stamp); None for a bag without messages."""
+    """The simulated time the bag's data ends at [s]: the last ``/clock``, else the latest header stamp of the
+    stamped topics (publish_time differs from the receive time); None without either."""
     clock = bag.raw.get("/clock") or []
     if clock:
         return max(r.publish_time for r in clock) * 1e-9
-    stamps = [r.publish_time for raws in bag.raw.values() for r in raws[-1:]]
+    stamps = [r.publish_time for raws in bag.raw.values() for r in raws if r.publish_time != r.log_time]
     return max(stamps) * 1e-9 if stamps else None
 
 
 def truncation_note(bag: Bag) -> str:
-    """'' for a complete bag; else one line: ``truncated at t = ... s`` (the recording ended early: recorder
-    killed, file cut, or recovered from such a file) with what is known of the cause."""
+    """'' for a complete bag; else one line: ``truncated at t = ... s`` (simulated time; for a bag without any,
+    seconds of recording) for a recording that ended early (recorder killed, file cut, or recovered from such
+    a file), with what is known of the cause."""
     recovered = bag.metadata.get(RECOVERED_RECORD)
     if not bag.truncated and recovered is None:
         return ""
     t = last_sim_time(bag)
-    at = f"truncated at t = {t:.2f} s" if t is not None else "truncated before its first message"
+    times = [r.log_time for raws in bag.raw.values() for r in raws]
+    if t is not None:
+        at = f"truncated at t = {t:.2f} s"
+    elif times:
+        at = f"truncated at t = {(max(times) - min(times)) * 1e-9:.2f} s of recording (wall time; no sim time)"
+    else:
+        at = "truncated before its first message"
     if recovered is not None:
         return f"{at} (recovered from a recording that ended without its summary)"
     return f"{at} (no valid end: {bag.error or 'no summary'}; read up to its last complete chunk)"
+
+
+def _profiles(text: str) -> list[Any]:
+    """The recorded profiles; none for text that is not rosbag2's form (bags of older recorders)."""
+    try:
+        return parse_qos_yaml(text)
+    except BagError:
+        return []
 
 
 @dataclass
@@ -81,7 +97,7 @@ def recover(path: str | Path, force: bool = False) -> Recovered:
             if name not in ("rosbag2", RECOVERED_RECORD):
                 writer.add_metadata(name, md)
         for name, info in bag.topics.items():
-            writer.add_topic(name, info.type, parse_qos_yaml(info.qos), info.type_hash,
+            writer.add_topic(name, info.type, _profiles(info.qos), info.type_hash,
                              definition=bag.schemas.get(info.type))
         events = sorted(((r.log_time, r.publish_time, name, r.data) for name, raws in bag.raw.items()
                          for r in raws), key=lambda e: e[0])
@@ -124,7 +140,7 @@ def info(path: str | Path) -> str:
     if note:
         lines.append(f"  {note}")
     for name, t in sorted(bag.topics.items()):
-        profiles = parse_qos_yaml(t.qos) if t.qos else []
+        profiles = _profiles(t.qos)
         qos = "; ".join(f"{p.reliability.name.lower()} {p.durability.name.lower()} {p.history.name.lower()} "
                         f"{p.depth}" for p in profiles) or "no QoS recorded"
         lines.append(f"  {name:<42} {t.count:>7}  {t.type}  [{qos}]")
