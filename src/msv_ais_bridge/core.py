@@ -128,6 +128,8 @@ class AisBridge:
             values[key] = self.tracker.stats.get(key, 0)
         for mt, n in sorted(self.decoder.decoded_by_type.items()):
             values[f"decoded_type_{mt}"] = n
+        for st, n in sorted(self.tracker.ship_types().items()):  # targets by ITU ship type (0: unknown)
+            values[f"ship_type_{st}"] = n
         return values
 
     def close(self) -> None:

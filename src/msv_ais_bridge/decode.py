@@ -11,9 +11,10 @@ bridge needs around it:
   interleaved in one feed are never mixed;
 - checksum failures, garbage, truncated sentences and payloads counted by :class:`DropReason` and dropped;
 - message types 1/2/3 (class A position), 5 (class A static, two-part), 18/19 (class B position, 19 with
-  static data) and 24 (class B static, parts A/B) mapped to :class:`PositionReport` / :class:`StaticReport` in
-  SI units and the thesis's NED angles (heading and course clockwise from north, rad), with the AIS "not
-  available" codes (lat 91, lon 181, heading 511, SOG 102.3 kn, COG 360) turned into NaN or a drop.
+  static data), 24 (class B static, parts A/B) and 27 (long-range position, 1/10 min resolution) mapped
+  to :class:`PositionReport` / :class:`StaticReport` (with the ITU ship type of 5, 19 and 24 B) in SI units
+  and the thesis's NED angles (heading and course clockwise from north, rad), with the AIS "not available"
+  codes (lat 91, lon 181, heading 511, SOG 102.3 kn, COG 360) turned into NaN or a drop.
 
 The thesis (Sec. 10.2) takes obstacle data from AIS; it does not specify the decoding, which follows
 ITU-R M.1371-5 as pyais implements it.
@@ -52,8 +53,10 @@ PAYLOAD_ALPHABET = bytes(range(0x30, 0x58)) + bytes(range(0x60, 0x78))
 _FILL_BITS = b"012345"
 _VDM_VDO = (b"VDM", b"VDO")
 
-POSITION_TYPES = frozenset({1, 2, 3, 18, 19})
+POSITION_TYPES = frozenset({1, 2, 3, 18, 19, 27})
 STATIC_TYPES = frozenset({5, 19, 24})
+# type 27 (long-range broadcast, ITU-R M.1371-5 Annex 4): SOG in whole knots, 63 n/a; COG in whole degrees, 511 n/a
+LONG_RANGE_SOG_NOT_AVAILABLE_KN = 63.0
 NAN = float("nan")
 
 
@@ -80,7 +83,7 @@ class DropReason(enum.Enum):
 
 
 class PositionReport(NamedTuple):
-    """A position report (types 1/2/3/18/19) in SI units.
+    """A position report (types 1/2/3/18/19/27) in SI units.
 
     Attributes
     ----------
@@ -107,17 +110,20 @@ class PositionReport(NamedTuple):
 
 
 class StaticReport(NamedTuple):
-    """Static data (types 5, 19, 24): name and/or the antenna position on the hull.
+    """Static data (types 5, 19, 24): name, the antenna position on the hull, the ship type.
 
     ``dims`` is (A, B, C, D) in m: distances from the position reference point to bow, stern, port and
     starboard; ``None`` where not given (all zero means "not available" in AIS). ``name`` is ``None`` where
-    the message carries no name (type 24 part B) and ``""`` where the name field is empty.
+    the message carries no name (type 24 part B) and ``""`` where the name field is empty. ``ship_type`` is
+    the ITU-R M.1371-5 type of ship and cargo (1-99, e.g. 70 cargo, 80 tanker, 37 pleasure craft); ``None``
+    where the message carries none (type 24 part A) or it is 0 (not available).
     """
 
     mmsi: int
     t: float
     name: str | None
     dims: tuple[float, float, float, float] | None
+    ship_type: int | None = None
 
 
 Report = PositionReport | StaticReport
@@ -191,6 +197,15 @@ def _angle(deg: float | None, not_available: float) -> float:
     if deg is None or deg >= not_available or deg < 0.0:
         return NAN
     return deg * DEG
+
+
+def _ship_type(v: Any) -> int | None:
+    """ITU ship type 1-99, or None (0 = not available, or out of range)."""
+    try:
+        n = int(v)
+    except (TypeError, ValueError):
+        return None
+    return n if 1 <= n <= 99 else None
 
 
 def _dims(a: int | None, b: int | None, c: int | None, d: int | None) -> tuple[float, float, float, float] | None:
@@ -358,6 +373,10 @@ class NmeaDecoder:
                 self.drops[DropReason.POSITION_NOT_AVAILABLE] += 1
                 return ()
             speed = m.speed
+            if mt == 27:  # long range: 1/10 min position, whole knots and degrees, no heading
+                sog = NAN if speed is None or speed >= LONG_RANGE_SOG_NOT_AVAILABLE_KN or speed < 0 else speed * KNOT
+                return (PositionReport(m.mmsi, t, lat, lon, sog,
+                                       _angle(m.course, COG_NOT_AVAILABLE_DEG), NAN),)  # 511 n/a
             sog = NAN if speed is None or speed >= SOG_NOT_AVAILABLE_KN or speed < 0.0 else speed * KNOT
             heading = m.heading
             hdg = NAN if heading is None or heading > 359 else heading * DEG
@@ -365,7 +384,7 @@ class NmeaDecoder:
             if mt == 19:
                 name = m.shipname
                 static = StaticReport(m.mmsi, t, None if name is None else name.strip(),
-                                      _dims(m.to_bow, m.to_stern, m.to_port, m.to_starboard))
+                                      _dims(m.to_bow, m.to_stern, m.to_port, m.to_starboard), _ship_type(m.ship_type))
                 return pos, static
             return (pos,)
         if mt == 5:
@@ -374,7 +393,7 @@ class NmeaDecoder:
                 return ()
             name = m.shipname
             return (StaticReport(m.mmsi, t, None if name is None else name.strip(),
-                                 _dims(m.to_bow, m.to_stern, m.to_port, m.to_starboard)),)
+                                 _dims(m.to_bow, m.to_stern, m.to_port, m.to_starboard), _ship_type(m.ship_type)),)
         if mt == 24:
             if m.mmsi is None:
                 self.drops[DropReason.TRUNCATED] += 1
@@ -384,6 +403,7 @@ class NmeaDecoder:
                 return (StaticReport(m.mmsi, t, None if name is None else name.strip(), None),)
             dims = _dims(getattr(m, "to_bow", None), getattr(m, "to_stern", None),
                          getattr(m, "to_port", None), getattr(m, "to_starboard", None))
-            return (StaticReport(m.mmsi, t, None, dims),) if dims is not None else ()
+            ship_type = _ship_type(getattr(m, "ship_type", None))  # part B carries the type of ship
+            return (StaticReport(m.mmsi, t, None, dims, ship_type),) if dims is not None or ship_type else ()
         self.drops[DropReason.UNSUPPORTED_TYPE] += 1
         return ()

@@ -3,7 +3,8 @@
 Layout (DESIGN.md, docs/AIS.md), per target with marker id = MMSI and ``header.stamp`` = report time, all in
 ``map`` (ENU): a LINE_STRIP footprint (ns ``footprint``; pose = target pose, points = closed polygon in body
 FLU), an ARROW from the position to position + velocity·1 s (ns ``velocity``; identity pose, points in
-``map``), a TEXT_VIEW_FACING name (ns ``name``). Dropped targets get one DELETE marker per namespace.
+``map``), a TEXT_VIEW_FACING label (ns ``name``: the name, then ``type <n> <pyais ShipType name>``).
+Dropped targets get one DELETE marker per namespace.
 The inverse is :func:`msv_ais_bridge.obstacles.obstacles_from_marker_array`.
 """
 
@@ -14,10 +15,11 @@ from collections.abc import Iterable
 
 import numpy as np
 from geometry_msgs.msg import Point
+from pyais.constants import ShipType
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from msv_ais_bridge.obstacles import FOOTPRINT_NS, NAME_NS, VELOCITY_NS, Obstacle
+from msv_ais_bridge.obstacles import FOOTPRINT_NS, NAME_NS, VELOCITY_NS, Obstacle, label_lines
 from msv_model.frames import pose_ned_to_enu, yaw_to_quaternion
 from msv_ros.convert import MAP_FRAME, marker, to_stamp
 
@@ -26,6 +28,16 @@ VELOCITY_COLOR = ColorRGBA(r=0.3, g=0.6, b=1.0, a=1.0)
 NAME_COLOR = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
 LINE_WIDTH = 1.0  # m
 TEXT_HEIGHT = 8.0  # m
+
+
+def ship_type_text(ship_type: int) -> str:
+    """pyais's name of an ITU ship type (``Cargo``, ``Tanker``, ``PleasureCraft``; "" for 0 or unknown)."""
+    if not 1 <= ship_type <= 99:
+        return ""
+    try:
+        return ShipType(ship_type).name
+    except ValueError:
+        return ""
 
 
 def obstacle_markers(ob: Obstacle, frame_id: str = MAP_FRAME) -> list[Marker]:
@@ -53,7 +65,7 @@ def obstacle_markers(ob: Obstacle, frame_id: str = MAP_FRAME) -> list[Marker]:
 
     text = marker(NAME_NS, ob.mmsi, Marker.TEXT_VIEW_FACING, stamp, frame_id)
     text.pose.position.x, text.pose.position.y, text.pose.position.z = float(x_e), float(y_n), 10.0
-    text.text = ob.name
+    text.text = "\n".join(label_lines(ob, ship_type_text(ob.ship_type)))
     text.scale.z = TEXT_HEIGHT
     text.color = NAME_COLOR
     return [fp, arrow, text]

@@ -17,13 +17,15 @@ module imports no message package. Marker layout (see docs/AIS.md):
   frame, i.e. body FLU (x forward, y left);
 - ns ``velocity``, ARROW, identity pose, ``points`` = [p, p + v·1 s] in ``map`` (ENU), v = averaged speed
   along the course over ground;
-- ns ``name``, TEXT_VIEW_FACING, ``text`` = vessel name (empty when the name is unknown).
+- ns ``name``, TEXT_VIEW_FACING, ``text`` = lines: the vessel name (empty when unknown), then
+  ``type <n> <description>`` when the ship type is known (:func:`label_lines` / :func:`parse_label`).
 """
 
 from __future__ import annotations
 
 import enum
 import math
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -72,6 +74,8 @@ class Obstacle:
         Convex footprint in body FRD [forward, starboard], m, chart-counter-clockwise (see module doc).
     name : str
         Vessel name ("" when unknown).
+    ship_type : int
+        ITU-R M.1371-5 type of ship and cargo (1-99: 70 cargo, 80 tanker, 37 pleasure craft, ...; 0 unknown).
     """
 
     mmsi: int
@@ -82,6 +86,7 @@ class Obstacle:
     course: float
     polygon: np.ndarray
     name: str = ""
+    ship_type: int = 0
 
     @property
     def velocity(self) -> np.ndarray:
@@ -137,6 +142,30 @@ def predict_polygons(obstacle: Obstacle, times: np.ndarray | Iterable[float],
     return pos[:, None, :] + world[None, :, :]
 
 
+_TYPE_LINE = re.compile(r"type (\d{1,2})\b")
+
+
+def label_lines(ob: Obstacle, type_text: str = "") -> list[str]:
+    """Lines of the ``name`` marker's text: the name, then ``type <n> <type_text>`` if the type is known.
+
+    AIS names are 6-bit text (no line breaks), so the first line is always the whole name."""
+    lines = [ob.name]
+    if ob.ship_type:
+        lines.append(f"type {ob.ship_type} {type_text}".rstrip())
+    return lines
+
+
+def parse_label(text: str) -> tuple[str, int]:
+    """(name, ship type) back from the ``name`` marker's text (inverse of :func:`label_lines`)."""
+    lines = text.split("\n")
+    ship_type = 0
+    for line in lines[1:]:
+        m = _TYPE_LINE.match(line)
+        if m:
+            ship_type = int(m.group(1))
+    return lines[0], ship_type
+
+
 def _stamp_seconds(stamp: Any) -> float:
     return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
 
@@ -163,7 +192,7 @@ def obstacles_from_marker_array(msg: Any) -> tuple[list[Obstacle], list[int]]:
     """
     footprints: dict[int, Any] = {}
     arrows: dict[int, Any] = {}
-    names: dict[int, str] = {}
+    labels: dict[int, tuple[str, int]] = {}
     deleted: list[int] = []
     for m in msg.markers:
         if m.action == MARKER_DELETE:
@@ -175,7 +204,7 @@ def obstacles_from_marker_array(msg: Any) -> tuple[list[Obstacle], list[int]]:
         elif m.ns == VELOCITY_NS and len(m.points) >= 2:
             arrows[int(m.id)] = m
         elif m.ns == NAME_NS:
-            names[int(m.id)] = str(m.text)
+            labels[int(m.id)] = parse_label(str(m.text))
     out: list[Obstacle] = []
     for mmsi, m in footprints.items():
         q = m.pose.orientation
@@ -193,7 +222,8 @@ def obstacles_from_marker_array(msg: Any) -> tuple[list[Obstacle], list[int]]:
             sog = math.hypot(v_e, v_n)
             if sog > 0.0:
                 course = math.atan2(v_e, v_n) % (2.0 * math.pi)
+        name, ship_type = labels.get(mmsi, ("", 0))
         out.append(Obstacle(mmsi=mmsi, t_report=_stamp_seconds(m.header.stamp), position=ned[:2].copy(),
                             heading=float(ned[2]) % (2.0 * math.pi), sog=sog, course=course,
-                            polygon=polygon_frd, name=names.get(mmsi, "")))
+                            polygon=polygon_frd, name=name, ship_type=ship_type))
     return out, deleted

@@ -107,7 +107,7 @@ def footprint(dims: tuple[float, float, float, float] | None, default_length: fl
 class Track:
     """State of one target (mutable, updated in place for speed)."""
 
-    __slots__ = ("mmsi", "t", "lat", "lon", "sog", "cog", "heading", "name", "dims", "samples",
+    __slots__ = ("mmsi", "t", "lat", "lon", "sog", "cog", "heading", "name", "dims", "ship_type", "samples",
                  "in_range_since", "reports", "polygon")
 
     def __init__(self, mmsi: int, max_samples: int) -> None:
@@ -120,6 +120,7 @@ class Track:
         self.heading = math.nan
         self.name = ""
         self.dims: tuple[float, float, float, float] | None = None
+        self.ship_type = 0  # ITU type of ship and cargo, 0: not available
         self.samples: deque[tuple[float, float]] = deque(maxlen=max_samples)  # (t, sog)
         self.in_range_since: float | None = None
         self.reports = 0
@@ -220,6 +221,8 @@ class Tracker:
         if r.dims is not None and r.dims != tr.dims:
             tr.dims = r.dims
             tr.polygon = None
+        if r.ship_type:
+            tr.ship_type = r.ship_type
         self.stats["static_reports"] += 1
         return True
 
@@ -276,7 +279,8 @@ class Tracker:
                     tr.polygon = footprint(tr.dims, cfg.default_length, cfg.default_beam, cfg.bow_fraction)
                 obstacles.append(Obstacle(mmsi=tr.mmsi, t_report=tr.t, position=ned[k].copy(),
                                           heading=tr.heading, sog=self.averaged_speed(tr, t_now),
-                                          course=tr.cog, polygon=tr.polygon, name=tr.name))
+                                          course=tr.cog, polygon=tr.polygon, name=tr.name,
+                                          ship_type=tr.ship_type))
                 published.add(tr.mmsi)
             self.stats["out_of_range"] = int(len(live) - int(in_range.sum()))
         else:
@@ -284,6 +288,10 @@ class Tracker:
         deleted.extend(sorted(self._published - published))
         self._published = published
         return Snapshot(t=t_now, obstacles=obstacles, deleted=deleted)
+
+    def ship_types(self) -> Counter[int]:
+        """Tracks with a position by ITU ship type (0: not known)."""
+        return Counter(tr.ship_type for tr in self.tracks.values() if tr.has_position)
 
     @property
     def n_targets(self) -> int:

@@ -18,7 +18,8 @@ from pyais.encode import encode_dict
 from pyais.util import checksum as xor_checksum
 
 from msv_ais_bridge.core import AisBridge, SourceConfig
-from msv_ais_bridge.decode import DropReason, NmeaDecoder, PositionReport
+from msv_ais_bridge.decode import KNOT, DropReason, NmeaDecoder, PositionReport
+from msv_ais_bridge.obstacles import obstacles_from_marker_array
 from msv_ais_bridge.sources import CsvSource, NmeaLogSource, UdpSource
 from msv_ais_bridge.tracks import TrackerConfig
 from msv_model.frames import ned_to_geodetic
@@ -270,8 +271,44 @@ def pos(mmsi: int, t: float, north: float, east: float, sog: float = 0.0, cog_de
 
 
 # ------------------------------------------------------------------------------ ship type and type 27
+def test_ship_type_kept_in_track_markers_and_diagnostics(tmp_path: Path) -> None:
+    t19 = {"type": 19, "mmsi": 211000019, "lat": 54.367, "lon": 10.139, "speed": 3.0, "course": 90.0,
+           "heading": 91, "shipname": "BEE", "to_bow": 6, "to_stern": 4, "to_port": 1, "to_starboard": 2,
+           "ship_type": 37}
+    t24b = {"type": 24, "mmsi": 211000024, "partno": 1, "ship_type": 36, "to_bow": 5, "to_stern": 3,
+            "to_port": 1, "to_starboard": 1}
+    t18 = {"type": 18, "mmsi": 211000024, "lat": 54.3671, "lon": 10.139, "speed": 4.0, "course": 45.0,
+           "heading": 44}
+    lines = [*vdm(STATIC5, seq_id=1), vdm(POS)[0], vdm(t19)[0], vdm(t24b)[0], vdm(t18)[0]]
+    bridge = AisBridge(SourceConfig(path=str(write(tmp_path, lines))), TrackerConfig())
+    snap = bridge.step(10.0)
+    by = {o.mmsi: o for o in snap.obstacles}
+    assert {m: o.ship_type for m, o in by.items()} == {211000001: 70, 211000019: 37, 211000024: 36}
+    assert bridge.tracker.tracks[211000001].ship_type == 70
+    from msv_ais_bridge.msg import marker_array
+
+    msg = marker_array(snap.obstacles, [], 10.0)
+    text = next(m.text for m in msg.markers if m.ns == "name" and m.id == 211000001)
+    assert text.splitlines() == ["FIRST", "type 70 Cargo"]
+    back, _ = obstacles_from_marker_array(msg)
+    assert {o.mmsi: (o.name, o.ship_type) for o in back} == {211000001: ("FIRST", 70), 211000019: ("BEE", 37),
+                                                            211000024: ("", 36)}
+    diag = bridge.diagnostics(10.0, snap)
+    assert (diag["ship_type_70"], diag["ship_type_37"], diag["ship_type_36"]) == (1, 1, 1)
 
 
+def test_type27_long_range_position_is_used() -> None:
+    t27 = {"type": 27, "mmsi": 211000027, "lat": 54.3667, "lon": 10.1391, "speed": 12, "course": 181,
+           "status": 0}
+    dec = NmeaDecoder()
+    (r,) = dec.feed(vdm(t27)[0].encode(), 5.0)
+    assert isinstance(r, PositionReport) and r.mmsi == 211000027
+    assert (r.lat, r.lon) == pytest.approx((54.3667, 10.1391), abs=1.0 / 600.0)  # 1/10 min resolution
+    assert r.sog == pytest.approx(12 * KNOT) and r.cog == pytest.approx(math.radians(181.0))
+    assert math.isnan(r.heading)
+    na = dec.feed(vdm(dict(t27, speed=63, course=511))[0].encode(), 6.0)[0]
+    assert math.isnan(na.sog) and math.isnan(na.cog)
+    assert dec.decoded_by_type == Counter({27: 2}) and sum(dec.drops.values()) == 0
 
 
 # -------------------------------------------------------------------------------------- diagnostics
