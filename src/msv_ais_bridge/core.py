@@ -123,7 +123,9 @@ class AisBridge:
         }
         for reason in DropReason:
             values[f"dropped_{reason.value}"] = drops.get(reason, 0)
-        for key in ("stale_dropped", "evicted", "out_of_range", "sog_not_available",
+        values["static_known"] = len(self.tracker.static)  # MMSIs with static data in the store
+        for key in ("stale_dropped", "evicted", "static_expired", "static_evicted", "out_of_range",
+                    "sog_not_available",
                     "heading_not_available", "cog_not_available"):
             values[key] = self.tracker.stats.get(key, 0)
         for mt, n in sorted(self.decoder.decoded_by_type.items()):

@@ -9,7 +9,7 @@ based on the most recent transmitted data". :meth:`Tracker.snapshot` implements 
 Per report the tracker does O(1) work and no coordinate conversion (AIS rates can be thousands of
 sentences per second); the geodetic → NED conversion runs vectorised over all targets in each snapshot.
 Memory is bounded: at most ``max_targets`` tracks (least recently updated evicted), at most
-``max_speed_samples`` speed samples per track.
+``max_speed_samples`` speed samples per track, static data of at most ``max_targets`` MMSIs.
 """
 
 from __future__ import annotations
@@ -36,8 +36,13 @@ class TrackerConfig:
     radar_range : float
         Targets farther than this from the own vessel are not published, m (``inf``: no limit).
     stale_timeout : float
-        A target without a report for this long is dropped, s. Class A ships at anchor or moored report
-        every 3 min (ITU-R M.1371-5), so the default keeps them through one lost report.
+        A target without a position report for this long is dropped, s. Class A ships at anchor or moored
+        report every 3 min (ITU-R M.1371-5), so the default keeps them through one lost report.
+    static_timeout : float
+        Static data (name, dimensions, ship type) are kept per MMSI this long after their last static report,
+        s, also while the MMSI has no track (before its first position, after a stale drop or an eviction),
+        for at most ``max_targets`` MMSIs (least recently updated dropped first). Class A ships send them
+        every 6 min; a target that comes back within the timeout has its name and hull again.
     speed_window : float
         Averaging window of the speed over ground, s (Sec. 10.2: one minute).
     max_targets : int
@@ -54,6 +59,7 @@ class TrackerConfig:
     origin_lon: float = 10.13914
     radar_range: float = 1500.0
     stale_timeout: float = 400.0
+    static_timeout: float = 21600.0
     speed_window: float = 60.0
     max_targets: int = 10000
     max_speed_samples: int = 128
@@ -64,7 +70,8 @@ class TrackerConfig:
     def __post_init__(self) -> None:
         if not (-90.0 <= self.origin_lat <= 90.0 and -180.0 <= self.origin_lon <= 180.0):
             raise ValueError(f"origin ({self.origin_lat}, {self.origin_lon}) is not a valid lat/lon in deg")
-        for name in ("radar_range", "stale_timeout", "speed_window", "default_length", "default_beam"):
+        for name in ("radar_range", "stale_timeout", "static_timeout", "speed_window", "default_length",
+                     "default_beam"):
             v = getattr(self, name)
             if not v > 0.0:
                 raise ValueError(f"{name} must be > 0, got {v}")
@@ -131,6 +138,18 @@ class Track:
         return self.reports > 0
 
 
+class StaticData:
+    """Static data of one MMSI (kept apart from its track, see ``TrackerConfig.static_timeout``)."""
+
+    __slots__ = ("t", "name", "dims", "ship_type")
+
+    def __init__(self) -> None:
+        self.t = -math.inf  # time of the last static report, s
+        self.name = ""
+        self.dims: tuple[float, float, float, float] | None = None
+        self.ship_type = 0
+
+
 @dataclass
 class Snapshot:
     """Targets to publish at time ``t`` and the MMSIs whose markers must be deleted."""
@@ -150,7 +169,8 @@ class Tracker:
 
     def __init__(self, config: TrackerConfig | None = None) -> None:
         self.config = config or TrackerConfig()
-        self.tracks: OrderedDict[int, Track] = OrderedDict()  # least recently updated first
+        self.tracks: OrderedDict[int, Track] = OrderedDict()  # least recently updated first; all with a position
+        self.static: OrderedDict[int, StaticData] = OrderedDict()  # per MMSI, least recently updated first
         self.drops: Counter[DropReason] = Counter()
         self.stats: Counter[str] = Counter()  # position/static reports used, stale, evicted, out of range
         self._published: set[int] = set()
@@ -167,6 +187,9 @@ class Tracker:
                     self._published.discard(old)
                     self._evicted_published.append(old)
             tr = Track(mmsi, self.config.max_speed_samples)
+            st = self.static.get(mmsi)
+            if st is not None:  # known from static reports (before this position, or before a stale drop)
+                tr.name, tr.dims, tr.ship_type = st.name, st.dims, st.ship_type
             self.tracks[mmsi] = tr
         else:
             self.tracks.move_to_end(mmsi)
@@ -215,15 +238,33 @@ class Tracker:
         return True
 
     def _static(self, r: StaticReport) -> bool:
-        tr = self._track(r.mmsi)
+        """Static data go to the per-MMSI store, and to the track if the MMSI has one (a track is made by
+        a position report only: static data alone never make a target)."""
+        store = self.static
+        st = store.get(r.mmsi)
+        if st is None:
+            if len(store) >= self.config.max_targets:
+                store.popitem(last=False)
+                self.stats["static_evicted"] += 1
+            st = store[r.mmsi] = StaticData()
+        else:
+            store.move_to_end(r.mmsi)
+        st.t = max(st.t, r.t)
         if r.name is not None:
-            tr.name = r.name
-        if r.dims is not None and r.dims != tr.dims:
-            tr.dims = r.dims
-            tr.polygon = None
+            st.name = r.name
+        if r.dims is not None:
+            st.dims = r.dims
         if r.ship_type:
-            tr.ship_type = r.ship_type
+            st.ship_type = r.ship_type
         self.stats["static_reports"] += 1
+        tr = self.tracks.get(r.mmsi)
+        if tr is None:
+            return True
+        self.tracks.move_to_end(r.mmsi)
+        tr.name, tr.ship_type = st.name, st.ship_type
+        if st.dims != tr.dims:
+            tr.dims = st.dims
+            tr.polygon = None
         return True
 
     # -- snapshot ------------------------------------------------------------------------------------
@@ -255,11 +296,18 @@ class Tracker:
         cfg = self.config
         deleted: list[int] = list(self._evicted_published)
         self._evicted_published.clear()
-        stale = [m for m, tr in self.tracks.items() if tr.has_position and t_now - tr.t > cfg.stale_timeout]
+        stale = [m for m, tr in self.tracks.items() if t_now - tr.t > cfg.stale_timeout]
         for m in stale:
-            del self.tracks[m]
+            del self.tracks[m]  # its static data stay in the store
             self.stats["stale_dropped"] += 1
-        live = [tr for tr in self.tracks.values() if tr.has_position]
+        store = self.static
+        while store:
+            mmsi, st = next(iter(store.items()))
+            if t_now - st.t <= cfg.static_timeout:
+                break
+            del store[mmsi]
+            self.stats["static_expired"] += 1
+        live = list(self.tracks.values())
         published: set[int] = set()
         obstacles: list[Obstacle] = []
         if live:
@@ -291,9 +339,9 @@ class Tracker:
 
     def ship_types(self) -> Counter[int]:
         """Tracks with a position by ITU ship type (0: not known)."""
-        return Counter(tr.ship_type for tr in self.tracks.values() if tr.has_position)
+        return Counter(tr.ship_type for tr in self.tracks.values())
 
     @property
     def n_targets(self) -> int:
-        """Number of tracks with a position."""
-        return sum(1 for tr in self.tracks.values() if tr.has_position)
+        """Number of tracks (every track has a position)."""
+        return len(self.tracks)

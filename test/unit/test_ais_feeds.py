@@ -18,10 +18,10 @@ from pyais.encode import encode_dict
 from pyais.util import checksum as xor_checksum
 
 from msv_ais_bridge.core import AisBridge, SourceConfig
-from msv_ais_bridge.decode import KNOT, DropReason, NmeaDecoder, PositionReport
+from msv_ais_bridge.decode import KNOT, DropReason, NmeaDecoder, PositionReport, StaticReport
 from msv_ais_bridge.obstacles import obstacles_from_marker_array
 from msv_ais_bridge.sources import CsvSource, NmeaLogSource, UdpSource
-from msv_ais_bridge.tracks import TrackerConfig
+from msv_ais_bridge.tracks import Tracker, TrackerConfig
 from msv_model.frames import ned_to_geodetic
 
 ORIGIN = (54.36658, 10.13914)
@@ -257,10 +257,33 @@ def pos(mmsi: int, t: float, north: float, east: float, sog: float = 0.0, cog_de
                           math.nan if hdg_deg is None else math.radians(hdg_deg))
 
 
+def test_static_only_targets_do_not_live_for_ever() -> None:
+    tr = Tracker(TrackerConfig(stale_timeout=30.0, static_timeout=100.0, max_targets=10))
+    for k in range(10):
+        tr.update(StaticReport(500 + k, 0.0, f"S{k}", (10.0, 5.0, 2.0, 2.0)))
+    tr.update(pos(1, 0.0, 0.0, 0.0))
+    tr.snapshot(31.0)
+    assert list(tr.tracks) == [] and len(tr.static) == 10  # no track without a position; static data kept
+    tr.snapshot(101.0)
+    assert len(tr.static) == 0  # static data expire too (bounded)
 
 
+def test_static_data_survive_a_stale_drop() -> None:
+    tr = Tracker(TrackerConfig(stale_timeout=30.0))
+    tr.update(StaticReport(7, 0.0, "BACK AGAIN", (20.0, 10.0, 3.0, 3.0), 52))
+    tr.update(pos(7, 0.0, 0.0, 0.0))
+    assert [o.name for o in tr.snapshot(0.0).obstacles] == ["BACK AGAIN"]
+    assert tr.snapshot(31.0).deleted == [7] and 7 not in tr.tracks  # stale
+    tr.update(pos(7, 100.0, 10.0, 0.0))  # comes back without a new static message
+    (ob,) = tr.snapshot(100.0).obstacles
+    assert ob.name == "BACK AGAIN" and ob.ship_type == 52 and ob.polygon[:, 0].max() == 20.0
 
 
+def test_static_store_is_bounded() -> None:
+    tr = Tracker(TrackerConfig(max_targets=100))
+    for k in range(1000):
+        tr.update(StaticReport(1000 + k, float(k), "X", None))
+    assert len(tr.static) == 100 and min(tr.static) == 1900
 
 
 # --------------------------------------------------------------------------------- moored targets
