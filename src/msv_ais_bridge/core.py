@@ -125,8 +125,8 @@ class AisBridge:
             values[f"dropped_{reason.value}"] = drops.get(reason, 0)
         values["static_known"] = len(self.tracker.static)  # MMSIs with static data in the store
         for key in ("stale_dropped", "evicted", "static_expired", "static_evicted", "out_of_range",
-                    "sog_not_available",
-                    "heading_not_available", "cog_not_available"):
+                    "sog_not_available", "heading_not_available", "heading_held", "heading_unknown",
+                    "cog_not_available"):
             values[key] = self.tracker.stats.get(key, 0)
         for mt, n in sorted(self.decoder.decoded_by_type.items()):
             values[f"decoded_type_{mt}"] = n

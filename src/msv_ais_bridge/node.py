@@ -63,6 +63,7 @@ class BridgeNodeConfig:
     default_length: float = 30.0  # m
     default_beam: float = 8.0  # m
     bow_fraction: float = 0.1
+    cog_min_sog: float = 0.5  # m/s: heading 511 -> COG only at this speed or more (moored ships' COG is noise)
     publish_rate: float = 1.0  # Hz
     own_pose_topic: str = "estimator/odometry"
     frame_id: str = "map"
@@ -72,7 +73,7 @@ class BridgeNodeConfig:
                              radar_range=self.radar_range, stale_timeout=self.stale_timeout,
                              speed_window=self.speed_window, max_targets=self.max_targets,
                              default_length=self.default_length, default_beam=self.default_beam,
-                             bow_fraction=self.bow_fraction)
+                             bow_fraction=self.bow_fraction, cog_min_sog=self.cog_min_sog)
 
     def source(self) -> SourceConfig:
         path = self.source_path or (str(DEFAULT_LOG) if self.source_type is SourceType.NMEA_LOG else "")

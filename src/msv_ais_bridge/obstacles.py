@@ -18,7 +18,8 @@ module imports no message package. Marker layout (see docs/AIS.md):
 - ns ``velocity``, ARROW, identity pose, ``points`` = [p, p + v·1 s] in ``map`` (ENU), v = averaged speed
   along the course over ground;
 - ns ``name``, TEXT_VIEW_FACING, ``text`` = lines: the vessel name (empty when unknown), then
-  ``type <n> <description>`` when the ship type is known (:func:`label_lines` / :func:`parse_label`).
+  ``type <n> <description>`` when the ship type is known, then ``heading unknown`` when the footprint is
+  orientation-free (:func:`label_lines` / :func:`parse_label`).
 """
 
 from __future__ import annotations
@@ -65,7 +66,8 @@ class Obstacle:
     position : numpy.ndarray, shape (2,)
         NED position [north, east] of the position reference point about the scenario origin, m.
     heading : float
-        Heading ψ, rad, clockwise from north (COG where AIS has no heading).
+        Heading ψ, rad, clockwise from north (where AIS has no heading: the COG under way, else the last
+        valid heading; 0 when the orientation is unknown, see ``heading_known``).
     sog : float
         Speed over ground averaged over the last minute (Sec. 10.2), m/s.
     course : float
@@ -76,6 +78,10 @@ class Obstacle:
         Vessel name ("" when unknown).
     ship_type : int
         ITU-R M.1371-5 type of ship and cargo (1-99: 70 cargo, 80 tanker, 37 pleasure craft, ...; 0 unknown).
+    heading_known : bool
+        False when AIS gives no heading and the target is too slow for its COG to mean anything (moored) with
+        no valid heading before: ``heading`` is then 0 and ``polygon`` an orientation-free square that holds
+        the hull at every heading; the prediction moves it along ``course`` (:func:`predict`).
     """
 
     mmsi: int
@@ -87,6 +93,7 @@ class Obstacle:
     polygon: np.ndarray
     name: str = ""
     ship_type: int = 0
+    heading_known: bool = True
 
     @property
     def velocity(self) -> np.ndarray:
@@ -111,7 +118,7 @@ def predict(obstacle: Obstacle, times: np.ndarray | Iterable[float],
 
     The obstacle keeps its currently observed heading and moves at its averaged speed over ground:
     p(t) = p(t_r) + sog·(t − t_r)·[cos φ, sin φ] with φ = ψ (``HEADING``, as in the thesis) or φ = χ
-    (``COURSE``), ψ(t) = ψ(t_r).
+    (``COURSE``, and always where ``heading_known`` is False: the held heading 0 is no direction), ψ(t) = ψ(t_r).
 
     Parameters
     ----------
@@ -128,7 +135,8 @@ def predict(obstacle: Obstacle, times: np.ndarray | Iterable[float],
         Headings, rad.
     """
     t = np.asarray(list(times) if not isinstance(times, np.ndarray) else times, dtype=float)
-    phi = obstacle.heading if direction is PredictionDirection.HEADING else obstacle.course
+    use_heading = direction is PredictionDirection.HEADING and obstacle.heading_known
+    phi = obstacle.heading if use_heading else obstacle.course
     dt = t - obstacle.t_report
     pos = obstacle.position[None, :] + (obstacle.sog * dt)[:, None] * np.array([math.cos(phi), math.sin(phi)])
     return pos, np.full(t.shape, obstacle.heading)
@@ -145,25 +153,31 @@ def predict_polygons(obstacle: Obstacle, times: np.ndarray | Iterable[float],
 _TYPE_LINE = re.compile(r"type (\d{1,2})\b")
 
 
+HEADING_UNKNOWN_LINE = "heading unknown"
+
+
 def label_lines(ob: Obstacle, type_text: str = "") -> list[str]:
-    """Lines of the ``name`` marker's text: the name, then ``type <n> <type_text>`` if the type is known.
+    """Lines of the ``name`` marker's text: the name, then ``type <n> <type_text>`` if the type is known,
+    then ``heading unknown`` for an orientation-free footprint.
 
     AIS names are 6-bit text (no line breaks), so the first line is always the whole name."""
     lines = [ob.name]
     if ob.ship_type:
         lines.append(f"type {ob.ship_type} {type_text}".rstrip())
+    if not ob.heading_known:
+        lines.append(HEADING_UNKNOWN_LINE)
     return lines
 
 
-def parse_label(text: str) -> tuple[str, int]:
-    """(name, ship type) back from the ``name`` marker's text (inverse of :func:`label_lines`)."""
+def parse_label(text: str) -> tuple[str, int, bool]:
+    """(name, ship type, heading known) back from the ``name`` marker's text (inverse of :func:`label_lines`)."""
     lines = text.split("\n")
     ship_type = 0
     for line in lines[1:]:
         m = _TYPE_LINE.match(line)
         if m:
             ship_type = int(m.group(1))
-    return lines[0], ship_type
+    return lines[0], ship_type, HEADING_UNKNOWN_LINE not in lines[1:]
 
 
 def _stamp_seconds(stamp: Any) -> float:
@@ -192,7 +206,7 @@ def obstacles_from_marker_array(msg: Any) -> tuple[list[Obstacle], list[int]]:
     """
     footprints: dict[int, Any] = {}
     arrows: dict[int, Any] = {}
-    labels: dict[int, tuple[str, int]] = {}
+    labels: dict[int, tuple[str, int, bool]] = {}
     deleted: list[int] = []
     for m in msg.markers:
         if m.action == MARKER_DELETE:
@@ -222,8 +236,8 @@ def obstacles_from_marker_array(msg: Any) -> tuple[list[Obstacle], list[int]]:
             sog = math.hypot(v_e, v_n)
             if sog > 0.0:
                 course = math.atan2(v_e, v_n) % (2.0 * math.pi)
-        name, ship_type = labels.get(mmsi, ("", 0))
+        name, ship_type, heading_known = labels.get(mmsi, ("", 0, True))
         out.append(Obstacle(mmsi=mmsi, t_report=_stamp_seconds(m.header.stamp), position=ned[:2].copy(),
                             heading=float(ned[2]) % (2.0 * math.pi), sog=sog, course=course,
-                            polygon=polygon_frd, name=name, ship_type=ship_type))
+                            polygon=polygon_frd, name=name, ship_type=ship_type, heading_known=heading_known))
     return out, deleted

@@ -53,6 +53,10 @@ class TrackerConfig:
         Hull used where AIS gives no dimensions (reference point at its centre), m.
     bow_fraction : float
         Length of the pointed bow as a fraction of the ship length (0: rectangular footprint).
+    cog_min_sog : float
+        Where AIS has no heading (511), the COG stands in for it only at a speed over ground of at least this,
+        m/s (about 1 kn): a moored ship's COG means nothing (often 0.0, "north"). Below it the last valid
+        heading is held; without one the orientation is unknown (:func:`orientation_free_footprint`).
     """
 
     origin_lat: float = 54.36658
@@ -66,6 +70,7 @@ class TrackerConfig:
     default_length: float = 30.0
     default_beam: float = 8.0
     bow_fraction: float = 0.1
+    cog_min_sog: float = 0.5
 
     def __post_init__(self) -> None:
         if not (-90.0 <= self.origin_lat <= 90.0 and -180.0 <= self.origin_lon <= 180.0):
@@ -75,6 +80,8 @@ class TrackerConfig:
             v = getattr(self, name)
             if not v > 0.0:
                 raise ValueError(f"{name} must be > 0, got {v}")
+        if not self.cog_min_sog >= 0.0:
+            raise ValueError(f"cog_min_sog must be >= 0 m/s, got {self.cog_min_sog}")
         if not 0.0 <= self.bow_fraction < 1.0:
             raise ValueError(f"bow_fraction must be in [0, 1), got {self.bow_fraction}")
         if self.max_targets < 1 or self.max_speed_samples < 1:
@@ -111,11 +118,28 @@ def footprint(dims: tuple[float, float, float, float] | None, default_length: fl
     return np.array([[a, 0.5 * (d - c)], [shoulder, -c], [-b, -c], [-b, d], [shoulder, d]], dtype=float)
 
 
+def orientation_free_footprint(dims: tuple[float, float, float, float] | None, default_length: float = 30.0,
+                               default_beam: float = 8.0) -> np.ndarray:
+    """Footprint of a target whose orientation is unknown, shape (4, 2), body FRD, m.
+
+    The square of half-side R = √(max(A, B)² + max(C, D)²) about the reference point: R is the farthest the
+    hull reaches from it, so the square holds the hull at every heading (published with heading 0, it is
+    axis-aligned in NED). Vertices chart-counter-clockwise, as :func:`footprint`'s.
+    """
+    if dims is None:
+        a = b = 0.5 * default_length
+        c = d = 0.5 * default_beam
+    else:
+        a, b, c, d = dims
+    r = math.hypot(max(a, b), max(c, d))
+    return np.array([[r, -r], [-r, -r], [-r, r], [r, r]], dtype=float)
+
+
 class Track:
     """State of one target (mutable, updated in place for speed)."""
 
-    __slots__ = ("mmsi", "t", "lat", "lon", "sog", "cog", "heading", "name", "dims", "ship_type", "samples",
-                 "in_range_since", "reports", "polygon")
+    __slots__ = ("mmsi", "t", "lat", "lon", "sog", "cog", "heading", "heading_known", "name", "dims",
+                 "ship_type", "samples", "in_range_since", "reports", "polygon", "square")
 
     def __init__(self, mmsi: int, max_samples: int) -> None:
         self.mmsi = mmsi
@@ -125,6 +149,7 @@ class Track:
         self.sog = math.nan
         self.cog = math.nan
         self.heading = math.nan
+        self.heading_known = False  # heading reported, or COG at speed, now or held from before
         self.name = ""
         self.dims: tuple[float, float, float, float] | None = None
         self.ship_type = 0  # ITU type of ship and cargo, 0: not available
@@ -132,6 +157,7 @@ class Track:
         self.in_range_since: float | None = None
         self.reports = 0
         self.polygon: np.ndarray | None = None  # cached footprint (depends on dims only)
+        self.square: np.ndarray | None = None  # cached orientation-free footprint (dims only)
 
     @property
     def has_position(self) -> bool:
@@ -222,17 +248,26 @@ class Tracker:
             self.stats["sog_not_available"] += 1
         cog = r.cog
         hdg = r.heading
-        if hdg != hdg:  # 511: heading from COG, else the last known heading
+        known = True
+        if hdg != hdg:  # 511: heading from the COG under way, else the last valid heading, else unknown
             self.stats["heading_not_available"] += 1
-            hdg = cog if cog == cog else (tr.heading if tr.heading == tr.heading else 0.0)
-        if cog != cog:  # 360: course from heading
+            if cog == cog and sog >= self.config.cog_min_sog:
+                hdg = cog
+            elif tr.heading_known:
+                hdg = tr.heading
+                self.stats["heading_held"] += 1
+            else:
+                hdg, known = 0.0, False  # placeholder: the footprint is orientation-free
+                self.stats["heading_unknown"] += 1
+        if cog != cog:  # 360: course from heading (NaN when that is unknown too)
             self.stats["cog_not_available"] += 1
-            cog = hdg
+            cog = hdg if known else math.nan
         samples = tr.samples
         if samples and samples[-1][0] == r.t:
             samples.pop()  # duplicate report (two receivers): keep one sample per time
         samples.append((r.t, sog))
         tr.t, tr.lat, tr.lon, tr.sog, tr.cog, tr.heading = r.t, r.lat, r.lon, sog, cog, hdg
+        tr.heading_known = known
         tr.reports += 1
         self.stats["position_reports"] += 1
         return True
@@ -264,7 +299,7 @@ class Tracker:
         tr.name, tr.ship_type = st.name, st.ship_type
         if st.dims != tr.dims:
             tr.dims = st.dims
-            tr.polygon = None
+            tr.polygon = tr.square = None
         return True
 
     # -- snapshot ------------------------------------------------------------------------------------
@@ -323,12 +358,21 @@ class Tracker:
                     continue
                 if tr.in_range_since is None:
                     tr.in_range_since = t_now
-                if tr.polygon is None:
-                    tr.polygon = footprint(tr.dims, cfg.default_length, cfg.default_beam, cfg.bow_fraction)
+                sog = self.averaged_speed(tr, t_now)
+                course = tr.cog
+                if tr.heading_known:
+                    if tr.polygon is None:
+                        tr.polygon = footprint(tr.dims, cfg.default_length, cfg.default_beam, cfg.bow_fraction)
+                    polygon = tr.polygon
+                else:
+                    if tr.square is None:
+                        tr.square = orientation_free_footprint(tr.dims, cfg.default_length, cfg.default_beam)
+                    polygon = tr.square
+                    if course != course:  # neither heading nor course: no direction to move it in
+                        course, sog = 0.0, 0.0
                 obstacles.append(Obstacle(mmsi=tr.mmsi, t_report=tr.t, position=ned[k].copy(),
-                                          heading=tr.heading, sog=self.averaged_speed(tr, t_now),
-                                          course=tr.cog, polygon=tr.polygon, name=tr.name,
-                                          ship_type=tr.ship_type))
+                                          heading=tr.heading, sog=sog, course=course, polygon=polygon,
+                                          name=tr.name, ship_type=tr.ship_type, heading_known=tr.heading_known))
                 published.add(tr.mmsi)
             self.stats["out_of_range"] = int(len(live) - int(in_range.sum()))
         else:

@@ -13,13 +13,14 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pyais.encode import encode_dict
 from pyais.util import checksum as xor_checksum
 
 from msv_ais_bridge.core import AisBridge, SourceConfig
 from msv_ais_bridge.decode import KNOT, DropReason, NmeaDecoder, PositionReport, StaticReport
-from msv_ais_bridge.obstacles import obstacles_from_marker_array
+from msv_ais_bridge.obstacles import obstacles_from_marker_array, predict
 from msv_ais_bridge.sources import CsvSource, NmeaLogSource, UdpSource
 from msv_ais_bridge.tracks import Tracker, TrackerConfig
 from msv_model.frames import ned_to_geodetic
@@ -287,10 +288,44 @@ def test_static_store_is_bounded() -> None:
 
 
 # --------------------------------------------------------------------------------- moored targets
+def test_moored_target_without_heading_does_not_point_north() -> None:
+    tr = Tracker(TrackerConfig(cog_min_sog=0.5))
+    tr.update(StaticReport(8, 0.0, "MOORED", (60.0, 20.0, 5.0, 5.0)))
+    tr.update(pos(8, 0.0, 100.0, 0.0, sog=0.0, cog_deg=0.0, hdg_deg=None))  # 511, SOG 0, COG 0.0
+    (ob,) = tr.snapshot(0.0).obstacles
+    assert not ob.heading_known
+    r = math.hypot(60.0, 5.0)  # farthest hull point from the reference point, at any heading
+    assert ob.polygon[:, 0].min() == pytest.approx(-r) and ob.polygon[:, 0].max() == pytest.approx(r)
+    assert ob.polygon[:, 1].min() == pytest.approx(-r) and ob.polygon[:, 1].max() == pytest.approx(r)
+    assert len(ob.polygon) == 4 and ob.heading == 0.0  # the square is axis-aligned in NED
+    # the marker says so, and the MPC's reading of the marker keeps it
+    from msv_ais_bridge.msg import marker_array
+
+    msg = marker_array([ob], [], 0.0)
+    (back,), _ = obstacles_from_marker_array(msg)
+    assert not back.heading_known and back.name == "MOORED"
+    assert back.polygon == pytest.approx(ob.polygon)
 
 
+def test_slow_target_keeps_its_last_valid_heading() -> None:
+    tr = Tracker(TrackerConfig(cog_min_sog=0.5))
+    tr.update(pos(9, 0.0, 0.0, 0.0, sog=3.0, cog_deg=120.0, hdg_deg=None))  # under way: COG is the heading
+    tr.update(pos(9, 10.0, 0.0, 0.0, sog=0.1, cog_deg=0.0, hdg_deg=None))  # stopped: COG means nothing
+    (ob,) = tr.snapshot(10.0).obstacles
+    assert ob.heading_known and ob.heading == pytest.approx(math.radians(120.0))
+    tr.update(pos(10, 0.0, 0.0, 0.0, sog=0.0, cog_deg=0.0, hdg_deg=45.0))
+    tr.update(pos(10, 10.0, 0.0, 0.0, sog=0.0, cog_deg=0.0, hdg_deg=None))
+    ob = next(o for o in tr.snapshot(10.0).obstacles if o.mmsi == 10)
+    assert ob.heading_known and ob.heading == pytest.approx(math.radians(45.0))
 
 
+def test_heading_unknown_target_is_predicted_along_its_course() -> None:
+    tr = Tracker(TrackerConfig(cog_min_sog=0.5))
+    tr.update(pos(11, 0.0, 0.0, 0.0, sog=0.3, cog_deg=90.0, hdg_deg=None))
+    (ob,) = tr.snapshot(0.0).obstacles
+    assert not ob.heading_known
+    p, _ = predict(ob, [10.0])
+    assert p[0] == pytest.approx([0.0, 3.0], abs=1e-6)  # east, not north along the placeholder heading
 
 
 # ------------------------------------------------------------------------------ ship type and type 27
@@ -335,3 +370,22 @@ def test_type27_long_range_position_is_used() -> None:
 
 
 # -------------------------------------------------------------------------------------- diagnostics
+
+
+
+
+def test_marker_array_of_many_targets_round_trips() -> None:
+    """1000 targets through the marker layout (names, types, flags) and back."""
+    rng = np.random.default_rng(5)
+    tr = Tracker(TrackerConfig(radar_range=1e6))
+    for k in range(1000):
+        n, e = rng.uniform(-1000, 1000, 2)
+        tr.update(StaticReport(300000000 + k, 0.0, f"T{k}", (10.0, 10.0, 2.0, 2.0), int(k % 100)))
+        tr.update(pos(300000000 + k, 0.0, n, e, sog=float(k % 5), cog_deg=10.0, hdg_deg=None))
+    snap = tr.snapshot(0.0)
+    from msv_ais_bridge.msg import marker_array
+
+    back, _ = obstacles_from_marker_array(marker_array(snap.obstacles, [], 0.0))
+    assert len(back) == 1000
+    for a, b in zip(snap.obstacles, back, strict=True):
+        assert (a.mmsi, a.name, a.ship_type, a.heading_known) == (b.mmsi, b.name, b.ship_type, b.heading_known)
