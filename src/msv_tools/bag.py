@@ -23,6 +23,7 @@ from __future__ import annotations
 import importlib
 import os
 import re
+import struct
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -793,7 +794,10 @@ def read_bag(path: str | Path) -> Bag:
                 bag.topics or isinstance(e, McapError | EOFError)):
             raise BagError(f"{file}: not a readable MCAP file: {type(e).__name__}: {e}") from e
         bag.truncated = True
-        bag.error = f"{type(e).__name__}: {e}"
+        if isinstance(e, EOFError | struct.error):
+            bag.error = "the file ends inside a record"
+        else:
+            bag.error = f"{type(e).__name__}: {e}"
     if not seen_footer:
         bag.truncated = True
     for name, msgs in bag.raw.items():

@@ -199,6 +199,7 @@ def _begin(report: Report, bag: Bag) -> None:
     note = truncation_note(bag)
     if note:
         report.banner = f"TRUNCATED BAG: {note}; KPIs and figures cover only the recorded part"
+        # figures get "TRUNCATED BAG: truncated at t = ... s" (the text up to the cause)
         report.lines.append(report.banner)
     report.sim_parameters = run_sim_parameters(bag, report)
 
@@ -230,9 +231,9 @@ def _deg_cols(a: np.ndarray, cols: Sequence[int]) -> np.ndarray:
 
 
 def _save(fig: Figure, path: Path, dpi: int, report: Report) -> None:
-    if report.banner:
-        fig.text(0.5, 0.995, report.banner, ha="center", va="top", fontsize=9, color="white", weight="bold",
-                 bbox={"facecolor": "tab:red", "edgecolor": "none", "pad": 3})
+    if report.banner:  # short, in the top left corner: beside the centred title, not over it
+        fig.text(0.005, 0.995, report.banner.split(" (")[0].split(";")[0], ha="left", va="top", fontsize=8,
+                 color="white", weight="bold", bbox={"facecolor": "tab:red", "edgecolor": "none", "pad": 2})
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     report.figures.append(path)

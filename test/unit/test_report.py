@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +29,10 @@ D_NED = np.array([0.2, -0.1, 0.01])  # constant true lumped disturbance
 DPI = 50  # small PNGs: the tests check that they are written and not blank, not how they look
 
 
-def write_dp_bag(path: Path, final_time: float = 2.0, with_pose: bool = True) -> np.ndarray:
-    """A few seconds of a consistent DP run: plant, noisy pose, the live AIEKF, tau messages, actuators.
+def write_dp_bag(path: Path, final_time: float = 2.0, with_pose: bool = True,
+                 run_params: dict | None = None, scenario: str | None = None) -> np.ndarray:
+    """A few seconds of a consistent DP run: plant, noisy pose, the live AIEKF, tau messages, actuators;
+    ``run_params`` ({node: {param: value}}) recorded as the recorder does, ``scenario`` named in ``msv_record``.
 
     Returns the simulated true states (K, 6).
     """
@@ -40,6 +43,10 @@ def write_dp_bag(path: Path, final_time: float = 2.0, with_pose: bool = True) ->
     est = Estimator(cfg)
     R = np.eye(3) * 0.05**2
     with BagWriter(path) as w:
+        if run_params is not None:
+            w.add_run_parameters(run_params)
+        if scenario is not None:
+            w.add_metadata("msv_record", {"scenario": scenario})
         w.write("/msv/guidance/reference", convert.reference_msg(0.0, np.array([0.0]), TARGET[None, :]), 0)
         jp = 0
         for k, t in enumerate(run.t):
@@ -336,3 +343,79 @@ def test_ne_plane_zoom_box_covers_where_targets_come_close() -> None:
     m = report.NE_ZOOM_MARGIN
     np.testing.assert_allclose(lim, [120.0 - m, 880.0 + m, 0.0 - m, 100.0 + m])
     assert report._encounter_box(SimpleNamespace(truth=Series(t, own), targets={2: far})) is None
+
+
+def _run_params(*overrides: str) -> dict:
+    """Every node's resolved parameters of dp_lumped with ``--set`` overrides, as msv-launch hands them to the
+    recorder (``Scenario.params_document(resolved=True)``)."""
+    from msv_tools.scenario import load_scenario, parse_set
+
+    doc = load_scenario("dp_lumped", overrides=parse_set(list(overrides))).params_document(resolved=True)
+    return {node: body["ros__parameters"] for node, body in doc.items()}
+
+
+def test_report_takes_the_run_parameters_from_the_bag(tmp_path, capsys):
+    """A run made with --set msv_sim.wind_speed=5 (and another pose noise) is reported with wind speed 5 and
+    its own true pose std, not with the scenario file's values; the bag names dp_lumped, whose file says 2."""
+    from msv_tools.scenario import node_parameters_of
+
+    assert node_parameters_of("dp_lumped", "msv_sim")["wind_speed"] != 5
+    path = tmp_path / "run"
+    write_dp_bag(path, final_time=1.0, scenario="dp_lumped",
+                 run_params=_run_params("msv_sim.wind_speed=5", "msv_sim.pose_std=[0.07,0.07,0.07]"))
+    assert report.main([str(path), "-o", str(tmp_path / "figs"), "--dpi", str(DPI), "--no-smooth"]) == 0
+    out, err = capsys.readouterr()
+    assert re.search(r"run parameters \(from the bag\): msv_sim .*wind_speed 5(\.0)? m/s", out), out
+    assert "/0.0700" in out and "/0.0500" not in out  # adaptive R against the run's true pose std
+    assert err == ""
+
+
+def test_old_bag_without_parameters_warns_and_uses_the_scenario_file(tmp_path, capsys):
+    from msv_tools.scenario import node_parameters_of
+
+    path = tmp_path / "old"
+    write_dp_bag(path, final_time=1.0, scenario="dp_lumped")
+    assert report.main([str(path), "-o", str(tmp_path / "figs"), "--dpi", str(DPI), "--no-smooth"]) == 0
+    out, err = capsys.readouterr()
+    (line,) = err.strip().splitlines()
+    assert line.startswith("msv-report: warning: old: no run parameters recorded in the bag")
+    wind = node_parameters_of("dp_lumped", "msv_sim")["wind_speed"]
+    assert "run parameters (from today's scenario file, not the bag): msv_sim wind_mode" in out
+    assert f"wind_speed {wind} m/s" in out
+
+
+def _red_rows(png: Path) -> int:
+    """Rows of the image's top tenth that hold the banner's red (tab:red)."""
+    img = mpimg.imread(png)[..., :3]
+    top = img[: max(1, img.shape[0] // 10)]
+    red = (np.abs(top[..., 0] - 0.84) < 0.06) & (top[..., 1] < 0.25) & (top[..., 2] < 0.25)
+    return int(red.any(axis=1).sum())
+
+
+def test_truncated_bag_banner_on_kpis_and_every_figure(tmp_path, capsys):
+    """A bag cut at 50 %: the report's first line and every figure say "truncated at t = ... s"; the same run
+    complete has neither."""
+    full = tmp_path / "full"
+    write_dp_bag(full, final_time=3.0)
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    data = (full / "full_0.mcap").read_bytes()
+    (cut / "cut_0.mcap").write_bytes(data[: len(data) // 2])
+    bag = read_bag(cut)
+    assert bag.truncated
+    t_end = bag.publish_times("/clock")[-1]
+    assert 0.2 < t_end < 2.9
+    assert report.main([str(cut), "-o", str(tmp_path / "cut_figs"), "--dpi", str(DPI), "--no-smooth"]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert lines[1].strip().startswith(f"TRUNCATED BAG: truncated at t = {t_end:.2f} s")
+    assert report.main([str(full), "-o", str(tmp_path / "full_figs"), "--dpi", str(DPI), "--no-smooth"]) == 0
+    assert "TRUNCATED" not in capsys.readouterr().out
+    for name in DP_FIGURES:
+        assert _red_rows(tmp_path / "cut_figs" / name) > 0, name
+        assert _red_rows(tmp_path / "full_figs" / name) == 0, name
+    # the launcher's KPI summary says it too
+    from msv_tools.summary import summarize_dp
+
+    assert summarize_dp(cut, {"name": "x"}).startswith(f"TRUNCATED BAG: truncated at t = {t_end:.2f} s")
+    assert "TRUNCATED" not in summarize_dp(full, {"name": "x"})
