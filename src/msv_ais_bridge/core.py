@@ -112,6 +112,7 @@ class AisBridge:
             "targets_published": len(snapshot.obstacles) if snapshot is not None else 0,
             "targets_deleted": len(snapshot.deleted) if snapshot is not None else 0,
             "sentences": sentences,
+            "comments": getattr(self.source, "comments", 0),  # '#' lines: not sentences, not drops
             "sentences_per_s": s_rate,
             "reports": self.reports,
             "reports_per_s": r_rate,

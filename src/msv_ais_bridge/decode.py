@@ -68,7 +68,7 @@ class DropReason(enum.Enum):
     NOT_AIS = "not_ais"  # a valid NMEA sentence of another kind ($GPGGA, ...): ignored
     OWN_VESSEL = "own_vessel"  # AIVDO: the own vessel's transponder, never an obstacle: ignored
     CHECKSUM = "checksum"  # NMEA checksum mismatch
-    TAG_BLOCK = "tag_block"  # tag block with a bad checksum or an unreadable c: time
+    TAG_BLOCK = "tag_block"  # tag block with a bad or missing checksum, or without its closing backslash
     TRUNCATED = "truncated"  # sentence or payload cut short (missing fields, payload too short for its type)
     EMPTY_PAYLOAD = "empty_payload"  # sentence without payload (``!AIVDM,1,1,,B,,0*25``)
     FRAGMENT_MISSING = "fragment_missing"  # a multi-part message abandoned: a fragment never arrived
@@ -77,7 +77,7 @@ class DropReason(enum.Enum):
     INVALID = "invalid"  # a field value the standard does not allow (fill bits not 0-5, type 24 part 2/3)
     POSITION_NOT_AVAILABLE = "position_not_available"  # lat 91 / lon 181 or out of range
     TIME_BACKWARDS = "time_backwards"  # report older than the track's last report (tracks.py)
-    NO_TIME = "no_time"  # a timed source line without a usable time
+    NO_TIME = "no_time"  # a time field that is not a unix time (c:soon, *hh,yesterday): the line cannot be placed
     TIME_JUMP = "time_jump"  # a time stamp that jumps against both its neighbours (sources.StampGuard)
     BAD_ROW = "bad_row"  # CSV row that cannot be parsed
 
@@ -172,7 +172,7 @@ def split_time(line: bytes) -> tuple[float | None, bytes, DropReason | None]:
             if field[:2] == b"c:":
                 t = _parse_unix_time(field[2:])
                 if t is None:
-                    return None, sentence, DropReason.TAG_BLOCK
+                    return None, sentence, DropReason.NO_TIME
         return t, sentence, None
     if first == 0x21 or first == 0x24:  # '!' or '$'
         star = line.find(b"*")
@@ -180,7 +180,8 @@ def split_time(line: bytes) -> tuple[float | None, bytes, DropReason | None]:
             return None, line, None
         end = star + 3  # '*' and two hex digits
         if line[end] == 0x2C:  # ',': trailing time column after the checksum
-            return _parse_unix_time(line[end + 1 :]), line[:end], None
+            t = _parse_unix_time(line[end + 1 :])
+            return t, line[:end], (None if t is not None else DropReason.NO_TIME)
         return None, line[:end], None  # text a logger wrote after the checksum (e.g. a literal "\x0d\x0a")
     # leading time column
     for sep in (b" ", b";", b"\t", b","):

@@ -179,6 +179,7 @@ class NmeaLogSource:
         self._pending: tuple[float, bytes, DropReason | None] | None = None
         self._exhausted = False
         self.lines = 0
+        self.comments = 0  # '#' comment lines (not sentences, not drops)
         self.passes = 0  # passes through the file started
         self._open_pass()
 
@@ -249,6 +250,8 @@ class NmeaLogSource:
         if item is None:
             return None
         t_unix, sentence, problem = item
+        if sentence[:1] == b"#":  # a comment: no time, no slot of an untimed log, counted when due
+            return self._last_t, sentence, None
         if self.timed:
             if t_unix is not None and problem is None:
                 if self._guard.accept(t_unix, self._stamps_ahead):
@@ -299,6 +302,9 @@ class NmeaLogSource:
             if problem is not None:
                 dec.drops[problem] += 1
                 continue
+            if sentence[:1] == b"#":
+                self.comments += 1
+                continue
             out.extend(dec.feed(sentence, t))
 
     @property
@@ -338,6 +344,7 @@ class UdpSource:
         self.address = self.sock.getsockname()
         self.datagrams = 0
         self.lines = 0
+        self.comments = 0
 
     def poll(self, t_now: float) -> list[Report]:
         out: list[Report] = []
@@ -358,8 +365,11 @@ class UdpSource:
                 if not sentence and problem is None:
                     continue
                 self.lines += 1
-                if problem is not None:
+                if problem is not None and problem is not DropReason.NO_TIME:  # recorded times are not used
                     dec.drops[problem] += 1
+                    continue
+                if sentence[:1] == b"#":
+                    self.comments += 1
                     continue
                 out.extend(dec.feed(sentence, t_rx))
         return out

@@ -370,8 +370,24 @@ def test_type27_long_range_position_is_used() -> None:
 
 
 # -------------------------------------------------------------------------------------- diagnostics
+def test_comment_lines_are_not_drops(tmp_path: Path) -> None:
+    lines = ["# receiver: harbour mast, 2019-06-19", tag(vdm(POS)[0], f"c:{EPOCH}"), "#", "  # indented",
+             tag(vdm(POS)[0], f"c:{EPOCH + 1}")]
+    bridge = AisBridge(SourceConfig(path=str(write(tmp_path, lines))), TrackerConfig())
+    bridge.step(1.0)
+    diag = bridge.diagnostics(1.0)
+    assert diag["comments"] == 3 and diag["dropped_total"] == 0 and diag["dropped_garbage"] == 0
+    assert diag["sentences"] == 2 and diag["reports"] == 2
 
 
+def test_unusable_times_are_counted_as_no_time(tmp_path: Path) -> None:
+    s = vdm(POS)[0]
+    lines = [tag(s, f"c:{EPOCH}"), f"{s},yesterday", tag(s, "c:soon"), tag(s, f"c:{EPOCH + 1}")]
+    bridge = AisBridge(SourceConfig(path=str(write(tmp_path, lines))), TrackerConfig())
+    bridge.step(1.0)
+    diag = bridge.diagnostics(1.0)
+    assert diag["dropped_no_time"] == 2 and diag["reports"] == 2 and diag["dropped_tag_block"] == 0
+    assert diag["dropped_total"] == 2
 
 
 def test_marker_array_of_many_targets_round_trips() -> None:
