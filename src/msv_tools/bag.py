@@ -136,11 +136,21 @@ SCENARIO_RECORD = "msv_scenario"  # keys "name", "file", "text" (the scenario fi
 VERSION_RECORD = "msv_version"  # keys "version", "git_revision"
 
 
-def params_yaml(node: str, values: dict[str, Any]) -> str:
-    """``{node: {ros__parameters: values}}`` as YAML (the form ``--params-file`` reads)."""
+def yaml_text(doc: Any) -> str:
+    """YAML without anchors/aliases (rcl's params-file parser refuses them; a value object used twice, e.g. a
+    shared ``u0`` list, would otherwise be written as ``&id001`` / ``*id001``)."""
     import yaml
 
-    return yaml.safe_dump({node: {"ros__parameters": values}}, sort_keys=False)
+    class _NoAliases(yaml.SafeDumper):
+        def ignore_aliases(self, data: Any) -> bool:
+            return True
+
+    return yaml.dump(doc, Dumper=_NoAliases, sort_keys=False)
+
+
+def params_yaml(node: str, values: dict[str, Any]) -> str:
+    """``{node: {ros__parameters: values}}`` as YAML (the form ``--params-file`` reads)."""
+    return yaml_text({node: {"ros__parameters": values}})
 
 
 def project_version() -> dict[str, str]:
@@ -210,10 +220,9 @@ def qos_yaml(profiles: Iterable[QoSProfile]) -> str:
     """``offered_qos_profiles`` channel metadata: the YAML text rosbag2 Jazzy writes
     (``serialize_rclcpp_qos_vector``, version 9: policy names as strings, durations as ``sec``/``nsec``), one
     list entry per publisher."""
-    import yaml
 
     items = [qos_dict(p) for p in profiles]
-    return yaml.safe_dump(items, sort_keys=False, default_flow_style=False).rstrip("\n") if items else "[]"
+    return yaml_text(items).rstrip("\n") if items else "[]"
 
 
 def _policy(table: dict[Any, str], value: Any, what: str) -> Any:
@@ -525,14 +534,13 @@ class BagWriter:
     def finish(self) -> None:
         """Write the ``rosbag2`` metadata record, the summary section and close the file; in a bag directory
         write ``metadata.yaml`` (idempotent)."""
-        import yaml
 
         if self._finished:
             return
         meta = self.rosbag2_metadata()
         try:
             # as rosbag2's MCAP storage (update_metadata at close): name "rosbag2", key "serialized_metadata"
-            self._writer.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(meta, sort_keys=False)})
+            self._writer.add_metadata("rosbag2", {"serialized_metadata": yaml_text(meta)})
             self._finished = True
             self._writer.finish()
         finally:
@@ -540,7 +548,7 @@ class BagWriter:
             self._stream.close()
         if self.directory is not None:
             tmp = self.directory / "metadata.yaml.tmp"
-            tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": meta}, sort_keys=False))
+            tmp.write_text(yaml_text({"rosbag2_bagfile_information": meta}))
             os.replace(tmp, self.directory / "metadata.yaml")
 
     close = finish
@@ -842,4 +850,5 @@ __all__ = [
     "qos_yaml",
     "read_bag",
     "type_name_of",
+    "yaml_text",
 ]

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from msv_tools.bag import Bag, BagError, BagWriter, bag_file, parse_qos_yaml, read_bag
+from msv_tools.bag import Bag, BagError, BagWriter, bag_file, parse_qos_yaml, read_bag, yaml_text
 
 RECOVERED_RECORD = "msv_recovered"
 EXIT_OK, EXIT_BAD_BAG = 0, 2
@@ -123,9 +123,7 @@ def recover(path: str | Path, force: bool = False) -> Recovered:
     os.replace(src, backup)
     os.replace(tmp, src)
     if path.is_dir():
-        import yaml
-
-        (path / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": meta}, sort_keys=False))
+        (path / "metadata.yaml").write_text(yaml_text({"rosbag2_bagfile_information": meta}))
     done = read_bag(path)
     return Recovered(src, backup, sum(i.count for i in done.topics.values()), len(done.topics),
                      truncation_note(done))

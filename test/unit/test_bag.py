@@ -239,3 +239,21 @@ def test_run_parameters_round_trip_as_params_file(tmp_path):
     with BagWriter(old) as w:
         w.write("/clock", cv.clock_msg(0.0), 1000)
     assert read_bag(old).run_parameters() == {} and read_bag(old).scenario_text is None
+
+
+def test_run_parameter_records_are_params_files_rcl_accepts(tmp_path):
+    """One value object under two names (a shared u0) must not become a YAML alias: rcl refuses them."""
+    u0 = [15.0, 0.0, 15.0]
+    text = bagmod.params_yaml("/msv/msv_sim", {"u0": u0, "u_init": u0})
+    assert "&" not in text and "*" not in text
+    import yaml
+
+    assert yaml.safe_load(text) == {"/msv/msv_sim": {"ros__parameters": {"u0": u0, "u_init": u0}}}
+    f = tmp_path / "p.yaml"
+    f.write_text(text)
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(args=["x", "--ros-args", "--params-file", str(f)], context=ctx)  # raises on aliases
+    rclpy.shutdown(context=ctx)
