@@ -20,6 +20,9 @@ export PATH="$venv/bin:$PATH"
 export AMENT_PREFIX_PATH="$venv"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export RMW_IMPLEMENTATION=rmw_fastrtps_cpp
+# DDS listens on loopback and shared memory only (Fast DDS profile of msv_ros.dds); MSV_DDS_NETWORK=1 in the
+# environment opens the graph to the network for a multi-host run
+eval "$(python -c 'import msv_ros.dds as d; d.main()')"
 cmd="${1:-run}"; shift || true
 case "$cmd" in
   run)

@@ -1,6 +1,6 @@
 """Shared test fixtures: ROS environment, one ROS_DOMAIN_ID per test, an rclpy context.
 
-DDS stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) and every test that starts ROS gets
+DDS stays on this host (the loopback + shared memory Fast DDS profile of msv_ros.dds) and every test that starts ROS gets
 its own domain id in 80..99 (teammates use 61-79 by hand), locked against every other test process on the
 machine (flock), so tests running in parallel - in one session (pytest-xdist) or by several engineers at
 once - never see each other's topics.
@@ -26,6 +26,11 @@ TEST_DOMAIN_MIN, TEST_DOMAIN_MAX = 80, 99
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+# DDS on loopback + shared memory only (the project's Fast DDS profile; MSV_DDS_NETWORK is never set in tests)
+os.environ.pop("MSV_DDS_NETWORK", None)
+from msv_ros import dds as _dds  # noqa: E402
+
+_dds.apply()
 
 _span = TEST_DOMAIN_MAX - TEST_DOMAIN_MIN + 1
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
@@ -71,7 +76,9 @@ def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     exclusively against other test processes on this machine for the duration of the test."""
     domain, fd = acquire_domain_id()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    for var, value in _dds.environment().items():  # the loopback profile, in case a test changed it
+        if var in (*_dds.PROFILE_VARS, _dds.RANGE_VAR):
+            monkeypatch.setenv(var, value)
     try:
         yield domain
     finally:

@@ -43,6 +43,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.time_source import TimeSource
 
+from msv_ros import dds
 from msv_ros.node_utils import MatchReporter, RCLError, spin_lean
 
 GROUP = "msv_gnc.components"
@@ -133,6 +134,7 @@ def run_container(specs: Sequence[ComponentSpec], ros_args: Sequence[str] | None
                   busy_poll: bool = False) -> int:
     """Build the nodes and spin them until shutdown or until the run's owner is done; the exit code.
     ``busy_poll``: see :func:`msv_ros.node_utils.spin_lean` (one core kept busy for lower latency)."""
+    dds.apply()  # loopback + SHM only unless MSV_DDS_NETWORK=1 (msv_ros.dds), before the participant exists
     rclpy.init(args=["msv-container", *(ros_args or [])])
     nodes: list[Node] = []
     try:

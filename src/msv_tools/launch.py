@@ -8,8 +8,9 @@ parameter (with the nearest known names), a wrong type, a value out of range or 
 validation, or shared values that disagree end the launch with one line per error and exit code 2.
 
 Each node runs as ``<exe> [args] --ros-args -r __ns:=/msv -r __node:=NAME --params-file F
--p use_sim_time:=true`` with ``ROS_DOMAIN_ID`` (``--domain-id``, default derived from the pid) and
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; each node's output goes to ``<log-dir>/<NAME>.log`` and,
+-p use_sim_time:=true`` with ``ROS_DOMAIN_ID`` (``--domain-id``, default derived from the pid) and DDS on
+loopback and shared memory only (:mod:`msv_ros.dds`; ``--network`` / ``MSV_DDS_NETWORK=1`` opens the graph to
+the network for a multi-host run); each node's output goes to ``<log-dir>/<NAME>.log`` and,
 prefixed with ``[NAME]``, to the console (unless ``--quiet``).
 
 The run stops when ``/clock`` reaches the final time (once the sim node has exited, or after ``final_grace``),
@@ -39,6 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from msv_ros import dds
 from msv_tools.record import default_bag_path, utc_stamp
 from msv_tools.scenario import (
     Mode,
@@ -334,7 +336,7 @@ class _ClockWatch:
 def child_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
     env = dict(os.environ if base is None else base)
     env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    dds.apply(env)  # loopback + shared memory only, unless MSV_DDS_NETWORK=1 (msv_ros.dds)
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env["PYTHONUNBUFFERED"] = "1"
@@ -435,7 +437,7 @@ def launch_scenario(
     if sc.path is None:
         scenario_file.write_text(sc.text)
     env = child_env(domain)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # the launcher's own /clock subscription
+    dds.apply()  # the launcher's own participant (/clock, start gate) as the nodes
     stop = stop_event or threading.Event()
     status_file = logs / "recorder.status.json"
 
@@ -645,6 +647,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the nodes as components of one process (msv-container) instead of one process each")
     c.add_argument("--processes", dest="compose", action="store_const", const=False,
                    help="one process per node (the default unless the scenario sets `compose: true`)")
+    p.add_argument("--network", action="store_true",
+                   help="open the graph to the network (MSV_DDS_NETWORK=1: no loopback-only DDS profile, discovery "
+                        "range SUBNET) for a multi-host run; by default DDS listens on loopback and shared memory only")
     p.add_argument("--busy-poll", action="store_true",
                    help="with --compose: the container polls instead of sleeping (lower latency, one core busy)")
     return p
@@ -652,6 +657,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(args: list[str] | None = None) -> int:
     opts = build_parser().parse_args(sys.argv[1:] if args is None else args)
+    if opts.network:
+        os.environ[dds.NETWORK_ENV] = "1"
     stop, hurry = threading.Event(), threading.Event()
 
     def on_signal(signum: int, _frame: object) -> None:
