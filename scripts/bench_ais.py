@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """AIS bridge throughput (sentences/s) next to pyais's own decode rate on the same file.
 
-The Aegean sample (``/work/shared/data/ais/aegean_sample.nmea``, 898 sentences) is repeated until pyais needs
+The Aegean sample (``test/data/aegean_sample.nmea``, 898 sentences, MIT, from pyais's tests) is repeated until pyais needs
 about a second, written to a temporary file, and then read
 
 - by pyais alone: ``pyais.stream.FileReaderStream`` + ``decode()`` of every message (its own streaming decode),
@@ -34,9 +34,7 @@ from msv_ais_bridge.tracks import Tracker, TrackerConfig
 from msv_model.frames import ned_to_geodetic
 from msv_tools.benchmarks import emit_section, machine_line
 
-AEGEAN = Path("/work/shared/data/ais/aegean_sample.nmea")
-if not AEGEAN.exists():  # a copy (MIT, from pyais's tests) ships with the tests
-    AEGEAN = Path(__file__).resolve().parents[1] / "test" / "data" / "aegean_sample.nmea"
+AEGEAN = Path(__file__).resolve().parents[1] / "test" / "data" / "aegean_sample.nmea"  # MIT, from pyais's tests
 
 
 def pyais_rate(path: Path) -> tuple[float, int]:

@@ -18,9 +18,7 @@ from msv_ais_bridge.core import AisBridge, SourceConfig
 from msv_ais_bridge.decode import KNOT, DropReason, NmeaDecoder, PositionReport, StaticReport, split_time
 from msv_ais_bridge.tracks import TrackerConfig
 
-AEGEAN = Path("/work/shared/data/ais/aegean_sample.nmea")
-if not AEGEAN.exists():  # a copy (MIT, from pyais's tests, see test/data/LICENSE-pyais-MIT) ships with the tests
-    AEGEAN = Path(__file__).resolve().parents[1] / "data" / "aegean_sample.nmea"
+AEGEAN = Path(__file__).resolve().parents[1] / "data" / "aegean_sample.nmea"  # MIT, from pyais's tests
 needs_aegean = pytest.mark.skipif(not AEGEAN.exists(), reason="aegean_sample.nmea not available")
 
 
