@@ -261,6 +261,7 @@ class Estimator:
         self._failed_updates = 0  # consecutive
         self._recovering = False  # re-initialised: the next pose measurement is fused without the gate
         self._last_pose: np.ndarray | None = None  # last pose measurement that reached the filter
+        self._healthy: tuple[np.ndarray, np.ndarray] | None = None  # (x, P) after the last tick that passed
         self.last_divergence = ""
         self._seq = 0
         self._ahead: _Ahead | None = None  # prepare()
@@ -647,18 +648,26 @@ class Estimator:
     def _check_divergence(self) -> None:
         why = self.divergence()
         if why is None:
+            f = self._f
+            self._healthy = (f.x, f.P)  # the filter binds new arrays on every step: no copy needed
             return
         self.counters["divergences"] += 1
         self.last_divergence = f"t = {self.t:.3f} s: {why}"
         self.reinitialise()
 
     def reinitialise(self) -> None:
-        """Start the filter again at the last pose measurement (or x0's pose before any): pose covariance the
-        initial R, velocity the nu of x0 with ``reinit_nu_std``, disturbance and wind at their initial means and
-        P_0 blocks, the initial (adaptive) R; the next pose measurement is fused without the gate."""
+        """Start the filter again: the pose at the last pose measurement (x0's before any) with the initial R
+        as its covariance; velocity, disturbance and wind from the last estimate that passed the checks (the
+        previous tick's, else the initial means), the velocity with ``reinit_nu_std``, disturbance and wind with
+        their covariance widened by P_0; the initial (adaptive) R. The next pose measurement is fused without the
+        gate. (Keeping d: a DP vessel restarted at d = 0 drifts until d is learnt again, ~25 s in Tab. 9.2.)"""
         cfg, model = self.cfg, self.model
         mean = initial_mean(cfg)
         P0 = initial_covariance(cfg)
+        if self._healthy is not None:
+            hx, hP = self._healthy
+            mean[3:] = hx[3:]
+            P0[6:, 6:] = P0[6:, 6:] + hP[6:, 6:]
         rows = model.channels[Channel.POSE]
         if self._last_pose is not None:
             mean[rows] = self._last_pose
