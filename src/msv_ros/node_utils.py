@@ -358,10 +358,14 @@ class MatchReporter:
     (checked every ``period`` s of wall time for ``duration`` s after start-up), and the launcher waits for
     matched >= the publishers it sees on every topic. Several subscriptions on one topic (the TimeSource's
     ``/clock`` and the node's own) report the lowest count.
+
+    Every node gets one (``run_node``, ``msv-container``, the simulator's own ``main``), so it also starts the
+    node's :class:`PublisherGuard` (``self.guard``): the check that nobody else publishes on its topics.
     """
 
     def __init__(self, node: Node, period: float = 0.1, duration: float = 120.0):
         self._node = node
+        self.guard = PublisherGuard(node)
         self._pub = node.create_publisher(DiagnosticStatus, MATCH_TOPIC, qos.LATCHED)
         self._last: dict[str, int] | None = None
         self._until = time.monotonic() + duration
@@ -384,6 +388,64 @@ class MatchReporter:
             self._last = counts
             values = [KeyValue(key=k, value=str(v)) for k, v in sorted(counts.items())]
             self._pub.publish(DiagnosticStatus(name=self._node.get_name(), values=values))
+
+
+#: topics every node may share with others (all other topics a node publishes are its own)
+SHARED_TOPICS = ("/rosout", "/parameter_events")
+
+
+class PublisherGuard:
+    """Refuses a second publisher on the topics only this node may own: every topic it publishes (``/clock`` of
+    the simulator, its outputs, its diagnostics) but :data:`SHARED_TOPICS` and :data:`MATCH_TOPIC`.
+
+    Every ``period`` s of wall time it asks the middleware who publishes on each of them; a publisher of another
+    node (a second graph on the domain, a replay, a stray tool) is reported once per new set of publishers:
+    logged as an error naming the topic and the other nodes, and raised as ERROR ``foreign_publisher`` in the
+    node's :class:`Diagnostics` (its ``diag`` attribute) when it has one. ``conflicts`` holds the current
+    ``{topic: [other publishers' node names]}``. The launcher refuses to start a graph on a domain in use;
+    this is what a node sees when one appears later anyway.
+    """
+
+    def __init__(self, node: Node, period: float = 2.0, shared: Sequence[str] = ()) -> None:
+        self._node = node
+        ns = node.get_namespace().rstrip("/")
+        self._shared = {*SHARED_TOPICS, f"{ns}/{MATCH_TOPIC}", *shared}
+        self.conflicts: dict[str, list[str]] = {}
+        self._reported: dict[str, tuple[str, ...]] = {}
+        self._timer = node.create_timer(period, self.check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def foreign_publishers(self) -> dict[str, list[str]]:
+        """``{topic: [node names]}`` of the other nodes publishing on this node's own topics."""
+        me = (self._node.get_name(), self._node.get_namespace())
+        out: dict[str, list[str]] = {}
+        for topic in sorted({p.topic_name for p in self._node.publishers} - self._shared):
+            others = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                             for i in self._node.get_publishers_info_by_topic(topic)
+                             if (i.node_name, i.node_namespace) != me})
+            if others:
+                out[topic] = others
+        return out
+
+    def check(self) -> None:
+        try:
+            found = self.foreign_publishers()
+        except (RCLError, RuntimeError):  # the node is being torn down
+            return
+        self.conflicts = found
+        for topic, others in found.items():
+            if tuple(others) == self._reported.get(topic):
+                continue
+            self._reported[topic] = tuple(others)
+            text = (f"{topic} is this node's own topic but {', '.join(others)} also publish(es) on it: another "
+                    f"graph on ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}? Their messages mix with "
+                    f"ours; stop them or use another domain id")
+            diag = getattr(self._node, "diag", None)
+            if isinstance(diag, Diagnostics):
+                diag.error("foreign_publisher", text)
+            else:
+                self._node.get_logger().error(f"foreign_publisher: {text}")
+        for topic in set(self._reported) - set(found):
+            del self._reported[topic]
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None, lean: bool = False) -> None:
@@ -553,6 +615,8 @@ __all__ = [
     "now_s",
     "MATCH_TOPIC",
     "MatchReporter",
+    "PublisherGuard",
+    "SHARED_TOPICS",
     "require_finite",
     "run_node",
     "LeanSpinner",

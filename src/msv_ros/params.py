@@ -290,18 +290,26 @@ def _comment_docs(cls: type) -> dict[str, str]:
     node = tree.body[0] if tree.body else None
     if not isinstance(node, ast.ClassDef):
         return out
+    group, last_end = "", -1  # a comment block above a field also describes the fields right below it
     for stmt in node.body:
         if not (isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name)):
+            group = ""
             continue
         end = stmt.end_lineno or stmt.lineno
         text = next((comments[n] for n in range(stmt.lineno, end + 1) if n in comments), "")
-        if not text:
-            above: list[str] = []
-            n = stmt.lineno - 1
-            while n >= 1 and lines[n - 1].strip().startswith("#"):
-                above.insert(0, comments.get(n, ""))
-                n -= 1
-            text = " ".join(a for a in above if a)
+        above: list[str] = []
+        n = stmt.lineno - 1
+        while n >= 1 and lines[n - 1].strip().startswith("#"):
+            above.insert(0, comments.get(n, ""))
+            n -= 1
+        if above:
+            group = " ".join(a for a in above if a)
+        elif stmt.lineno != last_end + 1:
+            group = ""  # a blank line or other code ends the group
+        last_end = end
+        if text and group and above:
+            text = f"{text} ({group})"
+        text = text or group
         if text:
             out[stmt.target.id] = text
     return out

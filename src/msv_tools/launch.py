@@ -59,6 +59,10 @@ CONTAINER = "container"  # the process of --compose
 START_TOPIC = "launcher/start"  # std_msgs/msg/Empty, latched: the sim's `wait_for_start` gate
 
 
+class DomainInUseError(ScenarioError):
+    """Another graph runs on the launcher's ROS_DOMAIN_ID (refused before anything starts, exit code 2)."""
+
+
 class StopReason(enum.Enum):
     FINAL_TIME = "final time reached"
     SIM_EXITED = "sim node exited"
@@ -247,6 +251,25 @@ class _ClockWatch:
 
         self._spinner = LeanSpinner(self.node)
 
+    def foreign_graph(self, wait: float) -> str:
+        """What of another graph this participant discovers within ``wait`` s ('' if nothing): nodes in the run's
+        namespace, other launchers, publishers on ``/clock``."""
+        deadline = time.monotonic() + wait
+        me = self.node.get_name(), self.node.get_namespace()
+        while True:
+            self.spin(0.1)
+            nodes = list(self.node.get_node_names_and_namespaces())
+            if me in nodes:  # this launcher itself (another one has the same name: it stays in the list)
+                nodes.remove(me)
+            ours = sorted(f"{ns.rstrip('/')}/{n}" for n, ns in nodes if ns.rstrip("/") == self.namespace.rstrip("/"))
+            launchers = sorted(f"{ns.rstrip('/')}/{n}" for n, ns in nodes if n == me[0])
+            clock = self.node.count_publishers("/clock")
+            parts = ([f"nodes {', '.join(ours)}"] if ours else []) + \
+                ([f"launcher {', '.join(launchers)}"] if launchers else []) + \
+                ([f"{clock} publisher(s) on /clock"] if clock else [])
+            if parts or time.monotonic() >= deadline:
+                return "; ".join(parts)
+
     def release_start(self) -> None:
         """Publish the (latched) start signal the sim waits for with ``wait_for_start``."""
         self._start_pub.publish(self._empty())
@@ -375,6 +398,7 @@ def launch_scenario(
     compose: bool | None = None,
     final_grace: float = 2.0,
     busy_poll: bool = False,
+    foreign_wait: float = 2.0,
 ) -> LaunchResult:
     """Run a scenario to its end and return what happened (the Python API of ``msv-launch``).
 
@@ -408,6 +432,10 @@ def launch_scenario(
     compose : bool, optional
         Run all nodes as components of one ``msv-container`` process (ROS 2 composition) instead of one process
         each (default: the scenario's ``compose`` key, else False). Same nodes, names, parameters and topics.
+    foreign_wait : float
+        Before anything starts, look this long [s] (discovery) for another graph on the domain: nodes in the
+        scenario's namespace, another launcher or a publisher on ``/clock``. Found: :class:`DomainInUseError`
+        (``msv-launch``: one line naming the domain, exit code 2). 0 skips the check.
     busy_poll : bool
         With ``compose``: the container polls instead of sleeping between messages (``msv-container
         --busy-poll``): lower latency in real time, one core kept busy. Not for one process per node.
@@ -429,6 +457,13 @@ def launch_scenario(
         bag = Path(bag_path) if bag_path is not None else default_bag_path(bag_dir, sc.name)
         stem = bag.stem
     logs = Path(log_dir) if log_dir is not None else REPO / "build" / "logs" / stem
+    dds.apply()  # the launcher's own participant (/clock, start gate) as the nodes
+    watch = _ClockWatch(domain, sc.namespace)
+    foreign = watch.foreign_graph(foreign_wait) if foreign_wait > 0 else ""
+    if foreign:  # nothing started yet: a second graph on one domain mixes both (duplicate /clock, tau, ...)
+        watch.close()
+        raise DomainInUseError(f"ROS_DOMAIN_ID={domain} is in use by another graph ({foreign}); stop it or "
+                               f"choose another --domain-id")
     logs.mkdir(parents=True, exist_ok=True)
     params_file = logs / "params.yaml"
     write_params_file(sc, params_file)  # what each node is given
@@ -437,7 +472,6 @@ def launch_scenario(
     if sc.path is None:
         scenario_file.write_text(sc.text)
     env = child_env(domain)
-    dds.apply()  # the launcher's own participant (/clock, start gate) as the nodes
     stop = stop_event or threading.Event()
     status_file = logs / "recorder.status.json"
 
@@ -448,7 +482,6 @@ def launch_scenario(
     say(f"scenario {sc.name}: mode {sc.mode.value}, final time {sc.final_time:g} s, ROS_DOMAIN_ID={domain}, "
         f"logs in {logs}")
     t_start = time.monotonic()
-    watch = _ClockWatch(domain, sc.namespace)
     recorder: _Proc | None = None
     procs: list[_Proc] = []
     reason = StopReason.INTERRUPTED

@@ -211,8 +211,15 @@ class Scenario:
 
     def write_params_file(self, path: Path, resolved: bool = False) -> Path:
         """Write :meth:`params_document` as YAML (``--params-file`` form) and return ``path``."""
-        path.write_text(yaml.safe_dump(self.params_document(resolved), sort_keys=False))
+        path.write_text(yaml.dump(self.params_document(resolved), Dumper=_NoAliasDumper, sort_keys=False))
         return path
+
+
+class _NoAliasDumper(yaml.SafeDumper):
+    """Every value written out in full: rcl's params-file parser refuses YAML anchors and aliases."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
 
 
 # ------------------------------------------------------------------------------------------ overrides
@@ -304,7 +311,7 @@ def load_scenario(
     for key, value in shared.items():
         for component, param in SHARED.get(key, ()):
             if component in by_component:
-                params.setdefault(by_component[component], {})[param] = value
+                params.setdefault(by_component[component], {})[param] = copy.deepcopy(value)
                 given_by[(by_component[component], param)] = f"shared.{key}"
     # ---- the file's parameters (realtime_parameters in real-time runs)
     sections = ["parameters"] + (["realtime_parameters"] if run_mode is Mode.REALTIME else [])
@@ -328,7 +335,7 @@ def load_scenario(
     for key, value in shared_set.items():
         for component, param in SHARED.get(key, ()):
             if component in by_component:
-                params.setdefault(by_component[component], {})[param] = value
+                params.setdefault(by_component[component], {})[param] = copy.deepcopy(value)
     for node, values in (overrides or {}).items():
         if node == "shared":
             continue

@@ -151,3 +151,19 @@ def test_parse_set() -> None:
         "msv_mpc": {"mpc.N": 13}, "a": {"b": [1, 2]}, "s": {"x": "abc"}}
     with pytest.raises(ScenarioError, match="expected NODE.PARAM=VALUE"):
         parse_set(["novalue"])
+
+
+def test_params_files_are_read_by_rcl(tmp_path: Path, ros_domain: int) -> None:
+    """The given and the resolved params files of every shipped scenario parse with rcl's own parser (it refuses
+    YAML aliases, which a value shared by several nodes would otherwise become)."""
+    import rclpy
+    from rclpy.context import Context
+
+    for name in SHIPPED:
+        sc = load_scenario(name)
+        for resolved in (False, True):
+            path = sc.write_params_file(tmp_path / f"{name}-{resolved}.yaml", resolved=resolved)
+            assert "&id" not in path.read_text()
+            ctx = Context()
+            rclpy.init(args=["x", "--ros-args", "--params-file", str(path)], context=ctx, domain_id=ros_domain)
+            rclpy.shutdown(context=ctx)
