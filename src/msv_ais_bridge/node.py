@@ -42,7 +42,19 @@ DEFAULT_LOG = PACKAGE_DATA / "pf_kiel_traffic.nmea"
 
 @dataclass(frozen=True)
 class BridgeNodeConfig:
-    """Node parameters (names as declared). See docs/AIS.md."""
+    """Node parameters (names as declared). See docs/AIS.md.
+
+    Attributes
+    ----------
+    source_type : AIS input: NMEA_LOG (a file replayed on its time stamps), UDP (NMEA sentences on a UDP port)
+        or CSV.
+    udp_host : address the UDP source listens on.
+    udp_port : port the UDP source listens on.
+    max_targets : bound on the number of tracks; the least recently updated track is evicted beyond it.
+    bow_fraction : length of the pointed bow as a fraction of the ship length (0: rectangular footprint).
+    own_pose_topic : odometry topic of the own vessel (the radar range is around it).
+    frame_id : frame of the published obstacles.
+    """
 
     source_type: SourceType = SourceType.NMEA_LOG
     source_path: str = ""  # "" -> the packaged pf_kiel traffic log
@@ -110,7 +122,8 @@ class AisBridgeNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("msv_ais_bridge", **kwargs)
-        self.params = declare_dataclass_parameters(self, BridgeNodeConfig(), validate=_validate)
+        self.params = declare_dataclass_parameters(self, BridgeNodeConfig(), validate=_validate,
+            fixed="the source and tracker are built at start")
         c = self.params.config
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         if not self.sim_time and c.time_offset == 0.0:  # wall clock: replay a log from now on

@@ -74,7 +74,8 @@ class AllocationNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         """``kwargs`` go to :class:`rclpy.node.Node` (e.g. ``context``, ``parameter_overrides`` in tests)."""
         super().__init__("msv_allocation", **kwargs)
-        self.node_params = declare_dataclass_parameters(self, NodeParams(), validate=_validate_node)
+        self.node_params = declare_dataclass_parameters(self, NodeParams(), validate=_validate_node,
+            fixed=("vessel", "diagnostics_period"))
         self.model = CyberShip2(self.node_params.config.vessel)
         self.params = declare_dataclass_parameters(
             self, AllocationConfig(), validate=lambda c: validate(c, self.model.n_u)

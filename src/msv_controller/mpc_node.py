@@ -112,8 +112,10 @@ class MPCNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("msv_mpc", **kwargs)
-        self.node_params = declare_dataclass_parameters(self, MPCNodeParams(), validate=_validate_node)
-        self.params = declare_dataclass_parameters(self, NMPCConfig(), validate=_validate_mpc, prefix="mpc.")
+        self.node_params = declare_dataclass_parameters(self, MPCNodeParams(), validate=_validate_node,
+            fixed=("diagnostics_period", "waypoints", "solve_in_background"))
+        self.params = declare_dataclass_parameters(self, NMPCConfig(), validate=_validate_mpc, prefix="mpc.",
+            fixed="the NMPC is built at start")
         np_ = self.node_params.config
         self.mpc = PathFollowingNMPC(self.params.config, Mariner())
         if self.params.config.compiled_nlp_dir:  # every NLP now, so that no compile happens during the run

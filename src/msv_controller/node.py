@@ -131,7 +131,8 @@ class ControllerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         """``kwargs`` go to :class:`rclpy.node.Node` (``cli_args`` in a container, ``context`` in tests)."""
         super().__init__("msv_controller", **kwargs)
-        self.params = declare_dataclass_parameters(self, ControllerNodeConfig(), validate=validate_config)
+        self.params = declare_dataclass_parameters(self, ControllerNodeConfig(), validate=validate_config,
+            fixed=("vessel", "diagnostics_period", "reference_wait"))
         cfg = self.params.config
         self.model = CyberShip2(cfg.vessel)
         self._cfg = cfg

@@ -33,19 +33,32 @@ def _d(*v: float) -> list[float]:
     return [float(a) for a in v]
 
 
+#: parameter ranges (field metadata, msv_ros.params: descriptor ranges, checked before a run)
+_NON_NEGATIVE = {"range": (0.0, math.inf)}
+_AT_LEAST_ONE = {"range": (1.0, math.inf)}
+_UNIT_INTERVAL = {"range": (0.0, 1.0)}
+
+
 @dataclass
 class EstimatorConfig:
     """Parameters of the AIEKF (Ch. 8) with an observer model of Sec. 9.1.4 / 10.1.3.
 
     Defaults: the lumped model of Tab. 9.2. :func:`combined_config` gives Tab. 9.3 and
     :func:`mariner_config` Sec. 10.1.3.
+
+    Attributes
+    ----------
+    model : observer model: LUMPED (9.4)-(9.6), COMBINED lumped + wind (9.10)-(9.15), MARINER (10.11); the
+        defaults of the other parameters are the model's.
+    vessel : vessel parameter set of the model (bundled name or YAML path).
+    filter : measurement update: EKF (8.3) or IEKF (8.8)-(8.10) with n_iekf iterations.
     """
 
     model: ModelKind = ModelKind.LUMPED
     vessel: str = "cybership2"
     filter: FilterKind = FilterKind.IEKF
-    dt_ekf: float = 1e-2  # s, Tab. 9.2 "Discretization time"
-    n_iekf: int = 2  # Tab. 9.2 "Number of measurement update iterations"
+    dt_ekf: float = field(default=1e-2, metadata=_NON_NEGATIVE)  # s, Tab. 9.2 "Discretization time"
+    n_iekf: int = field(default=2, metadata=_AT_LEAST_ONE)  # Tab. 9.2 "Number of measurement update iterations"
     adaptive: bool = True  # Tab. 9.2 "Adaptation method: exponentially-weighted moving average" (8.20), (8.26)
     window: float = 1.0  # s, Tab. 9.2 "Adaptation time window" t_s; N = t_s / dt_y, alpha = 2 / (N + 1) (8.21)
     dt_y: float = 5e-2  # s, nominal measurement period (Tab. 9.2: 5 dt_ekf), used for N of the window
@@ -72,10 +85,11 @@ class EstimatorConfig:
     # 3 dof): the NIS of the adaptive filter is heavier-tailed than chi-square (R is itself estimated from ~20
     # residuals), so 0.9999 (21.1) rejects a few valid measurements per minute; a 10 sigma outlier gives NIS ~ 100.
     gating: bool = True
-    gate_probability: float = 0.999999
+    gate_probability: float = field(default=0.999999, metadata=_UNIT_INTERVAL)
     # after this many consecutive rejections of one channel the gate is opened once (re-acquisition)
-    gate_max_consecutive: int = 20
-    measurement_timeout: float = 2.0  # s without a measurement -> coasting flag (issue 2, bad input)
+    gate_max_consecutive: int = field(default=20, metadata=_AT_LEAST_ONE)
+    measurement_timeout: float = field(
+        default=2.0, metadata=_NON_NEGATIVE)  # s without a measurement -> coasting flag (issue 2, bad input)
     # a measurement stamped further ahead of the filter time is rejected (a bogus future stamp would otherwise
     # make every later, correct stamp look "backwards")
     max_future_stamp: float = 1.0

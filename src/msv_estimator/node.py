@@ -168,7 +168,8 @@ class EstimatorNode(Node):
         except ValueError:
             defaults = EstimatorConfig()  # the declaration below reports the bad name
         node_defaults = EstimatorNodeConfig(**{f.name: getattr(defaults, f.name) for f in fields(EstimatorConfig)})
-        self.params = declare_dataclass_parameters(self, node_defaults, validate=validate_node_config)
+        self.params = declare_dataclass_parameters(self, node_defaults, validate=validate_node_config,
+            fixed="the filter is built at start")
         cfg = self.params.config
         self.add_on_set_parameters_callback(self._reject_changes)
         self.est = Estimator(cfg)

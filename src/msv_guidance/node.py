@@ -46,7 +46,19 @@ from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_no
 
 @dataclass(frozen=True)
 class GuidanceNodeConfig:
-    """ROS parameters of ``msv_guidance`` (see the module docstring)."""
+    """ROS parameters of ``msv_guidance`` (see the module docstring).
+
+    Attributes
+    ----------
+    setpoints : flat list [t0, x0, y0, psi0_deg, t1, ...] of set-points in NED (s, m, m, deg), times strictly
+        increasing.
+    omega_n : natural frequencies [rad/s] of the reference filter per DOF [x, y, psi].
+    zeta : relative damping of the reference filter per DOF [x, y, psi].
+    duration : s of reference sampled and published.
+    sample_period : s between two samples of the published reference.
+    publish_reference : publish guidance/reference (false for path following: the MPC needs only the path).
+    waypoints : flat list [x1, y1, x2, y2, ...] of path waypoints in NED [m]; empty: no path published.
+    """
 
     setpoints: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
     omega_n: list[float] = field(default_factory=lambda: list(ReferenceFilterConfig().omega_n))

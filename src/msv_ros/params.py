@@ -12,8 +12,10 @@ A field may carry metadata (all optional; :func:`meta` builds it)::
   above it), base classes included.
 - ``range``: ``(low, high)`` (inclusive; ``math.inf`` for an open end): a ``FloatingPointRange`` /
   ``IntegerRange`` of the descriptor for scalars, and a check of every element for lists.
-- ``fixed``: the reason the value cannot change while the node runs; the parameter is declared read-only
-  (``ros2 param set`` is refused, ``ros2 param describe`` shows ``read_only`` and the reason).
+- ``fixed``: the reason the value cannot change while the node runs (the node builds its core from it once):
+  ``ros2 param set`` is refused with that reason, and ``ros2 param describe`` shows it in the description and
+  the constraints. (Not rclpy's ``read_only`` flag: rclpy refuses those before any callback, with a reason that
+  does not say why.)
 
 :func:`declare_dataclass_parameters` also takes ``fixed=`` for the whole set or by name (the node knows what it
 builds once). :func:`resolve_parameters` is what the node's declaration does, without a node: the values after
@@ -401,9 +403,9 @@ def config_from_parameters(defaults: T, params: dict[str, Any], validate: Callab
 # -------------------------------------------------------------------------------------------- declare
 
 
-def descriptor_of(leaf: Leaf, full: str, read_only: str = "") -> Any:
-    """The ``ParameterDescriptor`` of a parameter: description (with the reason it is fixed), type-dependent
-    dynamic typing (float fields take integers), numeric range and read-only flag."""
+def descriptor_of(leaf: Leaf, full: str, fixed: str = "") -> Any:
+    """The ``ParameterDescriptor`` of a parameter: description (with the reason it is fixed), constraints,
+    type-dependent dynamic typing (float fields take integers) and numeric range."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
     text = leaf.description or full
@@ -413,10 +415,11 @@ def descriptor_of(leaf: Leaf, full: str, read_only: str = "") -> Any:
     if leaf.range is not None and leaf.tp in (int, float):
         constraints.append(f"{'each value ' if leaf.kind == 'list' else ''}in [{_fmt(leaf.range[0])}, "
                            f"{_fmt(leaf.range[1])}]")
-    if read_only:
-        text += f" [read-only while running: {read_only}]"
+    if fixed:
+        text += f" [fixed while running: {fixed}]"
+        constraints.append("fixed while the node runs (set it at start)")
     d = ParameterDescriptor(
-        name=full, description=text, additional_constraints="; ".join(constraints), read_only=bool(read_only),
+        name=full, description=text, additional_constraints="; ".join(constraints),
         dynamic_typing=(leaf.tp is float and leaf.kind in ("scalar", "list")),
     )
     if leaf.range is not None and leaf.kind == "scalar":
@@ -445,8 +448,8 @@ def declare_dataclass_parameters(
     ``set_parameters`` calls are validated the same way and rejected with the reason.
 
     Every parameter gets a ``ParameterDescriptor`` (:func:`descriptor_of`). ``fixed`` names the parameters the
-    node uses only at start (declared read-only): True or a reason for all, a sequence of names, or
-    ``{name: reason}``; a field's ``fixed`` metadata also makes it read-only.
+    node uses only at start (their changes are refused with the reason): True or a reason for all, a sequence of
+    names (field names, without ``prefix``), or ``{name: reason}``; a field's ``fixed`` metadata also fixes it.
 
     Returns
     -------
@@ -458,9 +461,10 @@ def declare_dataclass_parameters(
     all_leaves = leaves(defaults)
     specs = {f"{prefix}{leaf.name}": leaf for leaf in all_leaves}
     values: dict[str, Any] = {}
+    fixed_reasons: dict[str, str] = {}
     for leaf in all_leaves:
         full = f"{prefix}{leaf.name}"
-        reason = _fixed_reason(fixed, leaf)
+        reason = fixed_reasons[full] = _fixed_reason(fixed, leaf)
         param = node.declare_parameter(full, _to_param_value(leaf.kind, leaf.tp, leaf.default),
                                        descriptor_of(leaf, full, reason))
         values[leaf.name] = _convert(leaf, full, param.value)
@@ -476,6 +480,10 @@ def declare_dataclass_parameters(
                 leaf = specs.get(p.name)
                 if leaf is None:
                     continue
+                if fixed_reasons[p.name]:
+                    return SetParametersResult(successful=False, reason=(
+                        f"{p.name} is fixed while the node runs ({fixed_reasons[p.name]}); restart the node with "
+                        f"the new value"))
                 new_values[leaf.name] = _convert(leaf, p.name, p.value)
             if not new_values:
                 return SetParametersResult(successful=True)

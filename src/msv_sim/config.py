@@ -16,36 +16,71 @@ class Mode(enum.Enum):
     REALTIME = "realtime"
 
 
+#: parameter ranges (field metadata, msv_ros.params: descriptor ranges, checked before a run)
+_NON_NEGATIVE = {"range": (0.0, math.inf)}
+
+
 @dataclass
 class SimNodeConfig:
-    """Parameters of msv_sim (defaults: Tab. 9.2)."""
+    """Parameters of msv_sim (defaults: Tab. 9.2).
+
+    Attributes
+    ----------
+    vessel : vessel parameter set (bundled name cybership2 | mariner, or a YAML path).
+    mode : LOCKSTEP waits for each step's command (reproducible), REALTIME steps at the wall-clock pace
+        times realtime_factor.
+    dt : integration and publication step [s] of simulated time.
+    final_time : simulated time [s] at which the simulation ends (the scenario's final_time).
+    x0 : initial state [x_n m, y_e m, psi rad, u m/s, v m/s, r rad/s] (NED / FRD).
+    u0 : initial actuator state (one value per actuator of the vessel); empty: zeros.
+    wind_mode : CONSTANT (Tab. 9.2 / 9.3) or RANDOM (Sec. 10.1.1: Weibull speed, normal direction, resampled).
+    wind_speed : true wind speed [m/s] (RANDOM: the Weibull scale).
+    wind_direction : true wind direction beta_w,t [rad], the direction it comes from (RANDOM: the normal mean).
+    wind_weibull_shape : shape of the Weibull wind speed distribution (RANDOM).
+    wind_direction_std : standard deviation of the wind direction [rad] (RANDOM).
+    wind_resample_period : s of simulated time between two random wind draws (RANDOM).
+    pose_period : s between two pose measurements (sim/pose_measurement); the estimator's dt_y.
+    pose_std : pose measurement noise std sqrt(R_c,eta) [m, m, rad].
+    wind_sensor : publish anemometer measurements (sim/wind_measurement).
+    wind_sensor_period : s between two wind measurements.
+    wind_sensor_std : wind measurement noise std sqrt(R_c,w) [m/s, rad].
+    extra_disturbance_ned : constant extra force [X N, Y N, N N m] in NED added to the plant (tests of the
+        disturbance estimate).
+    extra_disturbance_amplitude : amplitude [N, N, N m] of a sinusoidal extra disturbance in NED.
+    extra_disturbance_period : period [s] of the sinusoidal extra disturbance.
+    seed : seed of the measurement noise and random wind generator (msv-launch --seed).
+    realtime_factor : REALTIME mode: simulated seconds per wall second.
+    """
 
     vessel: str = "cybership2"
     mode: Mode = Mode.LOCKSTEP
-    dt: float = 0.01
-    final_time: float = 35.0
+    dt: float = field(default=0.01, metadata=_NON_NEGATIVE)
+    final_time: float = field(default=35.0, metadata=_NON_NEGATIVE)
     x0: list[float] = field(default_factory=lambda: [-1.0, -1.0, math.radians(30.0), 0.0, 0.0, 0.0])
     u0: list[float] = field(default_factory=list)
     wind_mode: WindMode = WindMode.CONSTANT
-    wind_speed: float = 2.0
+    wind_speed: float = field(default=2.0, metadata=_NON_NEGATIVE)
     wind_direction: float = -math.pi / 2
-    wind_weibull_shape: float = 1.0
-    wind_direction_std: float = math.radians(10.0)
-    wind_resample_period: float = 1.0
-    pose_period: float = 0.05
-    pose_std: list[float] = field(default_factory=lambda: [5e-2, 5e-2, 5e-2])
+    wind_weibull_shape: float = field(default=1.0, metadata=_NON_NEGATIVE)
+    wind_direction_std: float = field(default=math.radians(10.0), metadata=_NON_NEGATIVE)
+    wind_resample_period: float = field(default=1.0, metadata=_NON_NEGATIVE)
+    pose_period: float = field(default=0.05, metadata=_NON_NEGATIVE)
+    pose_std: list[float] = field(default_factory=lambda: [5e-2, 5e-2, 5e-2], metadata=_NON_NEGATIVE)
     wind_sensor: bool = False
-    wind_sensor_period: float = 0.05
-    wind_sensor_std: list[float] = field(default_factory=lambda: [1e-1, 5e-2])
+    wind_sensor_period: float = field(default=0.05, metadata=_NON_NEGATIVE)
+    wind_sensor_std: list[float] = field(default_factory=lambda: [1e-1, 5e-2], metadata=_NON_NEGATIVE)
     extra_disturbance_ned: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     extra_disturbance_amplitude: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    extra_disturbance_period: float = 20.0
-    seed: int = 0
-    realtime_factor: float = 1.0
-    lockstep_timeout: float = 0.5  # s (wall) before a step is re-sent
-    lockstep_retries: int = 4  # re-sends before the last command is held and the step taken
-    startup_timeout: float = 60.0  # s (wall) to wait for the first command of the graph
-    wind_truth_period: float = 0.05  # s between sim/wind_force and sim/wind_true samples (slowly varying)
+    extra_disturbance_period: float = field(default=20.0, metadata=_NON_NEGATIVE)
+    seed: int = field(default=0, metadata=_NON_NEGATIVE)
+    realtime_factor: float = field(default=1.0, metadata=_NON_NEGATIVE)
+    lockstep_timeout: float = field(default=0.5, metadata=_NON_NEGATIVE)  # s (wall) before a step is re-sent
+    lockstep_retries: int = field(
+        default=4, metadata=_NON_NEGATIVE)  # re-sends before the last command is held and the step taken
+    startup_timeout: float = field(
+        default=60.0, metadata=_NON_NEGATIVE)  # s (wall) to wait for the first command of the graph
+    wind_truth_period: float = field(
+        default=0.05, metadata=_NON_NEGATIVE)  # s between sim/wind_force and sim/wind_true samples (slowly varying)
     wait_for_start: bool = False  # hold t = 0 until the launcher's latched launcher/start (every node discovered)
     # sensor faults (docs/RELIABILITY.md, "Fault options of the simulator"): flat lists of windows in s of
     # simulated time, [start, end) each; empty = none. dropout / frozen: [start, end, start, end, ...];

@@ -45,7 +45,8 @@ class SimNode(Node):
     def __init__(self, **node_kwargs: Any) -> None:
         """``node_kwargs`` go to :class:`rclpy.node.Node` (``context``, ``parameter_overrides`` in tests)."""
         super().__init__("msv_sim", **node_kwargs)
-        self.params = declare_dataclass_parameters(self, SimNodeConfig(), validate=validate_sim_config)
+        self.params = declare_dataclass_parameters(self, SimNodeConfig(), validate=validate_sim_config,
+            fixed="the plant, sensors and step schedule are built at start")
         c = self.params.config
         self.plant = build_plant(c)
         self.model = self.plant.model

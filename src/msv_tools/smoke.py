@@ -30,6 +30,16 @@ from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_no
 
 @dataclass(frozen=True)
 class SmokeSimConfig:
+    """Parameters of the smoke simulator.
+
+    Attributes
+    ----------
+    dt : s of simulated time per step.
+    speed_north : m/s the smoke vessel moves north.
+    crash_at : simulated time [s] at which the node raises (crash handling tests); < 0: never.
+    exit_at : simulated time [s] at which the node exits normally; < 0: never.
+    """
+
     dt: float = 0.01
     speed: float = 10.0  # simulated seconds per wall second
     speed_north: float = 1.0
@@ -53,7 +63,7 @@ class SmokeExit(Exception):
 class SmokeSim(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("sim", **kwargs)
-        self.cfg = declare_dataclass_parameters(self, SmokeSimConfig()).config
+        self.cfg = declare_dataclass_parameters(self, SmokeSimConfig(), fixed=True).config
         self.k = 0
         self._matched_at: float | None = None
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", qos.CLOCK)
@@ -96,13 +106,20 @@ class SmokeSim(Node):
 
 @dataclass(frozen=True)
 class ListenerConfig:
+    """Parameters of the smoke listener.
+
+    Attributes
+    ----------
+    count_file : file the number of received sim/ground_truth messages is written to on exit ("": none).
+    """
+
     count_file: str = ""
 
 
 class Listener(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("listener", **kwargs)
-        self.cfg = declare_dataclass_parameters(self, ListenerConfig()).config
+        self.cfg = declare_dataclass_parameters(self, ListenerConfig(), fixed=True).config
         self.count = 0
         self.create_subscription(Odometry, "sim/ground_truth", self.on_truth, qos.COMMAND)
 
