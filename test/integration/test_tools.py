@@ -221,3 +221,61 @@ def test_realtime_parameters_apply_only_in_realtime_runs(tmp_path):
     load_scenario(bad, mode=Mode.LOCKSTEP)  # not read in lockstep
     with pytest.raises(ScenarioError, match="realtime_parameters.nobody: no such node"):
         load_scenario(bad, mode=Mode.REALTIME)
+
+
+def test_runtime_parameter_changes_are_recorded_and_fixed_ones_refused(tmp_path, ros_domain, rclpy_context):
+    """While a launched run goes on, a parameter set through the node's service is answered as the node decides:
+    a fixed one is refused with its reason (and nothing changes), an accepted one is in the bag as a
+    /parameter_events message (rcl_interfaces/msg/ParameterEvent), as rosbag2 users record it."""
+    import threading
+
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    result = {}
+    run = threading.Thread(target=lambda: result.setdefault("res", launch_scenario(
+        "_smoke", {"sim": {"speed": 2}}, duration=12.0, domain_id=ros_domain, bag_dir=tmp_path,
+        log_dir=tmp_path / "logs", timeout=120)))
+    run.start()
+    node = Node("param_setter", context=rclpy_context)  # root namespace, no /clock: not a foreign graph
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+
+    def set_param(name: str, value: ParameterValue) -> tuple[bool, str]:
+        client = node.create_client(SetParameters, "/msv/listener/set_parameters")
+        deadline = time.monotonic() + 60.0
+        while not client.service_is_ready():
+            assert time.monotonic() < deadline, "listener not up"
+            ex.spin_once(timeout_sec=0.1)
+        future = client.call_async(SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)]))
+        while not future.done():
+            assert time.monotonic() < deadline
+            ex.spin_once(timeout_sec=0.05)
+        r = future.result().results[0]
+        return r.successful, r.reason
+
+    try:
+        # wait for simulated time to run (the recorder subscribed, the start gate open)
+        deadline = time.monotonic() + 60.0
+        while not (tmp_path / "logs" / "recorder.status.json").exists() or node.count_publishers("/clock") == 0:
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        time.sleep(2.0)
+        ok, reason = set_param("count_file", ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                            string_value="/tmp/elsewhere"))
+        assert not ok and "count_file is fixed while the node runs" in reason, reason
+        ok, reason = set_param("use_sim_time", ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=False))
+        assert ok, reason
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        run.join(150)
+    res = result["res"]
+    assert res.returncode == 0, res
+    events = read_bag(res.bag_path).msgs("/parameter_events")
+    changed = [(e.node, p.name, p.value.bool_value) for e in events for p in e.changed_parameters]
+    assert ("/msv/listener", "use_sim_time", False) in changed, changed
+    assert not any(name == "count_file" for _, name, _ in changed)
