@@ -665,7 +665,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="final simulated time [s] (overrides final_time)")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: derived from the pid, 1..100)")
     p.add_argument("--bag-dir", default=str(REPO / "bags"))
-    p.add_argument("-o", "--output", help="bag file (default <bag-dir>/<scenario>-<UTC>.mcap)")
+    p.add_argument("-o", "--output", help="bag directory (rosbag2 layout; default <bag-dir>/<scenario>-<UTC>), or a "
+                                          "path ending in .mcap for a single MCAP file")
     p.add_argument("--no-record", action="store_true")
     p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                    help="override a node parameter (YAML value), repeatable; shared.NAME=VALUE sets a shared "
