@@ -134,7 +134,7 @@ class LoopLog:
     est: Estimator
     rejected_commands: int
     alloc_failures: int
-    native_output: str = ""
+    fault_counts: dict[str, int] = field(default_factory=dict)  # what the simulator's fault options injected
 
     def pose_error(self) -> tuple[np.ndarray, np.ndarray]:
         """Distance to the set-point eta* = 0 [m] and |heading| [rad] per tick."""
@@ -227,7 +227,8 @@ def dp_loop(duration: float, scenario: str = "dp_lumped", sim: dict[str, Any] | 
         flags[k] = (est.coasting, est.receiving(Channel.POSE), est.recovering)
         if k < n - 1:
             plant.step()
-    return LoopLog(t, xs, xh, us, ua, flags[:, 0], flags[:, 1], flags[:, 2], est, rejected, failures)
+    return LoopLog(t, xs, xh, us, ua, flags[:, 0], flags[:, 1], flags[:, 2], est, rejected, failures,
+                   dict(plant.fault_counts))
 
 
 @contextlib.contextmanager
@@ -515,6 +516,25 @@ def row_pose_frame(r: Row) -> None:
           and est.counters["zero_covariances"] == 1, "covariances not checked")
 
 
+@row("scenario_dp_faults", True, "config/scenarios/dp_faults.yaml: dp_lumped with a 2 s dropout, 1 s of 10-sigma "
+     "outliers, 2 s frozen sensor, 4 s of 2 ms stamp jitter (30-45 s), set in the scenario file",
+     "the simulator injects each (its fault counters), the estimator names each (timeouts, gate_rejections, "
+     f"frozen_measurements), no divergence; vessel back at the set-point within {RECOVERY:.0f} s of the last")
+def row_scenario_faults(r: Row) -> None:
+    log = dp_loop(50.0, scenario="dp_faults")
+    f, c = log.fault_counts, log.est.counters
+    r.observed = (f"injected: dropped {f['pose_dropped']}, outliers {f['pose_outliers']}, frozen {f['pose_frozen']}, "
+                  f"jittered {f['pose_jittered']}; estimator: timeouts {c['timeouts']}, gate_rejections "
+                  f"{c['gate_rejections']}, frozen_measurements {c['frozen_measurements']}, divergences "
+                  f"{c['divergences']}")
+    check(f["pose_dropped"] == 40 and f["pose_outliers"] == 20 and f["pose_frozen"] == 40
+          and f["pose_jittered"] == 80, "the scenario's faults were not all injected")
+    check(c["timeouts"] >= 1 and c["gate_rejections"] >= 19 and c["frozen_measurements"] >= 1,
+          "a fault was not named by the estimator")
+    check(c["divergences"] == 0, "the estimate diverged")
+    _recovered(r, log, 30.0, 45.0)
+
+
 def _mutations(data: bytes, n: int, seed: int) -> Iterator[bytes]:
     """``n`` seeded corruptions of ``data``: truncations, flipped bytes, random lengths, random bytes."""
     rng = np.random.default_rng(seed)
@@ -696,19 +716,28 @@ def find_node(launch: Launch, node: str, timeout: float = 60.0) -> int:
     """pid of the process of ``node`` (``__node:=<node>``, or the recorder) started by ``launch``."""
     key = "msv_tools.record" if node == "recorder" else f"__node:={node}"
     end = time.monotonic() + timeout
-    while time.monotonic() < end:
+    while time.monotonic() < end and launch.proc.poll() is None:
         for pid, c in descendants(launch.proc.pid).items():
             if key in c or (node == "recorder" and "msv-record" in c):
                 return pid
         time.sleep(0.2)
+    if launch.proc.poll() is not None:
+        launch.wait(10)
+        raise AssertionError(f"the launcher ended before {node} was found: {launch.text.strip().splitlines()[-2:]}")
     raise AssertionError(f"no process of {node} found")
 
 
 def wait_running(launch: Launch, seconds: float) -> None:
-    """Let the graph run: until the bag directory exists and ``seconds`` of wall time more."""
-    end = time.monotonic() + 90.0
-    while time.monotonic() < end and not any(launch.bag_dir.glob("*")):
+    """Let the graph run: until the simulator has its first command (its log says so), then ``seconds`` more."""
+    log = launch.log_dir / "msv_sim.log"
+    end = time.monotonic() + 120.0
+    while time.monotonic() < end and launch.proc.poll() is None:
+        with contextlib.suppress(OSError):
+            if "the graph is running" in log.read_text(errors="replace"):
+                break
         time.sleep(0.2)
+    else:
+        raise AssertionError("the graph did not start running")
     time.sleep(seconds)
 
 
@@ -872,6 +901,7 @@ def row_sockets(r: Row) -> None:
 def row_graph_1e9(r: Row) -> None:
     with tempfile.TemporaryDirectory() as d:
         launch = start_launch(Path(d), duration=T_FAULT + 15.0, domain=DOMAIN + 2)
+        wait_running(launch, 0.0)  # after the launcher's check for a foreign graph on its domain
         injector = subprocess.Popen([PY, __file__, "--inject-1e9", str(DOMAIN + 2), str(T_FAULT)],
                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
         rc = launch.wait(400)
@@ -885,9 +915,18 @@ def row_graph_1e9(r: Row) -> None:
         err = float(m.group(1)) if m else float("nan")
         from msv_tools.bag import read_bag  # noqa: PLC0415
 
-        bag = launch.bag()
-        diag = _last_diag(read_bag(bag), "/msv/msv_estimator/diagnostics") if bag else {}
-        r.observed = (f"rc {rc}; injector: {inj_out.strip().splitlines()[-1:] if inj_out else '-'}; estimator "
+        bag_path = launch.bag()
+        bag = read_bag(bag_path) if bag_path else None
+        diag = _last_diag(bag, "/msv/msv_estimator/diagnostics") if bag else {}
+        applied = "?"
+        if bag is not None:  # did the plant take it (it wins the step's race with the allocation's answer or not)
+            u = {round(wire.stamp_ns(rr.data) * 1e-9, 2): wire.decode_actuators(rr.data)[1]
+                 for rr in bag.raw.get("/msv/sim/actuators_applied") or []}
+            t1 = round(T_FAULT + 0.01, 2)
+            if T_FAULT in u and t1 in u:
+                applied = "yes" if u[t1][0] - u[T_FAULT][0] > 0.15 - 1e-6 else "no (the allocation's answer came first)"
+        r.observed = (f"rc {rc}; injector: {inj_out.strip().splitlines()[-1:] if inj_out else '-'}; plant applied "
+                      f"it: {applied}; estimator "
                       f"saturated_inputs {diag.get('saturated_inputs')}, divergences {diag.get('divergences')}; "
                       f"'Inf detected' {logs.count('Inf detected')}; final position error {err:.4f} m")
         check(rc == 0, f"exit code {rc}")
@@ -920,8 +959,8 @@ def inject_1e9(domain: int, t_inject: float) -> int:
     from msv_ros import qos  # noqa: PLC0415
 
     rclpy.init()
-    node = rclpy.create_node("fault_injector", namespace="/msv")
-    pub = node.create_publisher(JointState, "allocation/actuators", qos.COMMAND)
+    node = rclpy.create_node("fault_injector")  # not in the graph's namespace
+    pub = node.create_publisher(JointState, "/msv/allocation/actuators", qos.COMMAND)
     done: list[float] = []
 
     def on_clock(msg: Clock) -> None:
