@@ -15,10 +15,12 @@ prefixed with ``[NAME]``, to the console (unless ``--quiet``).
 
 The run stops when ``/clock`` reaches the final time (once the sim node has exited, or after ``final_grace``),
 when the sim node exits, when any node dies, on
-Ctrl-C/SIGTERM, when ``/clock`` stalls (``--stall-timeout``) or after ``--timeout`` s of wall time. Nodes
+Ctrl-C/SIGTERM, when ``/clock`` stalls (``--stall-timeout``), when another node starts publishing on ``/clock``
+(another graph's time is not ours) or after ``--timeout`` s of wall time. Nodes
 are stopped with SIGINT, then SIGTERM, then SIGKILL (with timeouts), the recorder last, so the bag is
 complete. Exit code 0 for a normal run (final time reached or the sim ended normally), 1 if a node died,
-2 for a bad scenario, 3 on a stall/timeout, 130 on Ctrl-C.
+2 for a bad scenario or parameters, a domain another graph uses (refused before anything starts) or a second
+``/clock`` publisher appearing during the run, 3 on a stall/timeout, 130 on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ class StopReason(enum.Enum):
     INTERRUPTED = "interrupted"
     STALLED = "simulated time stalled"
     TIMEOUT = "wall-time limit reached"
+    FOREIGN_CLOCK = "another graph publishes on /clock"
 
 
 @dataclass
@@ -270,6 +273,11 @@ class _ClockWatch:
             if parts or time.monotonic() >= deadline:
                 return "; ".join(parts)
 
+    def clock_publishers(self) -> list[str]:
+        """The nodes publishing on ``/clock`` (fully qualified names; one per publisher)."""
+        return sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+                      for i in self.node.get_publishers_info_by_topic("/clock"))
+
     def release_start(self) -> None:
         """Publish the (latched) start signal the sim waits for with ``wait_for_start``."""
         self._start_pub.publish(self._empty())
@@ -398,7 +406,7 @@ def launch_scenario(
     compose: bool | None = None,
     final_grace: float = 2.0,
     busy_poll: bool = False,
-    foreign_wait: float = 2.0,
+    foreign_wait: float = 3.0,
 ) -> LaunchResult:
     """Run a scenario to its end and return what happened (the Python API of ``msv-launch``).
 
@@ -539,6 +547,7 @@ def launch_scenario(
                 say(f"graph not settled after {settle_timeout:g} s ({waiting}); starting anyway")
                 break
         watch.release_start()
+        next_clock_check = time.monotonic() + 1.0
         # ---- run
         while True:
             watch.spin(0.05)
@@ -575,6 +584,14 @@ def launch_scenario(
             if timeout is not None and now - t_start > timeout:
                 reason = StopReason.TIMEOUT
                 break
+            if now >= next_clock_check:  # simulated time is ours only while our sim node is its one source
+                next_clock_check = now + 1.0
+                sources = watch.clock_publishers()
+                if len(sources) > 1:
+                    say(f"/clock has {len(sources)} publishers ({', '.join(sources)}): another graph on "
+                        f"ROS_DOMAIN_ID={domain}; its time is not ours, stopping")
+                    reason = StopReason.FOREIGN_CLOCK
+                    break
     except KeyboardInterrupt:
         reason = StopReason.INTERRUPTED
     finally:
@@ -602,7 +619,8 @@ def launch_scenario(
     if recorder is not None:
         exit_codes[RECORDER] = recorder.poll()
     returncode = {StopReason.FINAL_TIME: 0, StopReason.SIM_EXITED: 0, StopReason.NODE_DIED: 1,
-                  StopReason.STALLED: 3, StopReason.TIMEOUT: 3, StopReason.INTERRUPTED: 130}[reason]
+                  StopReason.STALLED: 3, StopReason.TIMEOUT: 3, StopReason.INTERRUPTED: 130,
+                  StopReason.FOREIGN_CLOCK: 2}[reason]
     result = LaunchResult(scenario=sc.name, returncode=returncode, reason=reason, bag_path=bag, log_dir=logs,
                           wall_time=wall, sim_time=sim_time, domain_id=domain, exit_codes=exit_codes, died=died,
                           real_time_factor=rtf)

@@ -75,3 +75,30 @@ def test_a_second_publisher_on_a_nodes_own_topic_is_reported(rclpy_context) -> N
     finally:
         intruder.destroy_node()
         owner.destroy_node()
+
+
+def test_launcher_stops_when_a_second_clock_appears_during_the_run(rclpy_context, ros_domain: int,
+                                                                    tmp_path: Path) -> None:
+    """A graph that appears after the launcher's check: the launcher does not follow its time (it once reported
+    'final time reached', rc 0, on another graph's /clock), it stops with rc 2."""
+    import threading
+
+    from msv_tools.launch import StopReason
+
+    result: dict[str, object] = {}
+    run = threading.Thread(target=lambda: result.setdefault("res", launch_scenario(
+        "_smoke", {"sim": {"speed": 2}}, duration=60.0, domain_id=ros_domain, record=False,
+        log_dir=tmp_path / "logs", timeout=120)))
+    run.start()
+    probe = Node("probe", context=rclpy_context)
+    try:
+        assert _wait(lambda: probe.count_publishers("/clock") == 1, 60.0)  # the run's own sim is up
+        time.sleep(1.0)
+        probe.create_publisher(Clock, "/clock", qos.CLOCK)
+        run.join(60)
+    finally:
+        probe.destroy_node()
+        run.join(60)
+    res = result["res"]
+    assert res.reason is StopReason.FOREIGN_CLOCK and res.returncode == 2, res
+    assert res.sim_time is not None and res.sim_time < 60.0
