@@ -140,13 +140,41 @@ def _parse_unix_time(text: bytes | str) -> float | None:
     return v / 1000.0 if v > 1e11 else v
 
 
+_TAG_CACHE: dict[bytes, tuple[float | None, DropReason | None]] = {}  # tag block -> (time, problem)
+_TAG_CACHE_MAX = 4096  # cleared when full: lines of one second (one receiver) share their tag block
+
+
+def _tag_block(block: bytes) -> tuple[float | None, DropReason | None]:
+    """(unix time or None, problem or None) of a tag block's text between the backslashes."""
+    star = block.rfind(b"*")
+    if star < 0:
+        return None, DropReason.TAG_BLOCK
+    try:
+        expected = int(block[star + 1 :], 16)
+    except ValueError:
+        return None, DropReason.TAG_BLOCK
+    body = block[:star]
+    if _xor_checksum(body) != expected:
+        return None, DropReason.TAG_BLOCK
+    t = None
+    for field in body.split(b","):
+        if field[:2] == b"c:":
+            t = _parse_unix_time(field[2:])
+            if t is None:
+                return None, DropReason.NO_TIME
+    return t, None
+
+
 def split_time(line: bytes) -> tuple[float | None, bytes, DropReason | None]:
     """Split one raw log line into (unix time or None, NMEA sentence, problem or None).
 
     Recognised layouts: an NMEA 4.10 tag block ``\\c:1560938400,s:x*hh\\!AIVDM,...`` (checksum verified),
     a leading time column ``1560938400.5 !AIVDM,...`` / ``1560938400.5;!AIVDM,...`` and a trailing one
     ``!AIVDM,...*hh,1560938400``. A line without any of them returns time ``None``. A tag block with a bad
-    checksum returns ``DropReason.TAG_BLOCK`` (its time is not trusted).
+    or missing checksum returns ``DropReason.TAG_BLOCK`` (its time is not trusted); a ``c:`` field or a
+    trailing time column that is not a unix time returns ``DropReason.NO_TIME`` (with the sentence: a live
+    source, which does not use recorded times, may still decode it). Other text after the two checksum
+    digits (a logger's literal ``\\x0d\\x0a``, ``<EOL>``) is cut off: the checksum decides.
     """
     line = line.strip()
     if not line:
@@ -156,24 +184,14 @@ def split_time(line: bytes) -> tuple[float | None, bytes, DropReason | None]:
         end = line.find(b"\\", 1)
         if end < 0:
             return None, line, DropReason.TAG_BLOCK
-        block, sentence = line[1:end], line[end + 1 :]
-        star = block.rfind(b"*")
-        if star < 0:
-            return None, sentence, DropReason.TAG_BLOCK
-        try:
-            expected = int(block[star + 1 :], 16)
-        except ValueError:
-            return None, sentence, DropReason.TAG_BLOCK
-        body = block[:star]
-        if _xor_checksum(body) != expected:
-            return None, sentence, DropReason.TAG_BLOCK
-        t = None
-        for field in body.split(b","):
-            if field[:2] == b"c:":
-                t = _parse_unix_time(field[2:])
-                if t is None:
-                    return None, sentence, DropReason.NO_TIME
-        return t, sentence, None
+        block = line[1:end]
+        cached = _TAG_CACHE.get(block)
+        if cached is None:
+            cached = _tag_block(block)
+            if len(_TAG_CACHE) >= _TAG_CACHE_MAX:
+                _TAG_CACHE.clear()
+            _TAG_CACHE[block] = cached
+        return cached[0], line[end + 1 :], cached[1]
     if first == 0x21 or first == 0x24:  # '!' or '$'
         star = line.find(b"*")
         if star < 0 or len(line) <= star + 3:
@@ -270,16 +288,16 @@ class NmeaDecoder:
         if sentence.translate(None, _PRINTABLE):  # control, NUL or non-ASCII bytes
             self.drops[DropReason.GARBAGE] += 1
             return ()
-        if sentence[:1] == b"!" and sentence[3:6] in _VDM_VDO:
-            star = sentence.find(b"*")
-            if star > 1 and (sentence[star - 2] != 0x2C or sentence[star - 1] not in _FILL_BITS):
-                # fill bits must be one digit 0-5 ('', 'x', '1.5' would silently be 0 in pyais)
-                try:
-                    ok = int(sentence[star + 1 : star + 3], 16) == _xor_checksum(sentence[1:star])
-                except ValueError:
-                    ok = False
-                self.drops[DropReason.INVALID if ok else DropReason.CHECKSUM] += 1
-                return ()
+        star = sentence.find(b"*")
+        bad_fill = star > 1 and (sentence[star - 2] != 0x2C or sentence[star - 1] not in _FILL_BITS)
+        if bad_fill and sentence[:1] == b"!" and sentence[3:6] in _VDM_VDO:
+            # fill bits must be one digit 0-5 ('', 'x', '1.5' would silently be 0 in pyais)
+            try:
+                ok = int(sentence[star + 1 : star + 3], 16) == _xor_checksum(sentence[1:star])
+            except ValueError:
+                ok = False
+            self.drops[DropReason.INVALID if ok else DropReason.CHECKSUM] += 1
+            return ()
         try:
             s = NMEASentenceFactory.produce(sentence)
         except UnknownMessageException:

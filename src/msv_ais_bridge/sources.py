@@ -246,7 +246,7 @@ class NmeaLogSource:
 
     def _next(self) -> tuple[float, bytes, DropReason | None] | None:
         """The next line with its due time, or None at the end of the file (the file is then closed)."""
-        item = self._read()  # exhausted: None again and again (a normal state)
+        item = self._ahead.popleft() if self._ahead else self._read_file()  # None when exhausted, again and again
         if item is None:
             return None
         t_unix, sentence, problem = item
@@ -254,7 +254,14 @@ class NmeaLogSource:
             return self._last_t, sentence, None
         if self.timed:
             if t_unix is not None and problem is None:
-                if self._guard.accept(t_unix, self._stamps_ahead):
+                g = self._guard
+                p = g.prev
+                if p is not None and 0.0 <= t_unix - p <= g.max_jump:  # the common case, inline
+                    if t_unix > p:
+                        g.step = t_unix - p
+                    g.prev = t_unix
+                    self._last_t = t_unix - self.epoch + self.time_base.offset + self._shift
+                elif g.accept(t_unix, self._stamps_ahead):
                     self._last_t = t_unix - self.epoch + self.time_base.offset + self._shift
                 else:
                     problem = DropReason.TIME_JUMP  # due with the line before, dropped
