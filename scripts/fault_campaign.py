@@ -595,6 +595,139 @@ def row_malformed(r: Row) -> None:
     check(not others, "; ".join(others[:3]))
 
 
+_BOX = np.array([[50.0, 10.0], [50.0, -10.0], [-50.0, -10.0], [-50.0, 10.0]])  # a 100 m x 20 m hull (FRD)
+
+
+def _obstacles(n: int, seed: int, spread: float = 20000.0, clear: float = 1000.0) -> list[Any]:
+    """``n`` moored targets in a square of +-``spread`` m, none within ``clear`` m of the path x in [0, 5000] m, y =
+    0 (so that a plan exists: the row is about the number of targets, not an unavoidable one)."""
+    from msv_ais_bridge.obstacles import Obstacle  # noqa: PLC0415
+
+    rng = np.random.default_rng(seed)
+    out: list[Any] = []
+    while len(out) < n:
+        p = rng.uniform(-spread, spread, 2)
+        if abs(p[1]) < clear and -clear < p[0] < 5000.0 + clear:
+            continue
+        out.append(Obstacle(mmsi=100000 + len(out), t_report=0.0, position=p, heading=float(rng.uniform(0, 2 * np.pi)),
+                            sog=0.0, course=0.0, polygon=_BOX))
+    return out
+
+
+@row("mpc_obstacles", True, "MPC: garbage targets (NaN / Inf position, empty, 1- and 2-point, collapsed and "
+     "collinear footprints, NaN speed) and 10 000 valid moored targets within 20 km (none within 1 km of the path)",
+     "garbage refused and counted by the obstacle memory (the node's rejected_targets); with 10 000 targets the "
+     "solve returns a finite plan with at most k_max obstacle slots (culling, the stated cap); step time measured")
+def row_mpc_obstacles(r: Row) -> None:
+    from msv_ais_bridge.obstacles import Obstacle  # noqa: PLC0415
+    from msv_controller.nmpc import MPCStatus, NMPCConfig, PathFollowingNMPC  # noqa: PLC0415
+    from msv_controller.obstacle_memory import ObstacleMemory  # noqa: PLC0415
+    from msv_guidance.path import WaypointPath  # noqa: PLC0415
+
+    def ob(**kw: Any) -> Any:
+        base = dict(mmsi=1, t_report=0.0, position=np.array([300.0, 0.0]), heading=0.0, sog=0.0, course=0.0,
+                    polygon=_BOX)
+        base.update(kw)
+        return Obstacle(**base)
+
+    garbage = [ob(mmsi=1, position=np.array([np.nan, 0.0])), ob(mmsi=2, position=np.array([np.inf, 0.0])),
+               ob(mmsi=3, polygon=np.zeros((0, 2))), ob(mmsi=4, polygon=np.array([[1.0, 1.0]])),
+               ob(mmsi=5, polygon=np.array([[0.0, 0.0], [1.0, 0.0]])), ob(mmsi=6, polygon=np.zeros((4, 2))),
+               ob(mmsi=7, polygon=np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])), ob(mmsi=8, sog=float("nan"))]
+    memory = ObstacleMemory()
+    bad = memory.add(garbage)
+    cfg = NMPCConfig(k_max=2, max_cpu_time=20.0)
+    mpc = PathFollowingNMPC(cfg)
+    mpc.set_path(WaypointPath.from_waypoints([[0.0, 0.0], [5000.0, 0.0]]))
+    x = mpc.model.initial_state()
+    memory.add(_obstacles(10000, seed=1))
+    many = memory.select(0.0)
+    w0 = time.perf_counter()
+    res = mpc.step(0.0, x, many)
+    wall = time.perf_counter() - w0
+    ok_status = (MPCStatus.OPTIMAL, MPCStatus.SUBOPTIMAL)
+    r.observed = (f"garbage refused {bad} of {len(garbage)}; 10 000 targets: "
+                  f"{res.status.name}, obstacles {res.n_obstacles_before} -> {res.n_obstacles_after} after culling, "
+                  f"step {wall:.2f} s (one run, host load not controlled)")
+    check(bad == len(garbage), "garbage targets accepted")
+    check(len(many) == 10000, "valid targets lost")
+    check(bool(np.isfinite(res.u_plan).all()) and res.status in ok_status, f"no usable plan: {res.message}")
+    check(res.n_obstacles_after <= cfg.k_max, "more obstacles than slots")
+
+
+@row("ais_garbage_and_10000", True, "AIS bridge: 5000 mutated / garbage NMEA inputs (the bridge's fuzz mutator), "
+     "then 10 000 valid position reports of distinct MMSIs near the own vessel",
+     "every garbage line dropped with a reason or decoded, nothing raises; 10 000 targets tracked (max_targets "
+     "10 000, one more evicts the oldest); snapshot time measured")
+def row_ais(r: Row) -> None:
+    import random  # noqa: PLC0415
+
+    from pyais import encode_dict  # noqa: PLC0415
+
+    from msv_ais_bridge.decode import NmeaDecoder  # noqa: PLC0415
+    from msv_ais_bridge.fuzz import Mutator, seed_sentences  # noqa: PLC0415
+    from msv_ais_bridge.tracks import Tracker, TrackerConfig  # noqa: PLC0415
+
+    rng = random.Random(5)
+    mut = Mutator(rng, seed_sentences(rng, n_targets=10, n_crowd=50))
+    dec, trk = NmeaDecoder(), Tracker(TrackerConfig(radar_range=float("inf")))
+    raised: list[str] = []
+    t = 0.0
+    for i in range(5000):
+        _, lines = mut.next_input()
+        for line in lines:
+            try:
+                trk.update_many(dec.feed(line, t))
+            except Exception as e:  # noqa: BLE001 - what this row looks for
+                raised.append(f"{type(e).__name__}: {e}")
+        if i % 64 == 0:
+            try:
+                trk.snapshot(t)
+            except Exception as e:  # noqa: BLE001
+                raised.append(f"snapshot: {type(e).__name__}: {e}")
+        t += 0.01
+    drops = sum(dec.drops.values())
+    dec2, trk2 = NmeaDecoder(), Tracker(TrackerConfig(radar_range=float("inf")))
+    cfg = TrackerConfig()
+    t0 = 100.0
+    for i in range(10001):
+        data = {"type": 1, "mmsi": 200000000 + i, "lat": cfg.origin_lat + 0.02 * (i % 100) / 100,
+                "lon": cfg.origin_lon + 0.03 * (i // 100) / 100, "speed": 5.0, "course": 45.0, "heading": 45}
+        for sentence in encode_dict(data, talker_id="AI", sentence_type="VDM"):
+            trk2.update_many(dec2.feed(sentence.encode(), t0 + 1e-4 * i))
+    w0 = time.perf_counter()
+    snap = trk2.snapshot(t0 + 1.5)
+    wall = time.perf_counter() - w0
+    r.observed = (f"garbage: {dec.sentences} sentences, {drops} dropped with a reason, {len(raised)} raised; valid: "
+                  f"{trk2.n_targets} tracked, {len(snap.obstacles)} in the snapshot, evicted "
+                  f"{trk2.stats.get('evicted', 0)}; snapshot {wall * 1e3:.0f} ms (one run)")
+    check(not raised, "; ".join(raised[:2]))
+    check(trk2.n_targets == 10000 and trk2.stats.get("evicted", 0) == 1, "max_targets not held")
+    check(len(snap.obstacles) == 10000, "targets missing from the snapshot")
+
+
+@row("report_truncated_bag", False, "msv-report of a dp_lumped bag cut at 50 % (a recorder that could not close "
+     "it)", "the KPIs printed with a 'truncated at t = ... s' banner, no traceback")
+def row_report_truncated(r: Row) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        launch = start_launch(Path(d), duration=10.0)
+        rc = launch.wait(240)
+        check(rc == 0, f"the run failed (rc {rc})")
+        bag = launch.bag()
+        assert bag is not None
+        mcap = next(bag.glob("*.mcap")) if bag.is_dir() else bag
+        data = mcap.read_bytes()
+        cut = Path(d) / "cut"
+        cut.mkdir()
+        (cut / "cut_0.mcap").write_bytes(data[: len(data) // 2])
+        p = _run([PY, "-m", "msv_tools.report", str(cut), "-o", str(Path(d) / "fig"), "--no-smooth"], timeout=300)
+        text = p.stdout + p.stderr
+        banner = [ln for ln in text.splitlines() if "truncated at t = " in ln]
+        r.observed = f"rc {p.returncode}; {banner[0].strip()[:100] if banner else 'no banner'}"
+        check("Traceback" not in text, "traceback")
+        check(bool(banner), "no truncation banner")
+
+
 # ============================================================================ command-line rows (no node starts)
 
 

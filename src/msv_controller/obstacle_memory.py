@@ -17,9 +17,14 @@ HISTORY = 8  # reports kept per target for the report delay
 
 
 def usable(o: Obstacle) -> bool:
-    """True when the target has a finite pose and speed and a polygon of at least three finite vertices."""
-    return bool(np.all(np.isfinite(o.position)) and np.isfinite(o.heading) and np.isfinite(o.sog)
-                and o.polygon.ndim == 2 and len(o.polygon) >= 3 and np.all(np.isfinite(o.polygon)))
+    """True when the target has a finite pose and speed and a polygon of at least three finite vertices that
+    span an area (not all on one line or point: its convex hull, which the collision constraints need, would
+    be flat and fail the whole solve)."""
+    if not (np.all(np.isfinite(o.position)) and np.isfinite(o.heading) and np.isfinite(o.sog)
+            and o.polygon.ndim == 2 and len(o.polygon) >= 3 and np.all(np.isfinite(o.polygon))):
+        return False
+    p = o.polygon - o.polygon.mean(axis=0)
+    return bool(np.linalg.matrix_rank(p, tol=1e-6 * max(1.0, float(np.abs(p).max()))) == 2)
 
 
 class ObstacleMemory:
