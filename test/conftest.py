@@ -1,9 +1,9 @@
 """Shared test fixtures: ROS environment, one ROS_DOMAIN_ID per test, an rclpy context.
 
 DDS stays on this host (the loopback + shared memory Fast DDS profile of msv_ros.dds) and every test that
-starts ROS gets its own domain id in 80..99 (teammates use 61-79 by hand), locked against every other test process on the
-machine (flock), so tests running in parallel - in one session (pytest-xdist) or by several engineers at
-once - never see each other's topics.
+starts ROS gets its own domain id in 80..99 (teammates use 61-79 by hand), locked against every other test
+process on the machine (flock), so tests running in parallel - in one session (pytest-xdist) or by several
+engineers at once - never see each other's topics.
 """
 
 from __future__ import annotations
