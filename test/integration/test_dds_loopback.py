@@ -126,3 +126,41 @@ def test_environment_settings() -> None:
     assert mine["FASTRTPS_DEFAULT_PROFILES_FILE"] == "/etc/my.xml" and mine["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
     net = dds.environment({**env, dds.NETWORK_ENV: "1"})
     assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in net and net["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+
+
+def _descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for task in os.listdir(f"/proc/{p}/task"):
+                kids = Path(f"/proc/{p}/task/{task}/children").read_text().split()
+                out += [int(k) for k in kids]
+                todo += [int(k) for k in kids]
+        except OSError:
+            continue
+    return out
+
+
+def test_a_launched_graph_listens_on_loopback_only(ros_domain: int, tmp_path: Path) -> None:
+    """msv-launch with the README's environment: the launcher, the recorder and every node process."""
+    env = _user_env(ros_domain)
+    launcher = subprocess.Popen([sys.executable, "-m", "msv_tools.launch", "_smoke", "--domain-id", str(ros_domain),
+                                 "--duration", "30", "-q", "--bag-dir", str(tmp_path), "--log-dir",
+                                 str(tmp_path / "logs")], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (tmp_path / "logs" / "sim.log").exists() or len(_descendants(launcher.pid)) < 3:
+            assert time.monotonic() < deadline and launcher.poll() is None, "the graph did not start"
+            time.sleep(0.2)
+        time.sleep(3.0)  # every participant up and matched
+        pids = [launcher.pid, *_descendants(launcher.pid)]
+        found = {pid: bound_addresses(pid) for pid in pids}
+    finally:
+        launcher.send_signal(2)
+        launcher.communicate(timeout=60)
+    python_pids = [p for p, s in found.items() if s]
+    assert len(python_pids) >= 4, found  # launcher, recorder, sim, listener
+    bad = {pid: non_loopback(s) for pid, s in found.items() if non_loopback(s)}
+    assert not bad, bad
