@@ -489,6 +489,9 @@ def launch_scenario(
 
     say(f"scenario {sc.name}: mode {sc.mode.value}, final time {sc.final_time:g} s, ROS_DOMAIN_ID={domain}, "
         f"logs in {logs}")
+    if sc.unchecked:
+        say(f"parameters of {', '.join(sc.unchecked)} not checked before the start (node class unknown to "
+            f"msv_tools.node_parameters): the node checks them itself")
     t_start = time.monotonic()
     recorder: _Proc | None = None
     procs: list[_Proc] = []
