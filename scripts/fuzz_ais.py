@@ -143,12 +143,15 @@ def main(argv: list[str] | None = None) -> int:
         f"| distinct outcomes (mutation × drop reasons × report kinds) | {len(res.outcomes):,} |",
         f"| reports that got through (position + static) | {res.reports:,} |",
         f"| published obstacles non-finite or without polygon | {res.obstacles_bad} |",
-        f"| slowest line (decode + track update) | {res.max_line_s * 1e3:.2f} ms |",
-        f"| lines over {args.line_budget * 1e3:.0f} ms (hangs) | {slow} |",
+        f"| slowest line (decode + track update), CPU / wall | {res.max_line_s * 1e3:.2f} ms / "
+        f"{res.max_line_wall_s * 1e3:.2f} ms |",
+        f"| lines over {args.line_budget * 1e3:.0f} ms CPU (hangs) | {slow} |",
         f"| slowest replay step | {res.max_step_s * 1e3:.1f} ms ({res.max_step_lines:,} lines) |",
         f"| most messages in assembly / tracks / static records / speed samples per track | {res.max_pending} / "
         f"{res.max_tracks} / {res.max_static} / {res.max_samples} |",
-        f"| peak RSS of the process | {res.peak_rss_mb:.0f} MB |",
+        "| peak RSS of the process after 10 % / 50 % / 100 % of the inputs | "
+        + " / ".join(f"{mb:.0f} MB" for k, mb in res.rss_checkpoints if k * 10 // res.inputs in (1, 5, 10))
+        + " |",
         f"| inputs/s (both paths, wall time) | {res.inputs_per_s:,.0f} |",
         f"| run time | {res.seconds:.0f} s |",
     ]
@@ -157,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     emit_section("fuzz_ais", md, write=not args.no_write)
     for what, lines in res.exceptions[:20]:
         print("EXCEPTION", what, lines[:3])
+    for dt, line in res.slow_lines[:20]:
+        print(f"SLOW {dt * 1e3:.1f} ms", line[:120])
     return 1 if res.exceptions or slow or res.obstacles_bad or not math.isfinite(res.seconds) else 0
 
 

@@ -142,6 +142,7 @@ def _parse_unix_time(text: bytes | str) -> float | None:
 
 _TAG_CACHE: dict[bytes, tuple[float | None, DropReason | None]] = {}  # tag block -> (time, problem)
 _TAG_CACHE_MAX = 4096  # cleared when full: lines of one second (one receiver) share their tag block
+_TAG_CACHE_KEY_MAX = 96  # bytes (NMEA 4.10 caps a tag block at 80 characters)
 
 
 def _tag_block(block: bytes) -> tuple[float | None, DropReason | None]:
@@ -188,9 +189,10 @@ def split_time(line: bytes) -> tuple[float | None, bytes, DropReason | None]:
         cached = _TAG_CACHE.get(block)
         if cached is None:
             cached = _tag_block(block)
-            if len(_TAG_CACHE) >= _TAG_CACHE_MAX:
-                _TAG_CACHE.clear()
-            _TAG_CACHE[block] = cached
+            if len(block) <= _TAG_CACHE_KEY_MAX:  # a real tag block is short; a 10 kB "block" is not kept
+                if len(_TAG_CACHE) >= _TAG_CACHE_MAX:
+                    _TAG_CACHE.clear()
+                _TAG_CACHE[block] = cached
         return cached[0], line[end + 1 :], cached[1]
     if first == 0x21 or first == 0x24:  # '!' or '$'
         star = line.find(b"*")

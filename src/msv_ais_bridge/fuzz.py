@@ -288,8 +288,9 @@ class FuzzResult:
     exceptions: list[tuple[str, list[bytes]]] = field(default_factory=list)
     outcomes: Counter[tuple] = field(default_factory=Counter)
     ops: Counter[str] = field(default_factory=Counter)
-    max_line_s: float = 0.0
-    slow_lines: list[bytes] = field(default_factory=list)
+    max_line_s: float = 0.0  # CPU time of this thread (waiting for the shared CPU is not the bridge's time)
+    max_line_wall_s: float = 0.0
+    slow_lines: list[tuple[float, bytes]] = field(default_factory=list)
     max_step_s: float = 0.0
     max_step_lines: int = 0
     max_pending: int = 0
@@ -297,6 +298,7 @@ class FuzzResult:
     max_static: int = 0
     max_samples: int = 0
     peak_rss_mb: float = 0.0
+    rss_checkpoints: list[tuple[int, float]] = field(default_factory=list)  # (inputs, peak RSS MB so far)
     reports: int = 0
     obstacles_bad: int = 0  # published obstacles with a non-finite value or a non-convex polygon
 
@@ -316,12 +318,13 @@ def _obstacles_ok(snap_obstacles: Iterable) -> int:
 
 
 def run(n_inputs: int, seed: int = 1, line_budget_s: float = 0.05, batch: int = 20_000,
-        real_lines: list[bytes] | None = None, max_targets: int = 500, max_slots: int = 64,
+        real_lines: list[bytes] | None = None, max_targets: int = 200, max_slots: int = 8,
         max_speed_samples: int = 32) -> FuzzResult:
     """Fuzz the bridge with ``n_inputs`` mutated inputs (deterministic for a given ``seed``).
 
-    ``line_budget_s``: a line whose decode + track update takes longer counts as a hang (kept in
-    ``slow_lines``). Small ``max_targets`` / ``max_speed_samples`` bounds so that the fuzz reaches them.
+    ``line_budget_s``: a line whose decode + track update takes longer (CPU time of the thread) counts as a
+    hang (kept in ``slow_lines``). Small ``max_targets`` / ``max_slots`` / ``max_speed_samples`` bounds so
+    that the fuzz reaches them.
     """
     rng = random.Random(seed)
     n_crowd = 1500
@@ -335,7 +338,7 @@ def run(n_inputs: int, seed: int = 1, line_budget_s: float = 0.05, batch: int = 
                          max_speed_samples=max_speed_samples, stale_timeout=60.0, static_timeout=600.0)
     dec = NmeaDecoder(max_slots=max_slots)
     tracker = Tracker(tcfg)
-    clock = time.perf_counter
+    clock, cpu = time.perf_counter, time.thread_time
     t_sim = 0.0
     start = clock()
     pending_batch: list[list[bytes]] = []
@@ -348,18 +351,20 @@ def run(n_inputs: int, seed: int = 1, line_budget_s: float = 0.05, batch: int = 
             kinds: list[str] = []
             try:
                 for line in lines:
-                    t0 = clock()
+                    w0, t0 = clock(), cpu()
                     t_unix, sentence, problem = split_time(line)
                     if problem is None and sentence:
                         reports = dec.feed(sentence, t_sim)
                         tracker.update_many(reports)
                         kinds.extend("P" if type(r) is PositionReport else "S" for r in reports)
-                    dt = clock() - t0
+                    dt, dw = cpu() - t0, clock() - w0
                     res.lines += 1
                     if dt > res.max_line_s:
                         res.max_line_s = dt
+                    if dw > res.max_line_wall_s:
+                        res.max_line_wall_s = dw
                     if dt > line_budget_s:
-                        res.slow_lines.append(line)
+                        res.slow_lines.append((dt, line))
                 t_sim += 0.05
                 if k % 64 == 63:
                     dec.expire(t_sim)
@@ -376,6 +381,8 @@ def run(n_inputs: int, seed: int = 1, line_budget_s: float = 0.05, batch: int = 
             res.max_tracks = max(res.max_tracks, len(tracker.tracks))
             res.max_static = max(res.max_static, len(tracker.static))
             pending_batch.append(lines)
+            if (k + 1) % max(1, n_inputs // 10) == 0:
+                res.rss_checkpoints.append((k + 1, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0))
             if len(pending_batch) >= batch or k == n_inputs - 1:
                 _replay_batch(log, pending_batch, tcfg, max_slots, res)
                 pending_batch = []
