@@ -16,7 +16,11 @@ from msv_tools.launch import main as launch_main
 from msv_tools.scenario import Mode, ScenarioError, load_scenario, parse_set
 
 SRC = Path(__file__).resolve().parents[2] / "src"
-SHIPPED = ["_smoke", "dp_lumped", "dp_wind", "pf_kiel", "pf_kiel_short"]
+SHIPPED = sorted(f.stem for f in (Path(__file__).resolve().parents[2] / "config" / "scenarios").glob("*.yaml"))
+
+
+def test_the_thesis_scenarios_are_shipped() -> None:
+    assert {"_smoke", "dp_lumped", "dp_wind", "pf_kiel", "pf_kiel_short"} <= set(SHIPPED)
 
 
 def _errors(name: str, *sets: str) -> list[str]:
