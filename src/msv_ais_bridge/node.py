@@ -70,6 +70,7 @@ class BridgeNodeConfig:
     origin_lon: float = 10.13914  # deg
     radar_range: float = 1500.0  # m
     stale_timeout: float = 400.0  # s
+    static_timeout: float = 21600.0  # s: static data kept per MMSI after its last static report (6 h)
     speed_window: float = 60.0  # s (Sec. 10.2)
     max_targets: int = 10000
     default_length: float = 30.0  # m
@@ -83,6 +84,7 @@ class BridgeNodeConfig:
     def tracker(self) -> TrackerConfig:
         return TrackerConfig(origin_lat=self.origin_lat, origin_lon=self.origin_lon,
                              radar_range=self.radar_range, stale_timeout=self.stale_timeout,
+                             static_timeout=self.static_timeout,
                              speed_window=self.speed_window, max_targets=self.max_targets,
                              default_length=self.default_length, default_beam=self.default_beam,
                              bow_fraction=self.bow_fraction, cog_min_sog=self.cog_min_sog)
