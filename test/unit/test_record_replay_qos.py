@@ -213,9 +213,11 @@ def test_sigkilled_recorder_loses_at_most_one_flush_period(tmp_path, rclpy_conte
         assert _wait(lambda: pub.get_subscription_count() >= 1, 30)
         time.sleep(0.3)
         k = 0
+        sent: list[int] = []  # wall time each message was published
         t_end = time.monotonic() + 3.0
         while time.monotonic() < t_end:
             pub.publish(String(data=str(k)))
+            sent.append(time.time_ns())
             k += 1
             time.sleep(0.005)
         t_kill = time.time_ns()
@@ -230,8 +232,8 @@ def test_sigkilled_recorder_loses_at_most_one_flush_period(tmp_path, rclpy_conte
     assert bag.truncated
     values = [int(m.data) for m in bag.msgs("/msv/count")]
     assert values == list(range(len(values))) and len(values) > 50  # a gap-free prefix
-    lost_s = (t_kill - bag.raw["/msv/count"][-1].log_time) * 1e-9
-    assert lost_s <= FLUSH_PERIOD + 0.5, f"lost {lost_s:.2f} s of recording"
+    lost_s = (t_kill - sent[values[-1]]) * 1e-9  # how long before the kill the last kept one was published
+    assert lost_s <= FLUSH_PERIOD + 0.5, f"lost the last {lost_s:.2f} s of messages"
     r = subprocess.run([PY, "-m", "msv_tools.recover", "recover", str(out)], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, r.stderr
