@@ -62,8 +62,8 @@ def sim_time_span(bag: Bag) -> tuple[float, float] | None:
 def topic_table(bag: Bag) -> str:
     """Plain-text table of counts and rates."""
     lines = [f"  {'topic':<42} {'count':>7} {'rate Hz':>9}"]
-    for name, (n, rate) in topic_rates(bag).items():
-        lines.append(f"  {name:<42} {n:>7} {rate:>9.2f}")
+    for name, (n, rate) in topic_rates(bag).items():  # '-': no time span (one message, or all at one stamp)
+        lines.append(f"  {name:<42} {n:>7} {rate:>9.2f}" if np.isfinite(rate) else f"  {name:<42} {n:>7} {'-':>9}")
     return "\n".join(lines)
 
 
