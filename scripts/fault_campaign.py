@@ -812,9 +812,10 @@ class Launch:
 DOMAIN = 64
 
 
-def start_launch(tmp: Path, *extra: str, domain: int | None = None, duration: float = 20.0) -> Launch:
+def start_launch(tmp: Path, *extra: str, domain: int | None = None, duration: float = 20.0,
+                 scenario: str = "dp_lumped") -> Launch:
     bag_dir, log_dir = tmp / "bags", tmp / "logs"
-    args = [*LAUNCH, "dp_lumped", "--domain-id", str(DOMAIN if domain is None else domain), "--duration",
+    args = [*LAUNCH, scenario, "--domain-id", str(DOMAIN if domain is None else domain), "--duration",
             str(duration), "--bag-dir", str(bag_dir), "--log-dir", str(log_dir), "--quiet", *extra]
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO,
@@ -894,10 +895,10 @@ def _bag_readable(r: Row, launch: Launch, recover: bool = False) -> None:
     check(n > 100, "bag (nearly) empty")
 
 
-def _sigkill_row(node: str) -> Callable[[Row], None]:
+def _sigkill_row(node: str, scenario: str = "dp_lumped") -> Callable[[Row], None]:
     def fn(r: Row) -> None:
         with tempfile.TemporaryDirectory() as d:
-            launch = start_launch(Path(d), duration=30.0)
+            launch = start_launch(Path(d), duration=30.0, scenario=scenario)
             try:
                 pid = find_node(launch, node)
                 wait_running(launch, 4.0)
@@ -920,10 +921,12 @@ def _sigkill_row(node: str) -> Callable[[Row], None]:
     return fn
 
 
-for _node in ("msv_sim", "msv_estimator", "msv_controller", "msv_allocation", "msv_guidance", "recorder"):
-    row(f"sigkill_{_node}", False, f"SIGKILL of {_node} 4 s into a dp_lumped run",
+for _node, _sc in (("msv_sim", "dp_lumped"), ("msv_estimator", "dp_lumped"), ("msv_controller", "dp_lumped"),
+                   ("msv_allocation", "dp_lumped"), ("msv_guidance", "dp_lumped"), ("recorder", "dp_lumped"),
+                   ("msv_mpc", "pf_kiel_short"), ("msv_ais_bridge", "pf_kiel_short")):
+    row(f"sigkill_{_node}", False, f"SIGKILL of {_node} 4 s into a {_sc} run",
         "the launcher names it ('died with exit code -9'), stops the rest, rc 1; the bag is read by rosbags"
-        + (" after msv-bag recover" if _node == "recorder" else ""))(_sigkill_row(_node))
+        + (" after msv-bag recover" if _node == "recorder" else ""))(_sigkill_row(_node, _sc))
 
 
 @row("sigint_launcher", False, "SIGINT (Ctrl-C) to msv-launch 4 s into a dp_lumped run",
