@@ -288,11 +288,15 @@ class Smoothed:
     idx_wind: slice | None
 
 
-def _smooth(path: Path, report: Report) -> Smoothed | None:
+def _smooth(path: Path, report: Report, bag: Bag) -> Smoothed | None:
+    """The RTS re-run with the estimator configuration the run had (its recorded ``msv_estimator``
+    parameters; for a bag without them the scenario file's, see :func:`run_sim_parameters`' warning)."""
+    from msv_estimator.config import config_from_parameters
     from msv_estimator.offline import smooth_bag  # heavy (casadi models): only when smoothing
 
     try:
-        res, est, _ = smooth_bag(path)
+        recorded = bag.node_parameters("msv_estimator")
+        res, est, _ = smooth_bag(path, config_from_parameters(recorded) if recorded is not None else None)
     except Exception as e:  # noqa: BLE001 (any failure of the re-run: draw without, and say so)
         report.notes.append(f"RTS smoother not drawn: {type(e).__name__}: {e}")
         return None
@@ -562,7 +566,7 @@ def dp_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
         report.notes.append("no guidance/reference recorded: KPIs against eta* = 0, no target drawn")
     report.kpis = kpis
     report.lines.extend(kpis.lines())
-    sm = _smooth(path, report) if cfg.smooth else None
+    sm = _smooth(path, report, run.bag) if cfg.smooth else None
     if not cfg.smooth:
         report.notes.append("RTS smoother not drawn: disabled (--no-smooth)")
     if sm is not None:

@@ -419,3 +419,27 @@ def test_truncated_bag_banner_on_kpis_and_every_figure(tmp_path, capsys):
 
     assert summarize_dp(cut, {"name": "x"}).startswith(f"TRUNCATED BAG: truncated at t = {t_end:.2f} s")
     assert "TRUNCATED" not in summarize_dp(full, {"name": "x"})
+
+
+def test_smoother_re_runs_with_the_recorded_estimator_configuration(tmp_path, monkeypatch):
+    """The RTS re-run gets the estimator configuration of the run (its recorded parameters), not the file's."""
+    import msv_estimator.offline as offline
+
+    seen = []
+    real = offline.smooth_bag
+
+    def spy(path, config=None):
+        seen.append(config)
+        return real(path, config)
+
+    monkeypatch.setattr(offline, "smooth_bag", spy)
+    path = tmp_path / "run"
+    write_dp_bag(path, final_time=1.0, scenario="dp_lumped", run_params=_run_params("msv_estimator.seed=77"))
+    rep = report.dp_report(path, report.ReportConfig(out_dir=tmp_path / "figs", dpi=DPI))
+    assert not any(n.startswith("RTS smoother not drawn") for n in rep.notes), rep.notes
+    (cfg,) = seen
+    assert cfg is not None and cfg.seed == 77
+    old = tmp_path / "old"
+    write_dp_bag(old, final_time=1.0, scenario="dp_lumped")
+    report.dp_report(old, report.ReportConfig(out_dir=tmp_path / "figs_old", dpi=DPI))
+    assert seen[1] is None  # no recorded parameters: smooth_bag's own fallback (the scenario file)
