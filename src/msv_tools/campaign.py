@@ -1,0 +1,284 @@
+"""Monte-Carlo campaigns on Dask: every seed and grid cell of a campaign file as one in-process run on a Dask
+worker, one row per run in Parquet and CSV, per-cell statistics printed as a table.
+
+    msv-campaign config/campaigns/dp_seeds.yaml [--workers 2] [--out DIR] [--resume]
+    msv-campaign config/campaigns/pf_forms.yaml --scheduler tcp://10.0.0.5:8786
+    msv-campaign --one dp_lumped --seed 3 --duration 10 --set msv_sim.wind_speed=3   # one run, here
+
+Without ``--scheduler`` an embedded :class:`distributed.LocalCluster` of ``--workers`` processes with one
+thread each is started (CasADi / OSQP objects are not thread-safe); with it, the campaign runs on that
+scheduler's workers, which must offer the resource ``run`` (``dask worker ADDRESS --nthreads 1 --resources
+run=1``): each run takes one ``run``, so a worker process never runs two at once. The file format, the results
+schema and the statistics are described in docs/CAMPAIGNS.md and :mod:`msv_tools.campaign_core`.
+
+Every finished run is appended to ``DIR/runs.jsonl`` as it arrives, so an interrupted campaign loses only the
+runs in flight; ``--resume`` runs only those whose key (scenario, runner, overrides, seed, duration, project
+version) has no ``ok`` row yet. A run that raises is a ``failed`` row with its error; a run whose worker dies
+is given to another worker by the scheduler (``distributed.scheduler.allowed-failures`` times; the embedded
+cluster's count is ``--allowed-failures``) and then recorded as failed with the reason. The campaign goes on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from msv_tools import campaign_core as core
+from msv_tools.campaign_core import Campaign, CampaignError, RunSpec
+
+RESOURCE = "run"  # each run takes one; a worker offers 1
+JOURNAL = "runs.jsonl"
+RESULTS = "results"  # .parquet / .csv
+STATS = "stats.csv"
+SUMMARY = "summary.md"
+DEFAULT_ALLOWED_FAILURES = 1  # embedded cluster: a run whose worker died is given to one more worker
+
+
+@dataclass
+class CampaignResult:
+    rows: list[dict[str, Any]]  # one per run of the campaign, in campaign order
+    executed: int  # runs executed by this call (the others came from the journal)
+    out: Path
+    wall_time: float
+
+
+def _version() -> tuple[str, str]:
+    """(package version, git revision) of the running project."""
+    from msv_tools.bag import project_version
+
+    v = project_version()
+    return v.get("version", ""), v.get("git_revision", "")
+
+
+def read_journal(out: Path) -> list[dict[str, Any]]:
+    """The rows written so far (a line cut by an interrupt is skipped)."""
+    path = out / JOURNAL
+    rows: list[dict[str, Any]] = []
+    if not path.exists():
+        return rows
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return rows
+
+
+def _append(out: Path, row: dict[str, Any]) -> None:
+    with (out / JOURNAL).open("a") as f:
+        f.write(json.dumps(row) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def write_tables(rows: Sequence[dict[str, Any]], out: Path, kpis: Sequence[str] | None = None) -> list[str]:
+    """``results.parquet`` / ``results.csv`` (one row per run), ``stats.csv`` (per cell and KPI) and
+    ``summary.md``; returns the summary's lines."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    columns = list(core.ROW_COLUMNS) + [k for k in (*core.DP_KPIS, *core.PF_KPIS, "closest_target")
+                                        if any(k in r for r in rows)]
+    columns = list(dict.fromkeys(columns))
+    table = pa.Table.from_pylist([{c: r.get(c) for c in columns} for r in rows])
+    pq.write_table(table, out / f"{RESULTS}.parquet")
+    pacsv.write_csv(table, out / f"{RESULTS}.csv")
+    stats = core.cell_stats(rows)
+    if stats:
+        pacsv.write_csv(pa.Table.from_pylist(core.stats_rows(stats)), out / STATS)
+    lines = core.summary_lines(rows, kpis)
+    (out / SUMMARY).write_text("\n".join(lines) + "\n")
+    return lines
+
+
+def read_results(out: str | Path) -> list[dict[str, Any]]:
+    """The rows of ``results.parquet`` (read with pyarrow)."""
+    import pyarrow.parquet as pq
+
+    rows: list[dict[str, Any]] = pq.read_table(Path(out) / f"{RESULTS}.parquet").to_pylist()
+    return rows
+
+
+def _require_resource(client: Any) -> None:
+    workers = client.scheduler_info().get("workers", {})
+    if not workers:
+        raise CampaignError("the scheduler has no workers (start some: dask worker ADDRESS --nthreads 1 "
+                            f"--resources {RESOURCE}=1)")
+    if not any(w.get("resources", {}).get(RESOURCE) for w in workers.values()):
+        raise CampaignError(f"no worker of the scheduler offers the resource {RESOURCE!r}: start them with "
+                            f"dask worker ADDRESS --nthreads 1 --resources {RESOURCE}=1 (one run per process)")
+
+
+def _failure_reason(exc: BaseException | None) -> str:
+    from distributed.scheduler import KilledWorker
+
+    if isinstance(exc, KilledWorker):
+        return (f"worker died while running it, {exc.allowed_failures + 1} times (KilledWorker; last worker "
+                f"{getattr(exc.last_worker, 'address', '?')})")
+    return f"{type(exc).__name__}: {exc}" if exc is not None else "lost by the engine (no result, no error)"
+
+
+def run_campaign(campaign: Campaign, out: str | Path, client: Any, resume: bool = False, version: str | None = None,
+                 git_revision: str | None = None, fn: Callable[..., dict[str, Any]] | None = None,
+                 progress: bool = True) -> CampaignResult:
+    """Run the campaign's runs on the Dask ``client`` (runs with an ``ok`` row in ``out``'s journal are skipped
+    when ``resume``), journal each row as it completes and write the tables. ``fn(spec, git_revision)`` is the
+    task (default :func:`msv_tools.campaign_core.execute_run`)."""
+    from distributed import as_completed
+
+    out = Path(out)
+    pkg_version, rev = _version() if version is None or git_revision is None else ("", "")
+    version = pkg_version if version is None else version
+    git_revision = rev if git_revision is None else git_revision
+    specs = core.expand(campaign, version)
+    previous = read_journal(out) if out.exists() else []
+    if previous and not resume:
+        raise CampaignError(f"{out}: holds results of an earlier campaign ({len(previous)} rows); give --resume "
+                            "to complete it, or another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    done = {r["key"]: r for r in previous if r.get("status") == "ok"}
+    todo = [s for s in specs if s.key not in done]
+    if progress and resume:
+        other = {r.get("git_revision") for r in done.values()} - {git_revision}
+        note = f" (finished rows from git revision(s) {sorted(map(str, other))})" if other else ""
+        print(f"msv-campaign: {len(specs) - len(todo)} of {len(specs)} runs already done{note}; running "
+              f"{len(todo)}", file=sys.stderr)
+    task = fn or core.execute_run
+    t0 = time.perf_counter()
+    new: dict[str, dict[str, Any]] = {}
+    futures = {client.submit(task, s, git_revision, key=f"msv-run-{s.key}", pure=False,
+                             retries=campaign.retries, resources={RESOURCE: 1}): s for s in todo}
+    n_ok = n_failed = 0
+    try:
+        for fut in as_completed(futures):
+            spec = futures[fut]
+            if fut.status == "finished":
+                row = fut.result()
+            else:
+                row = core.failed_row(spec, _failure_reason(fut.exception()), git_revision)
+            fut.release()
+            new[spec.key] = row
+            _append(out, row)
+            n_ok += row["status"] == "ok"
+            n_failed += row["status"] != "ok"
+            if progress:
+                n = n_ok + n_failed
+                eta = (time.perf_counter() - t0) / n * (len(todo) - n)
+                tail = f": {row['error']}" if row["status"] != "ok" else ""
+                print(f"[{n}/{len(todo)}] {n_ok} ok, {n_failed} failed, ETA {eta:.0f} s -- {spec.scenario} "
+                      f"[{spec.cell}] seed {spec.seed} {row['status']} in {row['wall_time']:.1f} s{tail}",
+                      file=sys.stderr, flush=True)
+    finally:
+        for fut in futures:
+            if not fut.done():
+                fut.cancel()
+    rows = [new.get(s.key) or done[s.key] for s in specs if s.key in new or s.key in done]
+    write_tables(rows, out, campaign.kpis)
+    return CampaignResult(rows=rows, executed=len(new), out=out, wall_time=time.perf_counter() - t0)
+
+
+def local_cluster(workers: int, allowed_failures: int = DEFAULT_ALLOWED_FAILURES) -> Any:
+    """An embedded cluster: ``workers`` processes (nanny-supervised), one thread and one ``run`` each, on
+    127.0.0.1, no dashboard."""
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures)}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            dashboard_address=None, resources={RESOURCE: 1})
+
+
+def default_out(campaign: Campaign) -> Path:
+    return Path("campaigns") / campaign.name
+
+
+def _one(a: argparse.Namespace) -> int:
+    spec = RunSpec(campaign="-", scenario=a.one, runner="inprocess", seed=a.seed, cell="-",
+                   overrides=tuple(a.set), duration=a.duration, version="")
+    row = core.execute_run(spec)
+    for k, v in row.items():
+        print(f"{k}: {v}")
+    return 0 if row["status"] == "ok" else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="msv-campaign", description=(__doc__ or "").split("\n\n")[0])
+    ap.add_argument("campaign", nargs="?", help="campaign file (YAML), e.g. config/campaigns/dp_seeds.yaml")
+    ap.add_argument("--scheduler", metavar="ADDRESS",
+                    help="a running Dask scheduler (tcp://HOST:8786); default: an embedded LocalCluster")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                    help="worker processes of the embedded cluster (default: the number of cores)")
+    ap.add_argument("--allowed-failures", type=int, default=DEFAULT_ALLOWED_FAILURES,
+                    help="embedded cluster: how many times a run whose worker died is given to another worker "
+                         "before it is recorded as failed (default %(default)s)")
+    ap.add_argument("--out", metavar="DIR", help="results directory (default: campaigns/<name>)")
+    ap.add_argument("--resume", action="store_true", help="complete the campaign in --out: run only the "
+                    "runs without an ok row")
+    ap.add_argument("--one", metavar="SCENARIO", help="run one scenario here, without Dask, and print its row")
+    ap.add_argument("--seed", type=int, default=1, help="with --one: the seed")
+    ap.add_argument("--duration", type=float, default=None, help="with --one: simulated seconds")
+    ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="with --one")
+    a = ap.parse_args(argv)
+    if a.one:
+        return _one(a)
+    if not a.campaign:
+        ap.error("a campaign file is needed (or --one SCENARIO)")
+    if a.workers < 1:
+        ap.error("--workers must be >= 1")
+    try:
+        campaign = core.load_campaign(a.campaign)
+        core.expand(campaign, "")  # every override checked before a cluster starts
+    except (CampaignError, OSError) as e:
+        for line in str(e).splitlines():
+            print(f"msv-campaign: {line}", file=sys.stderr)
+        return 2
+    out = Path(a.out) if a.out else default_out(campaign)
+    from distributed import Client
+
+    cluster = None
+    try:
+        if a.scheduler:
+            client = Client(a.scheduler, timeout="20s")
+        else:
+            cluster = local_cluster(a.workers, a.allowed_failures)
+            client = Client(cluster)
+        with client:
+            where = a.scheduler or f"embedded LocalCluster, {a.workers} worker process(es)"
+            print(f"msv-campaign: {campaign.name} on {where}; results in {out}", file=sys.stderr)
+            _require_resource(client)
+            res = run_campaign(campaign, out, client, resume=a.resume)
+    except CampaignError as e:
+        for line in str(e).splitlines():
+            print(f"msv-campaign: {line}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        rows = read_journal(out) if out.exists() else []
+        if rows:
+            write_tables(rows, out, campaign.kpis)
+        print(f"msv-campaign: interrupted; {len(rows)} rows kept in {out / JOURNAL} (--resume completes it)",
+              file=sys.stderr)
+        return 130
+    except OSError as e:  # scheduler unreachable
+        print(f"msv-campaign: {a.scheduler or 'cluster'}: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if cluster is not None:
+            cluster.close()
+    print("\n".join(core.summary_lines(res.rows, campaign.kpis)))
+    rate = res.executed / res.wall_time * 60 if res.wall_time > 0 and res.executed else math.nan
+    print(f"\n{res.executed} runs executed in {res.wall_time:.1f} s ({rate:.1f} runs/min); tables in {out}",
+          file=sys.stderr)
+    return 0 if all(r["status"] == "ok" for r in res.rows) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
