@@ -255,3 +255,175 @@ def sample_reference(
             filt.step(c1 - c0, setpoints[active].eta)
         eta[k], eta_dot[k], eta_ddot[k] = filt.output
     return ReferenceTrajectory(t=t, eta=eta, eta_dot=eta_dot, eta_ddot=eta_ddot)
+
+
+class ReferenceGenerator:
+    """The reference filter run on line: samples on the grid ``k * sample_period`` as time goes on, with the
+    timed set-points and goals received at run time (the content of ``guidance/reference`` windows).
+
+    Without goals the samples are bit for bit those of :func:`sample_reference` (the same filter steps in the
+    same order), so a window of them is the same reference as the whole trajectory over the window's times.
+
+    Set-points are *events* ``(t_i, eta_i)``: the active set-point at time t is the latest event at or before t
+    (before the first event the first one is held). :meth:`set_goal` adds an event at the time of the goal;
+    a timed set-point later than the goal still takes over at its time. The filter is not reset by a goal: it
+    continues from its state at the goal's time, so eta*, eta_dot*, eta_ddot* stay continuous.
+
+    Parameters
+    ----------
+    setpoints : the timed schedule (:func:`parse_setpoints`).
+    config : filter parameters.
+    sample_period : grid spacing [s] (> 0).
+    eta0 : initial filter output (3,); default the set-point active at ``t0`` (the first before it).
+    t0 : time of the first sample [s]; the grid is ``t0 + k * sample_period`` (0 in simulation; the clock at
+        start-up on a wall clock, where the schedule's times are times of that clock).
+    """
+
+    #: a goal closer than this to a grid time [s] is moved onto it (no sample pair closer than a nanosecond stamp)
+    SNAP = 1e-6
+
+    def __init__(self, setpoints: list[Setpoint], config: ReferenceFilterConfig, sample_period: float,
+                 eta0: np.ndarray | None = None, t0: float = 0.0) -> None:
+        if not setpoints:
+            raise ValueError("setpoints: at least one set-point is required")
+        if not (math.isfinite(sample_period) and sample_period > 0):
+            raise ValueError(f"sample_period must be finite and > 0, got {sample_period}")
+        self.config = config
+        if not math.isfinite(t0):
+            raise ValueError(f"t0 must be finite, got {t0}")
+        self.dt = float(sample_period)
+        self.t0 = float(t0)
+        self._ev_t: list[float] = [s.t for s in setpoints]
+        self._ev_eta: list[np.ndarray] = [np.asarray(s.eta, dtype=float) for s in setpoints]
+        self._filt = ReferenceFilter(config, self.active_setpoint(self.t0) if eta0 is None else eta0)
+        eta, eta_dot, eta_ddot = self._filt.output
+        self._t: list[float] = [self.t0]
+        self._x: list[np.ndarray] = [np.concatenate((eta, eta_dot, eta_ddot))]
+        self._k = 0  # grid index of the next grid sample is self._k + 1
+        self.goals = 0
+
+    # -- events -------------------------------------------------------------------------------------------
+    def active_setpoint(self, t: float) -> np.ndarray:
+        """The set-point (3,) NED active at ``t``."""
+        i = max(bisect.bisect_right(self._ev_t, t) - 1, 0)
+        return self._ev_eta[i].copy()
+
+    def _step_to(self, t_a: float, t_b: float) -> None:
+        """Advance the filter from t_a to t_b, split at the events strictly inside (as sample_reference)."""
+        lo = bisect.bisect_right(self._ev_t, t_a)
+        hi = bisect.bisect_left(self._ev_t, t_b)
+        cuts = [t_a, *self._ev_t[lo:hi], t_b]
+        for c0, c1 in zip(cuts[:-1], cuts[1:], strict=True):
+            active = max(bisect.bisect_right(self._ev_t, c0) - 1, 0)
+            self._filt.step(c1 - c0, self._ev_eta[active])
+
+    def _append(self, t: float) -> None:
+        eta, eta_dot, eta_ddot = self._filt.output
+        self._t.append(t)
+        self._x.append(np.concatenate((eta, eta_dot, eta_ddot)))
+
+    # -- generation ---------------------------------------------------------------------------------------
+    @property
+    def t_first(self) -> float:
+        """Time of the first sample kept [s]."""
+        return self._t[0]
+
+    @property
+    def t_last(self) -> float:
+        """Time of the last sample generated [s]."""
+        return self._t[-1]
+
+    def advance(self, t_end: float) -> None:
+        """Generate grid samples up to the first grid time >= ``t_end``."""
+        while self._t[-1] < t_end:
+            self._k += 1
+            t_b = self.t0 + self._k * self.dt
+            self._step_to(self._t[-1], t_b)
+            self._append(t_b)
+
+    def state_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(eta*, eta_dot*, eta_ddot*) at ``t`` from the filter (exact, not interpolated); t >= first sample."""
+        i = bisect.bisect_right(self._t, t) - 1
+        if i < 0:
+            raise ValueError(f"t = {t} is before the first sample kept ({self._t[0]})")
+        self.advance(t)
+        saved = self._filt._s.copy()
+        x = self._x[i]
+        self._filt._s = np.empty(9)
+        self._filt._s[0::3], self._filt._s[1::3], self._filt._s[2::3] = x[0:3], x[3:6], x[6:9]
+        self._step_to(self._t[i], t)
+        out = self._filt.output
+        self._filt._s = saved
+        return out
+
+    def set_goal(self, t: float, eta: np.ndarray) -> float:
+        """Make ``eta`` (3,) NED the set-point from time ``t`` on; returns the time it takes effect (``t``, or the
+        grid time within :attr:`SNAP` of it). Samples after it are regenerated at the next :meth:`advance`."""
+        eta = np.asarray(eta, dtype=float)
+        if eta.shape != (3,) or not np.all(np.isfinite(eta)):
+            raise ValueError(f"goal: expected 3 finite values, got {eta.tolist()}")
+        if not math.isfinite(t) or t < self._t[0]:
+            raise ValueError(f"goal time {t} is before the first sample kept ({self._t[0]})")
+        k = round((t - self.t0) / self.dt)
+        if abs(self.t0 + k * self.dt - t) < self.SNAP:
+            t = self.t0 + k * self.dt
+        self.advance(t)
+        i = bisect.bisect_right(self._t, t) - 1  # the last sample at or before t
+        del self._t[i + 1 :], self._x[i + 1 :]
+        x = self._x[i]
+        self._filt._s = np.empty(9)
+        self._filt._s[0::3], self._filt._s[1::3], self._filt._s[2::3] = x[0:3], x[3:6], x[6:9]
+        if self._t[i] < t:  # the exact state at the goal's time, under the set-point active before it
+            self._step_to(self._t[i], t)
+            self._append(t)
+        self._k = int(math.floor((t - self.t0) / self.dt))
+        while self.t0 + (self._k + 1) * self.dt <= t:
+            self._k += 1
+        while self.t0 + self._k * self.dt > t:
+            self._k -= 1
+        j = bisect.bisect_right(self._ev_t, t)  # after any event at the same time: the goal wins
+        self._ev_t.insert(j, t)
+        self._ev_eta.insert(j, eta.copy())
+        self.goals += 1
+        return t
+
+    def window(self, t_from: float, t_to: float) -> ReferenceTrajectory:
+        """The samples from the last one at or before ``t_from`` to the first at or after ``t_to``."""
+        if t_to < t_from:
+            raise ValueError(f"window: need t_from <= t_to, got [{t_from}, {t_to}]")
+        self.advance(t_to)
+        i0 = max(bisect.bisect_right(self._t, t_from) - 1, 0)
+        i1 = bisect.bisect_left(self._t, t_to) + 1
+        x = np.asarray(self._x[i0:i1])
+        return ReferenceTrajectory(t=np.asarray(self._t[i0:i1]), eta=x[:, 0:3].copy(), eta_dot=x[:, 3:6].copy(),
+                                   eta_ddot=x[:, 6:9].copy())
+
+    def forget_before(self, t: float) -> None:
+        """Drop samples before the last one at or before ``t`` (and events no longer needed): bounded memory."""
+        i = bisect.bisect_right(self._t, t) - 1
+        if i > 0:
+            del self._t[:i], self._x[:i]
+        j = bisect.bisect_right(self._ev_t, self._t[0]) - 1  # keep the event active at the first sample
+        if j > 0:
+            del self._ev_t[:j], self._ev_eta[:j]
+
+
+def stitch(windows: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]) -> ReferenceTrajectory:
+    """One reference from windows received in order (t, eta, eta_dot, eta_ddot each): a window replaces the
+    earlier ones from its first sample on. This is what a consumer used over the run (a recorder's view of
+    ``guidance/reference``)."""
+    if not windows:
+        raise ValueError("stitch: no windows")
+    parts: list[tuple[np.ndarray, ...]] = []
+    for w in windows:
+        t0 = float(np.asarray(w[0])[0])
+        kept = []
+        for p in parts:
+            m = np.asarray(p[0]) < t0
+            if m.any():
+                kept.append(tuple(np.asarray(a)[m] for a in p))
+        parts = [*kept, tuple(np.asarray(a) for a in w)]
+    t, eta, eta_dot, eta_ddot = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    eta = eta.copy()
+    eta[:, 2] = np.unwrap(eta[:, 2])
+    return ReferenceTrajectory(t=t, eta=eta, eta_dot=eta_dot, eta_ddot=eta_ddot)
