@@ -521,7 +521,7 @@ def summary_lines(rows: Sequence[Mapping[str, Any]], kpis: Sequence[str] | None 
         lines += stats_table(cell_stats(rows, names))
     if failed:
         lines += ["", "Failed runs:"]
-        lines += [f"- {r['scenario']} [{r['cell']}] seed {r['seed']}: {r['error']}" for r in failed]
+        lines += [f"- {r['scenario']} [{r['cell']}] seed {r['seed']}: {r.get('error', '')}" for r in failed]
     return lines
 
 
