@@ -9,7 +9,7 @@ scenario:
   nodes:
     - {name: msv_sim, executable: msv-sim, use_sim_time: false}   # the clock source itself
     - {name: msv_estimator, executable: msv-estimator}
-    - {name: msv_guidance, executable: msv-guidance, use_sim_time: false}   # publishes latched data only
+    - {name: msv_guidance, executable: msv-guidance}   # reference windows follow the simulated clock
     - {name: msv_controller, executable: msv-controller}
     - {name: msv_allocation, executable: msv-allocation}
   record: true

@@ -205,17 +205,26 @@ def _begin(report: Report, bag: Bag) -> None:
 
 
 def _reference(run: DPRun) -> convert.ReferenceSamples | None:
-    """The (latched) reference eta*(t) of ``guidance/reference`` (the last message), None if not recorded."""
+    """The reference eta*(t) of ``guidance/reference``: its windows stitched in order (each replaces the earlier
+    ones from its first sample on; one message when the whole reference was published at once), None if not
+    recorded."""
+    from msv_guidance.reference import stitch
+
     try:
         msgs = run.bag.msgs("guidance/reference")
     except KeyError:
         return None
-    for m in reversed(msgs):
+    windows = []
+    for m in msgs:
         try:
-            return convert.from_reference(m)
+            r = convert.from_reference(m)
         except convert.MessageError:
             continue
-    return None
+        windows.append((r.t, r.eta, r.eta_dot, r.eta_ddot))
+    if not windows:
+        return None
+    s = stitch(windows)
+    return convert.ReferenceSamples(t=s.t, eta=s.eta, eta_dot=s.eta_dot, eta_ddot=s.eta_ddot)
 
 
 def _reference_at(ref: convert.ReferenceSamples, t: np.ndarray) -> np.ndarray:

@@ -182,7 +182,8 @@ def test_controller_follows_guidance_and_handles_bad_input(ros_env, tmp_path, ha
 
     env = {**ros_env, "ROS_DOMAIN_ID": os.environ["ROS_DOMAIN_ID"]}
     procs = [
-        _start("msv-guidance", ["-p", f"setpoints:={SETPOINTS}", "-p", "duration:=10.0"], env, tmp_path),
+        _start("msv-guidance", ["-p", f"setpoints:={SETPOINTS}", "-p", "duration:=10.0", "-p", "window:=0.0"],
+               env, tmp_path),
         _start("msv-controller", ["-p", "diagnostics_period:=0.01", "-p", "sync_timeout:=0.3"], env, tmp_path),
     ]
     try:
@@ -322,7 +323,7 @@ def test_first_odometry_waits_for_the_reference(ros_env, tmp_path, harness, core
         stamp = harness.odometry(0.0, x)
         harness.spin_for(0.5)
         assert stamp not in harness.tau  # no reference yet: the controller waits
-        procs.append(_start("msv-guidance", ["-p", f"setpoints:={SETPOINTS}"], env, tmp_path))
+        procs.append(_start("msv-guidance", ["-p", f"setpoints:={SETPOINTS}", "-p", "window:=0.0"], env, tmp_path))
         tau = harness.tau_at(stamp)
         exp, out = expected_tau(core, x, ReferencePoint.stationary(np.zeros(3)), d, x_w=np.array([2.0, -math.pi / 2]))
         assert np.linalg.norm(out.tau_w) > 0.1  # the wind term is really in there
