@@ -96,11 +96,11 @@ def snapshot_time(n_targets: int, seed: int = 1) -> float:
 
 
 def load_log(path: Path, n_targets: int, duration: int, period: int = 2, seed: int = 18) -> int:
-    """A tag-blocked log of ``n_targets`` class A ships within 1400 m of the origin, each reporting every
+    """A tag-blocked log of ``n_targets`` class A ships within 1100 m of the origin, each reporting every
     ``period`` s for ``duration`` s (staggered), their type 5 at the start; returns the number of lines."""
     rng = np.random.default_rng(seed)
     origin = TrackerConfig().origin_lat, TrackerConfig().origin_lon
-    r, a = 1400.0 * np.sqrt(rng.uniform(0, 1, n_targets)), rng.uniform(0, 2 * math.pi, n_targets)
+    r, a = 1100.0 * np.sqrt(rng.uniform(0, 1, n_targets)), rng.uniform(0, 2 * math.pi, n_targets)
     north, east = r * np.cos(a), r * np.sin(a)
     speed, course = rng.uniform(1.5, 5.0, n_targets), rng.uniform(0, 360, n_targets)  # m/s, deg
     lines: list[tuple[float, str]] = []
@@ -195,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
             core_best = np.array(core_s) if core_best is None else np.minimum(core_best, core_s)
             msg_best = np.array(msg_s) if msg_best is None else np.minimum(msg_best, msg_s)
     assert core_best is not None and msg_best is not None
+    assert published == args.load_targets, f"{published} of {args.load_targets} targets published"
     total = core_best + msg_best
     snap = {k: min(snapshot_time(k) for _ in range(3)) for k in (100, 1000, 5000)}
     r = {k: n / v for k, v in best.items()}
@@ -224,8 +225,9 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"### Load: {args.load_targets} valid targets",
         "",
-        f"A tag-blocked log of {args.load_targets} class A ships within 1400 m of the own vessel (all inside "
-        f"the 1500 m radar range), each reporting every 2 s for {args.load_seconds} s, plus their two-part "
+        f"A tag-blocked log of {args.load_targets} class A ships starting within 1100 m of the own vessel (at "
+        f"most 5 m/s: all inside the 1500 m radar range throughout), each reporting every 2 s for "
+        f"{args.load_seconds} s, plus their two-part "
         f"type 5 ({n_load:,} lines, {args.load_targets / 2:,.0f} position reports per s), replayed at 1 Hz as "
         f"the node does; {published} targets published per step, MarkerArray {3 * published} markers, "
         f"{size / 1e6:.2f} MB serialized. CPU time per step, steps 2-{args.load_seconds} (the lowest of "

@@ -33,6 +33,7 @@ from msv_tools.benchmarks import emit_section, machine_line
 
 REPO = Path(__file__).resolve().parents[1]
 AEGEAN = REPO / "test" / "data" / "aegean_sample.nmea"
+BOUNDS = {"max_slots": 8, "max_targets": 200, "max_speed_samples": 32}  # low, so that the fuzz reaches them
 
 
 def save_corpus(res: FuzzResult, corpus: Path, seed: int) -> list[Path]:
@@ -115,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
             print("  ", e)
         return 1 if errors else 0
     real = AEGEAN.read_bytes().splitlines()
-    res = run(args.inputs, seed=args.seed, line_budget_s=args.line_budget, batch=args.batch, real_lines=real)
+    res = run(args.inputs, seed=args.seed, line_budget_s=args.line_budget, batch=args.batch, real_lines=real,
+              **BOUNDS)
     saved = save_corpus(res, args.corpus_dir, args.seed)
     slow = len(res.slow_lines)
     md = [
@@ -133,7 +135,9 @@ def main(argv: list[str] | None = None) -> int:
         "the inputs mutated twice. Each input goes line by line through `split_time` -> `NmeaDecoder` -> "
         f"`Tracker` (snapshot every 64 inputs) and, in batches of {args.batch}, as an NMEA log replayed by "
         "`AisBridge` (source with its time guard, a snapshot per simulated-time step). Bounds set low so that "
-        "the fuzz reaches them: 64 messages in assembly, 500 tracks and static records, 32 speed samples.",
+        f"the fuzz reaches them: {BOUNDS['max_slots']} messages in assembly, {BOUNDS['max_targets']} tracks and "
+        f"static records, {BOUNDS['max_speed_samples']} speed samples per track. Line times are CPU time of "
+        "the fuzzing thread (the host is shared: waiting for a core is not work).",
         "",
         "| figure | value |",
         "|---|---:|",
