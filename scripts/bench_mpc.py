@@ -106,11 +106,14 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
     mpc.prebuild()  # the slot-sized NLPs: their one-off build is not part of any iteration
     n = len(situations)
     keys = ("solve", "cull", "fallback", "free", "dual_before", "dual_after", "present", "iters", "nlp", "acceptable",
-            *(f"culled_{rule}" for rule in FACE_RULES))
+            "solver_fallback", *(f"culled_{rule}" for rule in FACE_RULES))
     a = {k: np.zeros(n) for k in keys}
+    a["u"] = np.zeros((n, cfg.N + 1))
     for i, (t, x, obs) in enumerate(situations):
         r = mpc.step(t, x, obs)
+        a["u"][i] = r.u_plan[:, 0]
         a["acceptable"][i] = r.solver_status == "Solved_To_Acceptable_Level"
+        a["solver_fallback"][i] = r.solver_fallback
         a["solve"][i], a["cull"][i], a["fallback"][i] = r.solve_time, r.cull_time, r.fallback_used
         a["free"][i], a["iters"][i], a["nlp"][i] = r.n_free_vars, r.iterations, r.n_nlp_vars
         a["dual_before"][i], a["dual_after"][i], a["present"][i] = r.n_dual_before, r.n_dual_after, \
@@ -139,7 +142,9 @@ def summary(a: dict[str, np.ndarray | float]) -> dict[str, float | dict[str, np.
         "iters_max": float(iters.max()), "iters_sum": float(iters.sum()),
         "acceptable": float(np.sum(a["acceptable"])),
         # per iteration, for the split of the totals; slot: the NLP solved had an obstacle slot
-        "per_it": {"solve": solve, "iters": iters, "slot": nlp > float(a["n_core_w"])},
+        "per_it": {"solve": solve, "cull": cull, "iters": iters, "slot": nlp > float(a["n_core_w"]),
+                   "u": np.asarray(a.get("u", np.zeros((len(solve), 0)))), "fallback": np.asarray(a["fallback"]),
+                   "solver_fallback": np.asarray(a["solver_fallback"])},
     }
 
 
@@ -148,6 +153,7 @@ def combined(runs: list[dict[str, np.ndarray | float]]) -> dict[str, np.ndarray 
     solves are the same in each, so the spread is the host's: other machines share its cores, and a slow
     stretch would otherwise decide a row's totals); the rest from the first replay."""
     out = dict(runs[0])
+    out["solver_fallback"] = np.max(np.stack([np.asarray(r["solver_fallback"]) for r in runs]), axis=0)
     for key in ("solve", "cull"):
         out[key] = np.min(np.stack([np.asarray(r[key]) for r in runs]), axis=0)
     return out
@@ -168,11 +174,92 @@ def best_replays(variants: dict[str, dict], situations, repeats: int) -> dict[st
     return {name: summary(combined(rs)) for name, rs in runs.items()}
 
 
+def solver_table(situations, figs: dict[str, float], args: argparse.Namespace, load: float) -> None:
+    """Section ``mpc_solvers``: per form, IPOPT and fatrop, culling on and off, on the iterations where culling
+    leaves an obstacle slot (the encounter phase) and on all of them; the rows of one form interleaved."""
+    forms = [ConstraintForm(f) for f in args.forms.split(",")] if args.forms else list(ConstraintForm)
+    md = [
+        "## NMPC solvers: IPOPT against fatrop, encounter phase first (scripts/bench_mpc.py --solvers)",
+        "",
+        f"{machine_line()} · load average {load:.2f} at the start (a 2-core host shared with other work: read the "
+        "ratios, measured in one run with the rows of a form interleaved, before the absolute times)",
+        "",
+        f"Situations: {len(situations)} MPC iterations of a {args.duration:.0f} s closed loop on the `pf_kiel` path "
+        f"(reference run: RMS {figs['rms_cte_m']:.2f} m, min signed distance {figs['min_signed_distance_m']:.2f} m). "
+        "*Encounter*: the iterations whose culling leaves an obstacle slot in the NLP (IPOPT, culling on, decides "
+        "the set; the same iterations in every row). Times in ms, per iteration the lowest of "
+        f"{args.repeats} replays; *iteration* = NLP solve + obstacle preparation and culling. *fatrop->IPOPT*: "
+        "solves where fatrop's result was not usable or unsafe and IPOPT solved again (its time counted). "
+        "*plan diff*: largest difference of the planned rudder to IPOPT's (same form and culling), deg. fatrop runs "
+        "without culling only: with culling it hangs inside its first iteration on one of these situations (no "
+        "time limit of its own, so the IPOPT fallback cannot catch it; docs/MPC.md).",
+        "",
+        "| form | solver | culling | encounter: iterations | solve median | iteration median | iteration p95 | "
+        "solve total | IPOPT/fatrop it. median | whole run: solve median | iteration median | iteration p95 | "
+        "solve total | fatrop->IPOPT | fallbacks | plan diff |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    ratios: list[str] = []
+    t_start = time.perf_counter()
+    for form in forms:
+        # fatrop with culling hangs inside its first iteration on a recorded situation (t = 4.9 s, docs/MPC.md),
+        # so it runs without culling only (--fatrop-culling adds that row for a situation set that does not hang)
+        variants = {f"{sv}_{c}": dict(form=form, culling=c == "on", solver=sv)
+                    for sv, c in (("ipopt", "on"), ("ipopt", "off"), ("fatrop", "off"))}
+        if args.fatrop_culling:
+            variants["fatrop_on"] = dict(form=form, culling=True, solver="fatrop")
+        best = best_replays(variants, situations, args.repeats)
+        enc = best["ipopt_on"]["per_it"]["slot"]
+        for name, r in best.items():
+            sv, c = name.split("_")
+            pi = r["per_it"]
+            it = pi["solve"] + pi["cull"]
+            diff = np.rad2deg(np.abs(pi["u"] - best[f"ipopt_{c}"]["per_it"]["u"]).max())
+
+            def ms(v: np.ndarray, q: float | None = None) -> str:
+                if v.size == 0:
+                    return "-"
+                return f"{1e3 * (np.median(v) if q is None else np.percentile(v, q)):.1f}"
+
+            md.append(f"| {form.value} | {sv} | {c} | {int(enc.sum())} | {ms(pi['solve'][enc])} | {ms(it[enc])} | "
+                      f"{ms(it[enc], 95)} | {1e3 * pi['solve'][enc].sum():.0f} | "
+                      f"{np.median(pi['iters'][enc]) if enc.any() else 0:.0f} | {ms(pi['solve'])} | {ms(it)} | "
+                      f"{ms(it, 95)} | {1e3 * pi['solve'].sum():.0f} | {int(pi['solver_fallback'].sum())} | "
+                      f"{int(pi['fallback'].sum())} | {diff:.2g} |")
+            print(md[-1])
+        for c in ("on", "off"):
+            if f"fatrop_{c}" not in best:
+                continue
+            f_, i_ = best[f"fatrop_{c}"]["per_it"], best[f"ipopt_{c}"]["per_it"]
+            ratios.append(f"{form.value} culling {c}: fatrop/IPOPT solve on the encounter iterations, median "
+                          f"{np.median(f_['solve'][enc]) / np.median(i_['solve'][enc]):.2f}, total "
+                          f"{f_['solve'][enc].sum() / i_['solve'][enc].sum():.2f}; whole run total "
+                          f"{f_['solve'].sum() / i_['solve'].sum():.2f}")
+        for sv in ("ipopt", "fatrop"):
+            if f"{sv}_on" not in best:
+                continue
+            on, off = best[f"{sv}_on"]["per_it"], best[f"{sv}_off"]["per_it"]
+            it_on = on["solve"] + on["cull"]
+            ratios.append(f"{form.value} {sv}: on the encounter iterations solve with culling over without, median "
+                          f"{np.median(on['solve'][enc]) / np.median(off['solve'][enc]):.2f}, total "
+                          f"{on['solve'][enc].sum() / off['solve'][enc].sum():.2f}; iteration with culling over "
+                          f"solve without, median {np.median(it_on[enc]) / np.median(off['solve'][enc]):.2f}")
+    md += ["", "Ratios (same run):", ""] + [f"- {r}" for r in ratios]
+    print(f"solver table: {time.perf_counter() - t_start:.0f} s wall")
+    for r in ratios:
+        print(r)
+    emit_section("mpc_solvers", md, write=not args.no_write)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=400.0, help="simulated time of the situations (s)")
     ap.add_argument("--no-write", action="store_true", help="print only, do not write docs/BENCHMARKS.md")
     ap.add_argument("--repeats", type=int, default=2, help="replays per row; per iteration the lowest time is kept")
+    ap.add_argument("--solvers", action="store_true",
+                    help="only the table of IPOPT against fatrop per form (section mpc_solvers), encounter phase first")
+    ap.add_argument("--fatrop-culling", action="store_true", help="with --solvers: also fatrop with culling")
+    ap.add_argument("--forms", default="", help="with --solvers: comma-separated constraint forms (default: all)")
     args = ap.parse_args()
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
@@ -180,6 +267,9 @@ def main() -> None:
     print(f"reference closed loop: {len(situations)} MPC iterations in {time.perf_counter() - t0:.1f} s wall; "
           f"RMS cross-track {figs['rms_cte_m']:.2f} m, min signed distance {figs['min_signed_distance_m']:.2f} m, "
           f"fallbacks {int(figs['fallbacks'])}")
+    if args.solvers:
+        solver_table(situations, figs, args, load)
+        return
     rows = []
     for form in ConstraintForm:
         variants = {"on": dict(form=form, culling=True), "off": dict(form=form, culling=False)}
