@@ -76,6 +76,7 @@ parameters:
       mpc.S_diag: [800.0, 800.0, 800.0]    # Tab. 10.2 S = 100 diag(8, 8, 8)
       mpc.d_safe: 3.0                      # Tab. 10.2
       mpc.constraint_form: SIGNED_DISTANCE # Tab. 10.2: (7.56)
+      mpc.solver: ipopt                    # the reference solver; fatrop is slower here and can hang (docs/MPC.md)
       mpc.culling: true
       mpc.view_angle_deg: 45.0             # Tab. 10.2 culling
       mpc.far_plane: 200.0

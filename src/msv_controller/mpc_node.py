@@ -337,6 +337,9 @@ class MPCNode(Node):
         d.count("solves")
         d.set("status", r.status.value)
         d.set("solver_status", r.solver_status)
+        d.set("solver", r.solver)  # whose solution (mpc.solver; "ipopt" after a fatrop solve that was not usable)
+        if r.solver_fallback:
+            d.count("solver_fallbacks")  # fatrop's solve not usable (or unsafe): IPOPT solved too
         d.set("solve_time_ms", 1e3 * r.solve_time)
         d.set("cull_time_ms", 1e3 * r.cull_time)
         d.set("iterations", r.iterations)
