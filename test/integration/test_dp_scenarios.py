@@ -43,7 +43,7 @@ def _launch(name: str, bag: Path, domain: int, duration: float | None = None, co
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[LaunchResult | None, DPRun]]:
-    from conftest import next_domain_id
+    from conftest import acquire_domain_id
 
     out: dict[str, tuple[LaunchResult | None, DPRun]] = {}
     # MSV_DP_BAGS=<dir>: re-check the bags of an earlier run (developer convenience; CI always launches)
@@ -54,7 +54,13 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[LaunchResu
                                 ("lumped_again", "dp_lumped", 10.0)):
         bag = d / f"{key}.mcap"
         compose = key == "lumped_again"  # the same graph composed in one process (msv-container)
-        res = None if (keep and bag.exists()) else _launch(name, bag, next_domain_id(), duration, compose)
+        res = None
+        if not (keep and bag.exists()):
+            domain, fd = acquire_domain_id()  # held for the run: no other test process launches on this domain
+            try:
+                res = _launch(name, bag, domain, duration, compose)
+            finally:
+                os.close(fd)
         out[key] = (res, load_dp_run(bag))
     return out
 
