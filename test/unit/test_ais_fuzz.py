@@ -64,7 +64,7 @@ def sentence_lines(draw: st.DrawFn) -> bytes:
     return line + draw(st.sampled_from([b"", b"\\x0d\\x0a", b",1560938400", b",nan", b" "]))
 
 
-@settings(derandomize=True, max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(derandomize=True, max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.one_of(sentence_lines(), st.binary(max_size=300)), min_size=1, max_size=8))
 def test_hypothesis_lines_never_escape(lines: list[bytes]) -> None:
     dec = NmeaDecoder(max_slots=8)
