@@ -211,13 +211,8 @@ class NmeaLogSource:
                 return u
         return None
 
-    def _read(self) -> tuple[float | None, bytes, DropReason | None] | None:
-        """The next non-blank line, split (look-ahead first); None at the end of the file."""
-        if self._ahead:
-            return self._ahead.popleft()
-        return self._read_file()
-
     def _read_file(self) -> tuple[float | None, bytes, DropReason | None] | None:
+        """The next non-blank line of the file, split; None at its end (the file is then closed)."""
         f = self._file
         if f is None:
             return None
@@ -246,7 +241,7 @@ class NmeaLogSource:
 
     def _next(self) -> tuple[float, bytes, DropReason | None] | None:
         """The next line with its due time, or None at the end of the file (the file is then closed)."""
-        item = self._ahead.popleft() if self._ahead else self._read_file()  # None when exhausted, again and again
+        item = self._ahead.popleft() if self._ahead else self._read_file()  # None once exhausted, every time
         if item is None:
             return None
         t_unix, sentence, problem = item
