@@ -118,6 +118,12 @@ def _require_resource(client: Any) -> None:
                             f"dask worker ADDRESS --nthreads 1 --resources {RESOURCE}=1 (one run per process)")
 
 
+def _slots(client: Any) -> int:
+    """How many runs the cluster's workers can hold at once (their ``run`` resources; at least 1)."""
+    workers = client.scheduler_info(n_workers=-1).get("workers", {})
+    return max(1, int(sum(w.get("resources", {}).get(RESOURCE, 0) for w in workers.values())))
+
+
 def _failure_reason(exc: BaseException | None) -> str:
     from distributed.scheduler import KilledWorker
 
@@ -155,12 +161,26 @@ def run_campaign(campaign: Campaign, out: str | Path, client: Any, resume: bool 
     task = fn or core.execute_run
     t0 = time.perf_counter()
     new: dict[str, dict[str, Any]] = {}
-    futures = {client.submit(task, s, git_revision, key=f"msv-run-{s.key}", pure=False,
-                             retries=campaign.retries, resources={RESOURCE: 1}): s for s in todo}
+    pending = list(reversed(todo))  # submitted from the end of this list
+    futures: dict[Any, RunSpec] = {}
+
+    def submit() -> None:
+        spec = pending.pop()
+        fut = client.submit(task, spec, git_revision, key=f"msv-run-{spec.key}", pure=False,
+                            retries=campaign.retries, resources={RESOURCE: 1})
+        futures[fut] = spec
+        ac.add(fut)
+
+    # At most as many runs in flight as the workers offer `run`s: a task the scheduler has handed to a worker
+    # counts as that worker's even while it waits for the resource, and when the worker dies every such task
+    # is suspected (distributed.scheduler.allowed-failures); a window keeps innocent runs off a dying worker.
+    ac = as_completed()
+    for _ in range(min(len(pending), _slots(client))):
+        submit()
     n_ok = n_failed = 0
     try:
-        for fut in as_completed(futures):
-            spec = futures[fut]
+        for fut in ac:
+            spec = futures.pop(fut)
             if fut.status == "finished":
                 row = fut.result()
             else:
@@ -170,6 +190,8 @@ def run_campaign(campaign: Campaign, out: str | Path, client: Any, resume: bool 
             _append(out, row)
             n_ok += row["status"] == "ok"
             n_failed += row["status"] != "ok"
+            while pending and len(futures) < _slots(client):
+                submit()
             if progress:
                 n = n_ok + n_failed
                 eta = (time.perf_counter() - t0) / n * (len(todo) - n)
@@ -179,8 +201,7 @@ def run_campaign(campaign: Campaign, out: str | Path, client: Any, resume: bool 
                       file=sys.stderr, flush=True)
     finally:
         for fut in futures:
-            if not fut.done():
-                fut.cancel()
+            fut.cancel()
     rows = [new.get(s.key) or done[s.key] for s in specs if s.key in new or s.key in done]
     write_tables(rows, out, campaign.kpis)
     return CampaignResult(rows=rows, executed=len(new), out=out, wall_time=time.perf_counter() - t0)
