@@ -127,3 +127,24 @@ def test_statistics_match_scipy() -> None:
     assert one.n == 1 and math.isnan(one.std) and math.isnan(one.ci_low)
     text = "\n".join(core.summary_lines(rows, ["final_position_error"]))
     assert "7 runs: 6 ok, 1 failed" in text and "| s | c | final_position_error | 5 (6) | 0.35 |" in text
+
+
+def test_pf_row_equals_the_runner_s_own_figures() -> None:
+    """A 5 s PF run: the KPIs from pf_analysis on the run's series equal what run_pf_inprocess computes itself
+    (RMS cross-track error, closest pass), and the final state is the direct run's, bit for bit."""
+    from msv_tools.inprocess_pf import run_pf_inprocess
+
+    spec = core.RunSpec(campaign="t", scenario="pf_kiel_short", runner="inprocess", seed=2, cell="-",
+                        overrides=(), duration=5.0, version="t")
+    row = core.execute_run(spec)
+    assert row["status"] == "ok", row["error"]
+    assert row["family"] == "pf"
+    direct = run_pf_inprocess(scenarios.load_scenario("pf_kiel_short", {"msv_estimator": {"seed": 1002}},
+                                                      duration=5.0, seed=2))
+    assert row["rms_cross_track"] == pytest.approx(direct.rms_cross_track, rel=1e-12)
+    d, t_d, who = direct.closest
+    assert (row["min_signed_distance"], row["closest_t"], row["closest_target"]) == (d, t_d, who)
+    assert row["collision"] is (d <= 0.0)
+    assert row["solves"] == len(direct.statuses)
+    assert row["fallbacks"] == sum(s.startswith("fallback") for s in direct.statuses)
+    assert (row["final_x"], row["final_y"]) == (float(direct.x[-1, 0]), float(direct.x[-1, 1]))
