@@ -19,6 +19,7 @@ Usage: ``python scripts/bench_nlp.py [--cases 20] [--repeat 3]``.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,8 +33,11 @@ import osqp  # noqa: E402
 import scipy.sparse as sp  # noqa: E402
 
 from msv_nlp import IpoptReference, IPSQPSolver, SolverOptions  # noqa: E402
-from msv_nlp import problems as P  # noqa: E402
 from msv_tools.benchmarks import machine_line, write_section  # noqa: E402
+
+# the benchmark problems are test support (they build on the allocation's config, which the solver must not know)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
+import nlp_problems as P  # noqa: E402
 
 FIGURE = Path(__file__).resolve().parents[1] / "docs" / "figures" / "nlp_pendulum_multipliers.png"
 FIGURE_SOLUTION = FIGURE.with_name("nlp_pendulum_solution.png")

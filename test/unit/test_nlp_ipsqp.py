@@ -7,11 +7,11 @@ Literature values: Hock & Schittkowski, "Test Examples for Nonlinear Programming
 from __future__ import annotations
 
 import casadi as ca
+import nlp_problems as P
 import numpy as np
 import pytest
 
 from msv_nlp import NLP, HessianMode, IpoptReference, IPSQPSolver, SolverOptions, Status
-from msv_nlp import problems as P
 
 
 # ------------------------------------------------------------------------------------------- literature optima

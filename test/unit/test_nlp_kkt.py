@@ -5,12 +5,12 @@ linear variables), refusal on singular matrices, and the solver giving the dense
 from __future__ import annotations
 
 import casadi as ca
+import nlp_problems as P
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
 from msv_nlp import NLP, IPSQPSolver, SolverOptions
-from msv_nlp import problems as P
 from msv_nlp.kkt import SparseKKT
 
 
