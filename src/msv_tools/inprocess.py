@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -66,12 +67,15 @@ class InprocessResult:
 
 
 def run_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
-                  duration: float | None = None) -> InprocessResult:
+                  duration: float | None = None,
+                  observer: Callable[[Any, Estimator], None] | None = None) -> InprocessResult:
     """Run a DP scenario's loop in this process (plant, estimator, guidance, controller, allocation), each core
     built from the configuration its node would hold (:mod:`msv_tools.scenario`).
 
     ``scenario`` is a scenario name, a path, an already loaded (possibly modified) scenario mapping or a
-    resolved :class:`~msv_tools.scenario.Scenario`.
+    resolved :class:`~msv_tools.scenario.Scenario`. ``observer(out, est)``, if given, is called after every
+    estimator tick with the plant's :class:`~msv_sim.core.StepOutput` and the estimator (read-only use: the
+    consistency analysis reads P, the NIS and the adaptive R there, :mod:`msv_tools.consistency`).
     """
     sc = resolve(scenario, duration)
     sim_cfg = sc.config("msv_sim")
@@ -98,6 +102,8 @@ def run_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
         if out.wind_measurement is not None and Channel.WIND in est.channels:
             est.add_measurement(Channel.WIND, out.t, np.asarray(out.wind_measurement))
         est.step(out.t)
+        if observer is not None:
+            observer(out, est)
         x_hat = est.x[:6].copy()
         d_hat = est.disturbance
         wind = est.wind

@@ -1,0 +1,290 @@
+"""Filter consistency: NEES and NIS with their chi-square bands, per run and over seeds (pure, no ROS).
+
+A filter is consistent when its errors are as large as its covariance says (Bar-Shalom, Li, Kirubarajan,
+*Estimation with Applications to Tracking and Navigation*, Sec. 5.4):
+
+- NEES  eps_k = e_k^T P_k^-1 e_k, e_k = x_hat_k - x_k (angles wrapped), is chi-square with n = dim e degrees
+  of freedom, mean n;
+- NIS   nu_k = y~_k^T S_k^-1 y~_k of each measurement update (innovation y~ = y - h(x^-), S = C P^- C^T + R),
+  chi-square with m = dim y, mean m.
+
+Two checks per quantity, both with bands from ``scipy.stats.chi2``:
+
+- **per sample**: the fraction of samples inside the two-sided 95 % interval
+  [chi2.ppf(0.025, n), chi2.ppf(0.975, n)] (0.95 for a consistent filter);
+- **mean**: the time mean of a run (t > ``t_min``) is an average of correlated samples, so its band is not
+  chi2(K n)/K; over M independent seeds the per-seed means are independent and their mean is tested with a
+  Student-t interval: consistent when n lies in mean +- t_{0.975, M-1} s / sqrt(M) (:func:`seed_statistics`).
+  The per-time-step average over the M seeds (ANEES, Bar-Shalom's Monte-Carlo test) is chi2(M n) / M; its
+  fraction of time steps inside [chi2.ppf(0.025, M n), chi2.ppf(0.975, M n)] / M is reported beside it.
+
+:func:`run_consistency` runs a DP scenario in process (:func:`msv_tools.inprocess.run_inprocess`) and samples the
+estimator at every tick (100 Hz) and every measurement update; :func:`campaign` repeats it over seeds.
+
+    python -m msv_tools.consistency dp_lumped --seeds 1-8 [--set msv_estimator.q_nu_std=[...]]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from msv_model.frames import wrap_angle
+
+#: two-sided probability of the bands
+BAND_PROBABILITY = 0.95
+#: samples before this time (s) are left out (the initial transient of the adaptive R, as the RMS KPI does)
+T_MIN = 5.0
+
+
+def chi2_band(dof: int, runs: int = 1, probability: float = BAND_PROBABILITY) -> tuple[float, float]:
+    """Two-sided interval of the average of ``runs`` independent chi2(dof) samples: chi2(runs dof) / runs."""
+    a = 0.5 * (1.0 - probability)
+    n = runs * dof
+    return float(stats.chi2.ppf(a, n) / runs), float(stats.chi2.ppf(1.0 - a, n) / runs)
+
+
+def nees(e: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """e_k^T P_k^-1 e_k for errors (K, n) and covariances (K, n, n) (NaN where P_k is singular)."""
+    e = np.asarray(e, dtype=float)
+    P = np.asarray(P, dtype=float)
+    out = np.full(e.shape[0], np.nan)
+    for k in range(e.shape[0]):
+        try:
+            out[k] = float(e[k] @ np.linalg.solve(P[k], e[k]))
+        except np.linalg.LinAlgError:
+            continue
+    return out
+
+
+def state_error(x_hat: np.ndarray, x: np.ndarray, angles: Sequence[int] = (2,)) -> np.ndarray:
+    """x_hat - x with the given columns wrapped to [-pi, pi)."""
+    e = np.asarray(x_hat, dtype=float) - np.asarray(x, dtype=float)
+    for i in angles:
+        e[:, i] = np.asarray(wrap_angle(e[:, i]))
+    return e
+
+
+def in_band_fraction(values: np.ndarray, dof: int, probability: float = BAND_PROBABILITY) -> float:
+    """Fraction of (finite) chi2(dof) samples inside their two-sided band."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan")
+    lo, hi = chi2_band(dof, 1, probability)
+    return float(np.mean((v >= lo) & (v <= hi)))
+
+
+@dataclass
+class Quantity:
+    """One NEES or NIS series of a run."""
+
+    name: str
+    dof: int
+    t: np.ndarray
+    values: np.ndarray
+
+    def mean(self, t_min: float = T_MIN) -> float:
+        v = self.values[(self.t > t_min) & np.isfinite(self.values)]
+        return float(np.mean(v)) if v.size else float("nan")
+
+    def in_band(self, t_min: float = T_MIN) -> float:
+        return in_band_fraction(self.values[self.t > t_min], self.dof)
+
+
+@dataclass
+class ConsistencyRun:
+    """NEES (at every tick) and NIS, adaptive R and innovation (at every measurement update) of one run."""
+
+    quantities: dict[str, Quantity]
+    update_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    innovation: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # y - h(x^-) of the pose rows
+    R_std: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # sqrt diag of the adaptive pose R
+    P_std: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # sqrt diag P at every tick
+    error: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # x_hat - x at every tick
+
+    def row(self, t_min: float = T_MIN) -> dict[str, float]:
+        """``<name>_mean`` and ``<name>_in_band`` of every quantity."""
+        out: dict[str, float] = {}
+        for q in self.quantities.values():
+            out[f"{q.name}_mean"] = q.mean(t_min)
+            out[f"{q.name}_in_band"] = q.in_band(t_min)
+        return out
+
+
+class _Sampler:
+    """The observer of :func:`msv_tools.inprocess.run_inprocess`: reads truth and estimator after each tick."""
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.x: list[np.ndarray] = []
+        self.d: list[np.ndarray] = []
+        self.x_hat: list[np.ndarray] = []
+        self.P: list[np.ndarray] = []
+        self.ut: list[float] = []
+        self.nis: list[float] = []
+        self.dof: list[int] = []
+        self.innov: list[np.ndarray] = []
+        self.R: list[np.ndarray] = []
+        self._attempts = 0
+
+    def __call__(self, out: Any, est: Any) -> None:
+        from msv_estimator.models import Channel
+
+        f = est.filter
+        self.t.append(float(out.t))
+        self.x.append(np.asarray(out.x, dtype=float).copy())
+        self.d.append(np.asarray(out.d_lumped_ned, dtype=float).copy())
+        self.x_hat.append(f.x.copy())
+        self.P.append(f.P.copy())
+        attempts = est.counters["updates"] + est.counters["gate_rejections"]
+        if attempts != self._attempts:  # one update (accepted or gated) per tick at most at 100 Hz / 20 Hz
+            self._attempts = attempts
+            self.ut.append(float(out.t))
+            self.nis.append(float(f.nis))
+            self.dof.append(int(np.size(f.y)))
+            self.innov.append(np.asarray(f.y, dtype=float)[:3].copy())
+            self.R.append(est.R_std(Channel.POSE).copy())
+
+
+def run_consistency(scenario: Any, overrides: Mapping[str, Mapping[str, Any]] | None = None,
+                    seed: int | None = None, duration: float | None = None) -> ConsistencyRun:
+    """Run a DP scenario in process and measure the estimator's consistency.
+
+    ``seed`` (if given) sets the simulator's seed to ``seed`` and the estimator's to ``seed + 1000`` (the
+    convention of ``msv-campaign``). Quantities: ``nees_pose`` (3), ``nees_velocity`` (3), ``nees_state``
+    ([eta, nu], 6, full P block), ``nees_ext`` (with the lumped d, 9, lumped model only: the true d is the
+    plant's R(psi)(tau_wind + tau_extra)), ``nis`` (the stacked update's dimension: 3 pose, 5 pose + wind).
+    """
+    from msv_tools import scenario as scenarios
+    from msv_tools.inprocess import run_inprocess
+
+    ov: dict[str, dict[str, Any]] = {k: dict(v) for k, v in (overrides or {}).items()}
+    if seed is not None:
+        ov.setdefault("msv_sim", {})["seed"] = int(seed)
+        ov.setdefault("msv_estimator", {})["seed"] = int(seed) + 1000
+    sc = scenarios.load_scenario(scenario, ov, duration=duration)
+    s = _Sampler()
+    run_inprocess(sc, duration, observer=s)
+    t = np.asarray(s.t)
+    x, xh, P = np.asarray(s.x), np.asarray(s.x_hat), np.asarray(s.P)
+    e = state_error(xh[:, :6], x)
+    q: dict[str, Quantity] = {
+        "nees_pose": Quantity("nees_pose", 3, t, nees(e[:, :3], P[:, :3, :3])),
+        "nees_velocity": Quantity("nees_velocity", 3, t, nees(e[:, 3:6], P[:, 3:6, 3:6])),
+        "nees_state": Quantity("nees_state", 6, t, nees(e, P[:, :6, :6])),
+    }
+    if xh.shape[1] == 9:  # lumped: [eta, nu, d]
+        e9 = np.hstack([e, xh[:, 6:9] - np.asarray(s.d)])
+        q["nees_ext"] = Quantity("nees_ext", 9, t, nees(e9, P))
+    dofs = set(s.dof)
+    dof = dofs.pop() if len(dofs) == 1 else 0
+    if dof == 0 and s.dof:  # mixed update dimensions: the pose-only updates
+        dof = 3
+    keep = np.asarray(s.dof) == dof
+    q["nis"] = Quantity("nis", dof, np.asarray(s.ut)[keep], np.asarray(s.nis)[keep])
+    return ConsistencyRun(q, np.asarray(s.ut), np.asarray(s.innov).reshape(-1, 3), np.asarray(s.R).reshape(-1, 3),
+                          np.sqrt(np.maximum(np.einsum("kii->ki", P), 0.0)), e)
+
+
+# ------------------------------------------------------------------------------------------------ over seeds
+
+
+@dataclass
+class SeedStatistics:
+    """One quantity over M seeds."""
+
+    name: str
+    dof: int
+    runs: int
+    mean: float  # mean over seeds of the per-seed time means
+    ci: tuple[float, float]  # Student-t 95 % interval of that mean
+    in_band: float  # mean per-sample in-band fraction
+    anees_in_band: float  # fraction of common time steps whose average over the seeds is in chi2(M n)/M's band
+    anees_band: tuple[float, float]
+
+    @property
+    def consistent(self) -> bool:
+        """The expected value (dof) lies in the seeds' 95 % interval of the mean."""
+        return self.ci[0] <= self.dof <= self.ci[1]
+
+    def line(self) -> str:
+        return (f"| {self.name} | {self.dof} | {self.runs} | {self.mean:.3f} | [{self.ci[0]:.3f}, {self.ci[1]:.3f}] "
+                f"| {'yes' if self.consistent else 'no'} | {100 * self.in_band:.1f} % | "
+                f"{100 * self.anees_in_band:.1f} % |")
+
+
+def seed_statistics(runs: Sequence[ConsistencyRun], t_min: float = T_MIN) -> list[SeedStatistics]:
+    """Per quantity: mean over seeds with its t interval, per-sample and ANEES in-band fractions."""
+    if len(runs) < 2:
+        raise ValueError("seed statistics need at least 2 runs")
+    out = []
+    for name, q0 in runs[0].quantities.items():
+        qs = [r.quantities[name] for r in runs if name in r.quantities]
+        means = np.array([q.mean(t_min) for q in qs])
+        m = len(qs)
+        mu = float(np.mean(means))
+        half = float(stats.t.ppf(0.5 + 0.5 * BAND_PROBABILITY, m - 1) * np.std(means, ddof=1) / math.sqrt(m))
+        n = min(q.values.size for q in qs)
+        stack = np.vstack([q.values[:n] for q in qs])
+        tt = qs[0].t[:n]
+        avg = np.mean(stack[:, tt > t_min], axis=0)
+        band = chi2_band(q0.dof, m)
+        frac = float(np.mean((avg >= band[0]) & (avg <= band[1]))) if avg.size else float("nan")
+        out.append(SeedStatistics(name, q0.dof, m, mu, (mu - half, mu + half),
+                                  float(np.mean([q.in_band(t_min) for q in qs])), frac, band))
+    return out
+
+
+def campaign(scenario: Any, seeds: Sequence[int], overrides: Mapping[str, Mapping[str, Any]] | None = None,
+             duration: float | None = None) -> tuple[list[ConsistencyRun], list[SeedStatistics]]:
+    """:func:`run_consistency` for each seed (one after the other, in this process) and the statistics."""
+    runs = [run_consistency(scenario, overrides, s, duration) for s in seeds]
+    return runs, seed_statistics(runs)
+
+
+TABLE_HEADER = ["| quantity | dof | seeds | mean | 95 % CI of the mean | dof in CI | samples in band | "
+                "ANEES in band |", "|---|---|---|---|---|---|---|---|"]
+
+
+def _seeds(text: str) -> list[int]:
+    if "-" in text:
+        a, b = text.split("-", 1)
+        return list(range(int(a), int(b) + 1))
+    return [int(v) for v in text.split(",")]
+
+
+def main(argv: list[str] | None = None) -> int:
+    from msv_tools import scenario as scenarios
+
+    ap = argparse.ArgumentParser(prog="python -m msv_tools.consistency", description=__doc__.split("\n\n")[0])
+    ap.add_argument("scenario", nargs="?", default="dp_lumped")
+    ap.add_argument("--seeds", default="1-8", help="seed range a-b or list a,b,c (default 1-8)")
+    ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                    help="parameter override (as msv-launch --set)")
+    ap.add_argument("--duration", type=float, default=None)
+    a = ap.parse_args(argv)
+    try:
+        ov = scenarios.parse_set(a.set)
+    except scenarios.ScenarioError as exc:
+        print(f"consistency: {exc}")
+        return 2
+    _, st = campaign(Path(a.scenario) if a.scenario.endswith(".yaml") else a.scenario, _seeds(a.seeds), ov,
+                     a.duration)
+    print(f"{a.scenario} {' '.join(a.set)} seeds {a.seeds}, t > {T_MIN:g} s")
+    for line in TABLE_HEADER:
+        print(line)
+    for s in st:
+        print(s.line())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
