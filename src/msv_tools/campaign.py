@@ -215,7 +215,8 @@ def local_cluster(workers: int, allowed_failures: int = DEFAULT_ALLOWED_FAILURES
 
     with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures)}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                            dashboard_address=None, resources={RESOURCE: 1})
+                            dashboard_address="127.0.0.1:0",
+                            worker_dashboard_address="127.0.0.1:0", resources={RESOURCE: 1})
 
 
 def default_out(campaign: Campaign) -> Path:

@@ -117,12 +117,27 @@ def test_killed_worker_is_retried_or_recorded_and_the_campaign_goes_on(client: C
     assert len(client.scheduler_info()["workers"]) == 2
 
 
+def listening_addresses(pids: list[int]) -> set[str]:
+    """The addresses the processes (and their children) listen on (TCP)."""
+    import psutil
+
+    procs = [psutil.Process(p) for p in pids]
+    procs += [c for p in list(procs) for c in p.children(recursive=True)]
+    return {c.laddr.ip for p in procs for c in p.net_connections(kind="tcp") if c.status == psutil.CONN_LISTEN}
+
+
+def test_embedded_cluster_listens_on_loopback_only(client: Client) -> None:
+    pids = [os.getpid(), *client.run(os.getpid).values()]
+    assert listening_addresses(pids) == {"127.0.0.1"}
+
+
 def test_separate_scheduler_and_workers_through_the_cli(serial: dict[int, dict[str, Any]], tmp_path: Path) -> None:
     """`dask scheduler` and two `dask worker` processes on 127.0.0.1, the campaign through --scheduler."""
     bindir = Path(sys.executable).parent
     sched_file = tmp_path / "scheduler.json"
     procs = [subprocess.Popen([str(bindir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
-                               "--no-dashboard", "--scheduler-file", str(sched_file)],
+                               "--no-dashboard", "--dashboard-address", "127.0.0.1:0", "--scheduler-file",
+                               str(sched_file)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
         deadline = time.monotonic() + 60
@@ -132,10 +147,12 @@ def test_separate_scheduler_and_workers_through_the_cli(serial: dict[int, dict[s
         assert address.startswith("tcp://127.0.0.1:")
         for _ in range(2):
             procs.append(subprocess.Popen([str(bindir / "dask"), "worker", address, "--nthreads", "1",
-                                           "--resources", "run=1", "--no-dashboard", "--host", "127.0.0.1"],
+                                           "--resources", "run=1", "--no-dashboard", "--dashboard-address",
+                                           "127.0.0.1:0", "--host", "127.0.0.1"],
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         with Client(address, timeout="30s") as c:
             c.wait_for_workers(2, timeout=120)
+        assert listening_addresses([p.pid for p in procs]) == {"127.0.0.1"}  # nothing beyond loopback
         cfile = tmp_path / "c.yaml"
         cfile.write_text(json.dumps(DOC))  # JSON is YAML
         out = tmp_path / "out"
