@@ -20,6 +20,13 @@ Topics (relative to the node's namespace, docs/INTERFACES.md):
 - out ``estimator/odometry`` (Odometry): x_hat stamped t_k, pose in map (ENU), twist in base_link (FLU), with
   the 3x3 pose and twist covariance blocks. Published last, after d_hat and wind of the same stamp, because the
   controller is triggered by it.
+- out ``estimator/updates`` (diagnostic_msgs/DiagnosticArray, one status ``msv_estimator/update``), after each
+  tick that made a measurement update (accepted or gated), stamped t_k: ``channels``, ``accepted``, ``nis``,
+  ``dof``, ``gate``, ``innovation`` (y - h(x^-), NED [m, m, rad], wind rows [m/s, rad]) and ``R_std_<channel>``
+  (sqrt diag of the adaptive R after the update): the filter's rate, for Fig. 9.4 / 9.8 and the NIS test. A
+  standard type with a stamp and named values (no interface package needed; ros2 topic echo, Foxglove and
+  ``msv_ros.convert.from_diagnostics`` read it). With more than one update in a tick the last one is sent
+  (``updates`` says how many).
 - out ``msv_estimator/diagnostics`` (DiagnosticArray): NIS, adaptive R std, iterations, gate rejections,
   timeouts / coasting, stale input, rejected messages, step time.
 
@@ -53,6 +60,7 @@ import time
 from dataclasses import dataclass, fields
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
@@ -75,7 +83,7 @@ from msv_estimator.estimator import (
 from msv_estimator.models import Channel, ObserverModel
 from msv_model.wind import apparent_wind_from_vector
 from msv_ros import qos, wire
-from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame, Level, MessageError
+from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame, Level, MessageError, diagnostics_msg
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
 
 # estimator counters that are problems (logged, level WARN) when they grow; divergences are logged with their
@@ -191,6 +199,7 @@ class EstimatorNode(Node):
         self.pub_dist = self.create_publisher(WrenchStamped, "estimator/disturbance", qos.COMMAND)
         self.pub_wind = self.create_publisher(Vector3Stamped, "estimator/wind", qos.COMMAND)
         self.pub_odom = self.create_publisher(Odometry, "estimator/odometry", qos.COMMAND)
+        self.pub_updates = self.create_publisher(DiagnosticArray, "estimator/updates", qos.COMMAND)
         # measurements and inputs first, the tick last (docs/INTERFACES.md, lockstep protocol)
         # (raw: the serialized bytes, read by msv_ros.wire; rclpy's message objects cost more than DDS here)
         self.create_subscription(PoseWithCovarianceStamped, "sim/pose_measurement", self.on_pose, qos.SENSOR,
@@ -349,6 +358,7 @@ class EstimatorNode(Node):
         if self.est.started and t > self.est.t + 1e-9 and self._u_stamp is not None \
                 and abs(self._u_stamp - self.est.t) < 1e-9:
             self._u_answered = True  # the commands are (back) on schedule: wait for them again
+        attempts = self.est.counters["updates"] + self.est.counters["gate_rejections"]
         try:
             w0 = time.perf_counter()
             rep = self.est.step(t)
@@ -361,6 +371,29 @@ class EstimatorNode(Node):
             self.diag.update(self.est.t)
             return
         self._publish(rep, step_s)
+        if rep.fused + rep.gated > 0 and self.est.counters["updates"] + self.est.counters["gate_rejections"] \
+                > attempts:
+            self._publish_update(rep)
+
+    def _publish_update(self, rep: StepReport) -> None:
+        """``estimator/updates``: NIS, innovation and adaptive R of the last measurement update of this tick."""
+        est = self.est
+        f = est.filter
+        if f is None:
+            return
+        y = np.asarray(f.y, dtype=float)
+        names = "pose" if y.size == 3 else "+".join(c.name.lower() for c in est.channels)
+        gate = f.threshold(int(y.size)) if f.gate_probability is not None else math.inf
+        values: dict[str, object] = {"channels": names, "accepted": rep.gated == 0, "updates": rep.fused + rep.gated,
+                                     "nis": float(f.nis), "dof": int(y.size), "gate": float(gate),
+                                     "innovation": y.tolist()}
+        for c in est.channels:
+            values[f"R_std_{c.name.lower()}"] = est.R_std(c).tolist()
+        try:
+            self.pub_updates.publish(diagnostics_msg(est.t, "msv_estimator/update", values,
+                                                     Level.OK if rep.gated == 0 else Level.WARN))
+        except Exception as e:  # noqa: BLE001 - never lose the estimate over a side channel; reported
+            self.diag.error("publish_failed", f"estimator/updates: {e!r}")
 
     def _publish(self, rep: StepReport, step_s: float) -> None:
         est = self.est

@@ -109,6 +109,7 @@ class ConsistencyRun:
     R_std: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # sqrt diag of the adaptive pose R
     P_std: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # sqrt diag P at every tick
     error: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # x_hat - x at every tick
+    mismatch: list[Mismatch] = field(default_factory=list)  # the plant against the filter's model, per phase
 
     def row(self, t_min: float = T_MIN) -> dict[str, float]:
         """``<name>_mean`` and ``<name>_in_band`` of every quantity."""
@@ -119,6 +120,45 @@ class ConsistencyRun:
         return out
 
 
+@dataclass
+class Mismatch:
+    """What the filter's process noise has to cover, measured on the true trajectory over one time span.
+
+    One filter step from the TRUE state (with the plant's true lumped d and applied actuators) against the
+    plant's next true state: ``w = x_{k+1} - F(x_k, d_k, u_k)``. Expressed as the continuous noise the filter
+    assumes (Q_k = G Q_c G^T dt): a force std ``std(M w_nu) / sqrt(dt)`` against ``q_nu_std``, a pose std
+    ``std(w_eta) / sqrt(dt)`` against 0 (G has no pose rows), a disturbance std ``std(d_{k+1} - d_k) /
+    sqrt(dt)`` against ``q_d_std``. Not white (it follows the manoeuvre), so a magnitude, not a fitted Q.
+    """
+
+    t0: float
+    t1: float
+    force_std: np.ndarray  # (3,) N, N, N m
+    pose_std: np.ndarray  # (3,) m, m, rad
+    d_std: np.ndarray  # (3,) N, N, N m (per sqrt(s))
+    d_range: np.ndarray  # (3,) max - min of the true d over the span
+
+
+def model_mismatch(s: _Sampler, spans: Sequence[tuple[float, float]]) -> list[Mismatch]:
+    """:class:`Mismatch` of a sampled lumped-model run over each ``(t0, t1)`` span."""
+    t, x, d, u = np.asarray(s.t), np.asarray(s.x), np.asarray(s.d), np.asarray(s.u)
+    model, dt = s.model, s.dt
+    M = np.asarray(model.vessel.M, dtype=float)
+    w = np.zeros((t.size - 1, 6))
+    for k in range(t.size - 1):
+        F, _ = model.propagate(np.r_[x[k], d[k]], u[k + 1], dt)
+        w[k] = x[k + 1] - F[:6]
+    w[:, 2] = np.asarray(wrap_angle(w[:, 2]))
+    dd = np.diff(d, axis=0)
+    out = []
+    for t0, t1 in spans:
+        sel = (t[:-1] >= t0) & (t[:-1] < t1)
+        out.append(Mismatch(t0, t1, np.std(w[sel, 3:6] @ M.T, axis=0) / math.sqrt(dt),
+                            np.std(w[sel, :3], axis=0) / math.sqrt(dt), np.std(dd[sel], axis=0) / math.sqrt(dt),
+                            np.ptp(d[:-1][sel], axis=0)))
+    return out
+
+
 class _Sampler:
     """The observer of :func:`msv_tools.inprocess.run_inprocess`: reads truth and estimator after each tick."""
 
@@ -126,6 +166,9 @@ class _Sampler:
         self.t: list[float] = []
         self.x: list[np.ndarray] = []
         self.d: list[np.ndarray] = []
+        self.u: list[np.ndarray] = []
+        self.model: Any = None
+        self.dt = 0.0
         self.x_hat: list[np.ndarray] = []
         self.P: list[np.ndarray] = []
         self.ut: list[float] = []
@@ -142,6 +185,9 @@ class _Sampler:
         self.t.append(float(out.t))
         self.x.append(np.asarray(out.x, dtype=float).copy())
         self.d.append(np.asarray(out.d_lumped_ned, dtype=float).copy())
+        self.u.append(np.asarray(out.u_applied, dtype=float).copy())
+        if self.model is None:
+            self.model, self.dt = est.model, est.cfg.dt_ekf
         self.x_hat.append(f.x.copy())
         self.P.append(f.P.copy())
         attempts = est.counters["updates"] + est.counters["gate_rejections"]
@@ -155,13 +201,15 @@ class _Sampler:
 
 
 def run_consistency(scenario: Any, overrides: Mapping[str, Mapping[str, Any]] | None = None,
-                    seed: int | None = None, duration: float | None = None) -> ConsistencyRun:
+                    seed: int | None = None, duration: float | None = None,
+                    mismatch_spans: Sequence[tuple[float, float]] = ()) -> ConsistencyRun:
     """Run a DP scenario in process and measure the estimator's consistency.
 
     ``seed`` (if given) sets the simulator's seed to ``seed`` and the estimator's to ``seed + 1000`` (the
     convention of ``msv-campaign``). Quantities: ``nees_pose`` (3), ``nees_velocity`` (3), ``nees_state``
     ([eta, nu], 6, full P block), ``nees_ext`` (with the lumped d, 9, lumped model only: the true d is the
     plant's R(psi)(tau_wind + tau_extra)), ``nis`` (the stacked update's dimension: 3 pose, 5 pose + wind).
+    ``mismatch_spans`` (lumped model only): measure :class:`Mismatch` over these time spans.
     """
     from msv_tools import scenario as scenarios
     from msv_tools.inprocess import run_inprocess
@@ -190,8 +238,9 @@ def run_consistency(scenario: Any, overrides: Mapping[str, Mapping[str, Any]] | 
         dof = 3
     keep = np.asarray(s.dof) == dof
     q["nis"] = Quantity("nis", dof, np.asarray(s.ut)[keep], np.asarray(s.nis)[keep])
+    mm = model_mismatch(s, mismatch_spans) if mismatch_spans and xh.shape[1] == 9 else []
     return ConsistencyRun(q, np.asarray(s.ut), np.asarray(s.innov).reshape(-1, 3), np.asarray(s.R).reshape(-1, 3),
-                          np.sqrt(np.maximum(np.einsum("kii->ki", P), 0.0)), e)
+                          np.sqrt(np.maximum(np.einsum("kii->ki", P), 0.0)), e, mm)
 
 
 # ------------------------------------------------------------------------------------------------ over seeds

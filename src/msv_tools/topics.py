@@ -62,6 +62,8 @@ TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("estimator/odometry", "nav_msgs/msg/Odometry", _C, "estimated state with covariance"),
     TopicSpec("estimator/disturbance", "geometry_msgs/msg/WrenchStamped", _C, "estimated disturbance (map)"),
     TopicSpec("estimator/wind", "geometry_msgs/msg/Vector3Stamped", _C, "estimated true wind velocity (map)"),
+    TopicSpec("estimator/updates", "diagnostic_msgs/msg/DiagnosticArray", _C,
+              "per measurement update: NIS, dof, gate, innovation, adaptive R std"),
     TopicSpec("guidance/reference", "trajectory_msgs/msg/MultiDOFJointTrajectory", _L, "eta*, eta_dot*, eta_ddot*"),
     TopicSpec("guidance/path", "nav_msgs/msg/Path", _L, "waypoints"),
     TopicSpec("controller/tau", "geometry_msgs/msg/WrenchStamped", _C, "commanded tau*_c (base_link)"),
