@@ -407,6 +407,7 @@ def launch_scenario(
     final_grace: float = 2.0,
     busy_poll: bool = False,
     foreign_wait: float = 3.0,
+    foxglove: int | None = None,
 ) -> LaunchResult:
     """Run a scenario to its end and return what happened (the Python API of ``msv-launch``).
 
@@ -444,6 +445,9 @@ def launch_scenario(
         Before anything starts, look this long [s] (discovery) for another graph on the domain: nodes in the
         scenario's namespace, another launcher or a publisher on ``/clock``. Found: :class:`DomainInUseError`
         (``msv-launch``: one line naming the domain, exit code 2). 0 skips the check.
+    foxglove : int, optional
+        Also start the Foxglove bridge (``msv_tools.foxglove``, process ``msv_foxglove``) with its WebSocket
+        server on 127.0.0.1 and this port (0: any free port, in its log). Not part of the scenario's graph.
     busy_poll : bool
         With ``compose``: the container polls instead of sleeping between messages (``msv-container
         --busy-poll``): lower latency in real time, one core kept busy. Not for one process per node.
@@ -529,6 +533,12 @@ def launch_scenario(
                 if spec.use_sim_time:
                     cmd += ["-p", "use_sim_time:=true"]
                 procs.append(_Proc(spec.name, cmd, env, logs, quiet, console))
+        if foxglove is not None:
+            vessel = str(sc.resolved.get(sc.sim_node, {}).get("vessel", "cybership2"))
+            cmd = [sys.executable, "-m", "msv_tools.foxglove", "--ros-args", "-r", f"__ns:={sc.namespace}",
+                   "-p", f"port:={int(foxglove)}", "-p", f"vessel:={vessel}"]
+            procs.append(_Proc("msv_foxglove", cmd, env, logs, quiet, console))
+            say(f"Foxglove: ws://127.0.0.1:{int(foxglove)} (msv_foxglove; docs/FOXGLOVE.md)")
         sim_proc = next((p.name for p in procs if sc.sim_node in p.members), sc.sim_node)
         final_seen: float | None = None
         # ---- settle: every node up and heard by the recorder, then release the sim (wait_for_start)
@@ -705,6 +715,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--network", action="store_true",
                    help="open the graph to the network (MSV_DDS_NETWORK=1: no loopback-only DDS profile, discovery "
                         "range SUBNET) for a multi-host run; by default DDS listens on loopback and shared memory only")
+    p.add_argument("--foxglove", nargs="?", type=int, const=8765, metavar="PORT",
+                   help="also run the Foxglove bridge (msv-foxglove): a live view on ws://127.0.0.1:PORT "
+                        "(default 8765), goals and paths from Foxglove's publish panel")
     p.add_argument("--busy-poll", action="store_true",
                    help="with --compose: the container polls instead of sleeping (lower latency, one core busy)")
     return p
@@ -733,7 +746,7 @@ def main(args: list[str] | None = None) -> int:
             domain_id=opts.domain_id, bag_dir=opts.bag_dir, bag_path=opts.output,
             record=False if opts.no_record else None, log_dir=opts.log_dir, quiet=opts.quiet,
             timeout=opts.timeout, stall_timeout=opts.stall_timeout, stop_event=stop, hurry_event=hurry,
-            compose=opts.compose, busy_poll=opts.busy_poll,
+            compose=opts.compose, busy_poll=opts.busy_poll, foxglove=opts.foxglove,
         )
     except ScenarioError as e:
         for line in str(e).splitlines():
