@@ -1119,11 +1119,14 @@ def inject_1e9(domain: int, t_inject: float) -> int:
 # ============================================================================ output
 
 
+_TMP = re.compile(re.escape(tempfile.gettempdir()) + r"/tmp\w+")
+
+
 def table(rows: list[Row]) -> str:
     lines = ["| fault | expectation | result | observed | s |", "|---|---|---|---|---|"]
     for r in rows:
-        cells = [f"**{r.name}**: {r.fault}", r.expectation, "pass" if r.passed else "**FAIL**", r.observed,
-                 f"{r.seconds:.0f}"]
+        cells = [f"**{r.name}**: {r.fault}", r.expectation, "pass" if r.passed else "**FAIL**",
+                 _TMP.sub("<tmp>", r.observed), f"{r.seconds:.0f}"]
         lines.append("| " + " | ".join(c.replace("|", "\\|").replace("\n", " ") for c in cells) + " |")
     n_pass = sum(r.passed for r in rows)
     lines.append("")
