@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,9 +90,12 @@ def mpc_configs(scenario: str | Path | dict[str, Any] | scenarios.Scenario) -> t
 
 
 def run_pf_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario, duration: float | None = None,
-                     truth_csv: str | Path = TRUTH_CSV) -> PFInprocessResult:
+                     truth_csv: str | Path = TRUTH_CSV,
+                     path_changes: Sequence[tuple[float, WaypointPath]] = ()) -> PFInprocessResult:
     """Run a PF scenario's loop in this process; see the module docstring for the protocol. Each core is built
-    from the configuration its node would hold (:mod:`msv_tools.scenario`)."""
+    from the configuration its node would hold (:mod:`msv_tools.scenario`). ``path_changes``: ``(t, path)``
+    pairs, each path given to the MPC at the first step at or after ``t`` (as a ``guidance/waypoints_in``
+    message republished on ``guidance/path`` reaches the MPC node; the result's RMS is of the last path)."""
     sc = resolve(scenario, duration)
     sim_cfg = sc.config("msv_sim")
     plant = build_plant(sim_cfg)
@@ -111,6 +115,7 @@ def run_pf_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
     t_arr, xs, xh, us = np.empty(n), np.empty((n, 6)), np.empty((n, 6)), np.empty((n, model.n_u))
     statuses: list[str] = []
     next_solve, k_ais = 0.0, 0
+    changes = sorted(path_changes, key=lambda c: c[0])
     wall0 = time.perf_counter()
     for k in range(n):
         out = plant.output()
@@ -124,6 +129,9 @@ def run_pf_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
             memory.delete(snap.deleted)
             memory.add(snap.obstacles)
             k_ais += 1
+        while changes and changes[0][0] <= t + 1e-9:
+            mpc.set_path(changes.pop(0)[1])
+            next_solve = t  # the MPC node solves at the next odometry after a new path
         if t >= next_solve - 1e-6:
             memory.expire(t, ncfg.obstacle_timeout)
             res = mpc.step(t, x_hat, memory.select(t, ncfg.obstacle_delay))
