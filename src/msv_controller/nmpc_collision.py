@@ -188,17 +188,7 @@ class CollisionBlock:
     def _assign_slots(self, t: float, p_vessel: np.ndarray, obstacles: Sequence[Obstacle]) -> list[Obstacle | None]:
         """Obstacle per slot: keep the slot of a known MMSI, fill free slots with the closest new ones."""
         k_max = self.cfg.k_max
-        cand = []
-        px, py = float(p_vessel[0]), float(p_vessel[1])
-        for o in obstacles:
-            pos = np.asarray(o.position, dtype=float)
-            if pos.shape != (2,) or not all(map(math.isfinite, (pos[0], pos[1], o.sog, o.heading))):
-                continue
-            d = math.hypot(pos[0] - px, pos[1] - py)
-            if d <= self.cfg.radar_range:
-                cand.append((d, o))
-        cand.sort(key=lambda c: c[0])
-        chosen = [o for _, o in cand[:k_max]]
+        chosen = self._closest(p_vessel, obstacles, k_max)
         ids = {o.mmsi for o in chosen}
         slots: list[Obstacle | None] = [None] * k_max
         keep = {m: s for m, s in self._slots.items() if m in ids}
@@ -215,6 +205,48 @@ class CollisionBlock:
                 self._new_slots.add(s)
         self._slots = keep
         return slots
+
+    def _closest(self, p_vessel: np.ndarray, obstacles: Sequence[Obstacle], k: int) -> list[Obstacle]:
+        """The ``k`` targets closest to ``p_vessel`` within ``radar_range``, closest first (ties in the given order);
+        a target without a finite 2-D position, speed and heading is skipped. On arrays: 1000 targets cost one
+        pass to collect their fields instead of a Python loop of checks (docs/MPC.md, "Load")."""
+        n = len(obstacles)
+        if n == 0 or k == 0:
+            return []
+        try:
+            pos = np.asarray([o.position for o in obstacles], dtype=float)
+        except (TypeError, ValueError):  # ragged or non-numeric positions
+            pos = np.zeros(0)
+        if pos.shape != (n, 2):  # some target's position is not a 2-vector: the checks one by one
+            return self._closest_checked(p_vessel, obstacles, k)
+        try:
+            sog = np.fromiter((o.sog for o in obstacles), dtype=float, count=n)
+            hdg = np.fromiter((o.heading for o in obstacles), dtype=float, count=n)
+        except (TypeError, ValueError):
+            return self._closest_checked(p_vessel, obstacles, k)
+        d = np.hypot(pos[:, 0] - float(p_vessel[0]), pos[:, 1] - float(p_vessel[1]))
+        ok = np.isfinite(d) & np.isfinite(sog) & np.isfinite(hdg) & (d <= self.cfg.radar_range)
+        idx = np.flatnonzero(ok)
+        order = idx[np.argsort(d[idx], kind="stable")[:k]]
+        return [obstacles[int(j)] for j in order]
+
+    def _closest_checked(self, p_vessel: np.ndarray, obstacles: Sequence[Obstacle], k: int) -> list[Obstacle]:
+        """:meth:`_closest` one target at a time (for inputs that do not form arrays)."""
+        cand = []
+        px, py = float(p_vessel[0]), float(p_vessel[1])
+        for o in obstacles:
+            try:
+                pos = np.asarray(o.position, dtype=float)
+                ok = pos.shape == (2,) and all(map(math.isfinite, (pos[0], pos[1], o.sog, o.heading)))
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                continue
+            d = math.hypot(pos[0] - px, pos[1] - py)
+            if d <= self.cfg.radar_range:
+                cand.append((d, o))
+        cand.sort(key=lambda c: c[0])
+        return [o for _, o in cand[:k]]
 
     def prepare(self, t: float, x_hat: np.ndarray, u_applied: np.ndarray, x_guess: np.ndarray,
                 obstacles: Sequence[Obstacle], lbx: np.ndarray, ubx: np.ndarray,

@@ -40,3 +40,27 @@ def test_thousand_targets_are_capped_to_the_slots(solver: str) -> None:
         assert res.n_nlp_vars <= res.n_decision_vars == mpc.n_w  # the NLP does not grow with the targets
         assert len(mpc.last_culling.keep_mu) == 4  # culling ran over the slots only
         x = res.x_pred[1].copy()
+
+
+def test_closest_targets_on_arrays_match_the_checks_one_by_one() -> None:
+    """The array selection of the closest targets (``CollisionBlock._closest``) picks what the per-target checks
+    pick, in the same order, with invalid targets (NaN position / speed / heading, a 3-vector position, a speed of
+    None) 10 m from the vessel among 1000 valid ones skipped instead of rejecting the iteration."""
+    targets, _ = fleet(1000, seed=5)
+    bad = [Obstacle(mmsi=1, t_report=0.0, position=np.array([np.nan, -50.0]), heading=0.0, sog=1.0, course=0.0,
+                    polygon=HULL),
+           Obstacle(mmsi=2, t_report=0.0, position=np.array([110.0, -50.0]), heading=np.inf, sog=1.0, course=0.0,
+                    polygon=HULL),
+           Obstacle(mmsi=3, t_report=0.0, position=np.array([100.0, -40.0]), heading=0.0, sog=np.nan, course=0.0,
+                    polygon=HULL)]
+    blk = PathFollowingNMPC(NMPCConfig(k_max=4))._collision
+    p = np.array([100.0, -50.0])
+    for extra in (bad, bad + [Obstacle(mmsi=4, t_report=0.0, position=np.array([100.0, -45.0, 3.0]), heading=0.0,
+                                       sog=1.0, course=0.0, polygon=HULL)],
+                  bad + [Obstacle(mmsi=5, t_report=0.0, position=np.array([95.0, -50.0]), heading=0.0,
+                                  sog=None, course=0.0, polygon=HULL)]):  # type: ignore[arg-type]
+        given = targets[:500] + extra + targets[500:]
+        fast = blk._closest(p, given, 6)
+        slow = blk._closest_checked(p, given, 6)
+        assert [o.mmsi for o in fast] == [o.mmsi for o in slow]
+        assert len(fast) == 6 and not {o.mmsi for o in fast} & {1, 2, 3, 4, 5}
