@@ -63,7 +63,7 @@ class ControllerNodeConfig:
     disturbance_feedforward, wind_feedforward, flatness_feedforward : switches of
         :class:`FeedbackLinearizationConfig` (Sec. 9.1.4, Fig. 9.7a, (6.16)).
     tau_min, tau_max : output limits [X N, Y N, N N m] (FRD) of tau*_c; the default is the force envelope
-        used for CyberShip II by colav-simulator (../shared/reference/cybership2.md: X in [-4, 8] N,
+        used for CyberShip II by colav-simulator (docs/MODEL.md, Sources: X in [-4, 8] N,
         Y in [-4, 4] N, N in [-2.5, 2.5] N m). The allocation saturates the actuators again.
     reference_wait : wall-clock seconds after start-up during which odometry waits for the first reference
         (so that a run does not depend on whether guidance's latched reference or the first estimate comes

@@ -8,7 +8,7 @@ Kinetics, with Fossen-sign hydrodynamic derivatives (negative damping and added-
     D(nu) = -(D_l + D_nl(nu))  (5.51a), (5.54), (5.73c)
 
 (5.72b) writes ``-(C + D) nu``; with the negative coefficients of Tab. 9.1 the dissipative matrix there is
-``-(D_l + D_nl)`` (see ../shared/reference/cybership2.md). ``tau`` = tau_c + tau_ext, where tau_c = g(x, u) is the
+``-(D_l + D_nl)`` (docs/MODEL.md, Sources). ``tau`` = tau_c + tau_ext, where tau_c = g(x, u) is the
 propulsion model and tau_ext holds wind and other disturbances.
 
 Actuators u = [omega_pr,l, delta_pr,l, omega_pr,r, delta_pr,r, omega_tt] (Sec. 9.1.1), l = port (l_y < 0).

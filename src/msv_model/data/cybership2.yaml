@@ -2,7 +2,7 @@
 # Every number is from thesis Tab. 9.1 ("Parameters of the Cybership II MSV in (unscaled) SI units according to
 # Lindegaard [97] and Skjetne [142]") unless a comment says otherwise. Where Tab. 9.1 differs from Skjetne,
 # Smogeli & Fossen (2004) (e.g. Y_r = 0.11 vs -7.25, Y_|v|r = 0.08 vs -0.845, d_pr = 0.06 vs 0.08 m), the thesis's
-# table is the specification (../shared/reference/cybership2.md).
+# table is the specification (docs/MODEL.md, Sources).
 name: cybership2
 general:
   L_oa: 1.2          # m, length over all (Tab. 9.1; Skjetne 2004 gives 1.255)
@@ -61,9 +61,9 @@ tunnel_thruster:     # (5.67)
 environment:
   rho_water: 1000.0  # kg/m^3, fresh water of the MC-Lab basin (as in Skjetne 2004 / colav-simulator); (5.70)
   rho_air: 1.224     # kg/m^3, "air at 20 C" as in Fossen's MSS blendermann94.m / isherwood72.m
-wind:                # (5.56). Not published for CyberShip II (see ../shared/reference/cybership2.md, wind.md).
+wind:                # (5.56). Not published for CyberShip II (docs/MODEL.md, Sources).
   # Coefficients: Blendermann (1994) row "offshore supply vessel" reduced to the simplified form (5.56)
-  # (reference/wind.md item 2: c_x ~ 0.55 head-on, c_y ~ 0.9, c_n ~ 0.12).
+  # (c_x ~ 0.55 head-on, c_y ~ 0.9, c_n ~ 0.12; docs/MODEL.md, Sources).
   c_x: 0.55
   c_y: 0.90
   c_n: 0.12

@@ -22,7 +22,7 @@ geometry:
   # Wind (5.56). The thesis gives no areas or coefficients for the Mariner. OWN ESTIMATES, documented:
   # A_t = beam x 14 m above-water height (hull freeboard ~6 m + midship superstructure ~8 m),
   # A_l = L_oa x 10 m mean above-water lateral height; c_x, c_y, c_n = 0.5, 0.7, 0.08 (Fossen 2011 p. 191 values,
-  # /work/shared/reference/wind.md item 1); rho_a = 1.224 kg/m^3 (air at 20 degC, as MSS blendermann94/isherwood72).
+  # docs/MODEL.md, Sources); rho_a = 1.224 kg/m^3 (air at 20 degC, as MSS blendermann94/isherwood72).
   A_t: 324.4                # m^2
   A_l: 1609.3               # m^2
   c_x: 0.5
