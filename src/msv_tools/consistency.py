@@ -8,13 +8,16 @@ A filter is consistent when its errors are as large as its covariance says (Bar-
 - NIS   nu_k = y~_k^T S_k^-1 y~_k of each measurement update (innovation y~ = y - h(x^-), S = C P^- C^T + R),
   chi-square with m = dim y, mean m.
 
-Two checks per quantity, both with bands from ``scipy.stats.chi2``:
+Checks per quantity (chi-square quantiles from ``scipy.stats.chi2``, t quantiles from ``scipy.stats.t``):
 
 - **per sample**: the fraction of samples inside the two-sided 95 % interval
   [chi2.ppf(0.025, n), chi2.ppf(0.975, n)] (0.95 for a consistent filter);
-- **mean**: the time mean of a run (t > ``t_min``) is an average of correlated samples, so its band is not
-  chi2(K n)/K; over M independent seeds the per-seed means are independent and their mean is tested with a
-  Student-t interval: consistent when n lies in mean +- t_{0.975, M-1} s / sqrt(M) (:func:`seed_statistics`).
+- **mean of the NEES**: the time mean of a run (t > ``t_min``) is an average of correlated samples (100 Hz
+  ticks between 20 Hz updates), so its band is not chi2(K n)/K; over M independent seeds the per-seed means are
+  independent and their mean is tested with a Student-t interval: consistent when n lies in
+  mean +- t_{0.975, M-1} s / sqrt(M) (:func:`seed_statistics`);
+- **mean of the NIS**: the innovations of a consistent filter are white, so the mean of all N samples of all
+  seeds is tested against chi2(N m) / N (Bar-Shalom's time-average NIS test).
   The per-time-step average over the M seeds (ANEES, Bar-Shalom's Monte-Carlo test) is chi2(M n) / M; its
   fraction of time steps inside [chi2.ppf(0.025, M n), chi2.ppf(0.975, M n)] / M is reported beside it.
 
@@ -90,6 +93,7 @@ class Quantity:
     dof: int
     t: np.ndarray
     values: np.ndarray
+    white: bool = False  # samples independent in time (the innovations of a consistent filter): NIS
 
     def mean(self, t_min: float = T_MIN) -> float:
         v = self.values[(self.t > t_min) & np.isfinite(self.values)]
@@ -237,7 +241,7 @@ def run_consistency(scenario: Any, overrides: Mapping[str, Mapping[str, Any]] | 
     if dof == 0 and s.dof:  # mixed update dimensions: the pose-only updates
         dof = 3
     keep = np.asarray(s.dof) == dof
-    q["nis"] = Quantity("nis", dof, np.asarray(s.ut)[keep], np.asarray(s.nis)[keep])
+    q["nis"] = Quantity("nis", dof, np.asarray(s.ut)[keep], np.asarray(s.nis)[keep], white=True)
     mm = model_mismatch(s, mismatch_spans) if mismatch_spans and xh.shape[1] == 9 else []
     return ConsistencyRun(q, np.asarray(s.ut), np.asarray(s.innov).reshape(-1, 3), np.asarray(s.R).reshape(-1, 3),
                           np.sqrt(np.maximum(np.einsum("kii->ki", P), 0.0)), e, mm)
@@ -258,14 +262,25 @@ class SeedStatistics:
     in_band: float  # mean per-sample in-band fraction
     anees_in_band: float  # fraction of common time steps whose average over the seeds is in chi2(M n)/M's band
     anees_band: tuple[float, float]
+    white: bool = False
+    samples: int = 0  # samples of all seeds after t_min
+    mean_band: tuple[float, float] = (float("nan"), float("nan"))  # white quantities: chi2(N dof) / N
 
     @property
     def consistent(self) -> bool:
-        """The expected value (dof) lies in the seeds' 95 % interval of the mean."""
+        """NEES (correlated in time): dof lies in the seeds' Student-t 95 % interval of the mean. NIS (white for
+        a consistent filter): the mean of all N samples lies in chi2(N dof) / N's 95 % band."""
+        if self.white:
+            return self.mean_band[0] <= self.mean <= self.mean_band[1]
         return self.ci[0] <= self.dof <= self.ci[1]
 
+    def band_text(self) -> str:
+        if self.white:
+            return f"mean in chi2 band [{self.mean_band[0]:.3f}, {self.mean_band[1]:.3f}]"
+        return f"dof in t-CI [{self.ci[0]:.3f}, {self.ci[1]:.3f}]"
+
     def line(self) -> str:
-        return (f"| {self.name} | {self.dof} | {self.runs} | {self.mean:.3f} | [{self.ci[0]:.3f}, {self.ci[1]:.3f}] "
+        return (f"| {self.name} | {self.dof} | {self.runs} | {self.mean:.3f} | {self.band_text()} "
                 f"| {'yes' if self.consistent else 'no'} | {100 * self.in_band:.1f} % | "
                 f"{100 * self.anees_in_band:.1f} % |")
 
@@ -287,8 +302,12 @@ def seed_statistics(runs: Sequence[ConsistencyRun], t_min: float = T_MIN) -> lis
         avg = np.mean(stack[:, tt > t_min], axis=0)
         band = chi2_band(q0.dof, m)
         frac = float(np.mean((avg >= band[0]) & (avg <= band[1]))) if avg.size else float("nan")
-        out.append(SeedStatistics(name, q0.dof, m, mu, (mu - half, mu + half),
-                                  float(np.mean([q.in_band(t_min) for q in qs])), frac, band))
+        vals = [q.values[(q.t > t_min) & np.isfinite(q.values)] for q in qs]
+        n_all = int(sum(v.size for v in vals))
+        mean_all = float(np.mean(np.concatenate(vals))) if n_all else float("nan")
+        out.append(SeedStatistics(name, q0.dof, m, mean_all if q0.white else mu, (mu - half, mu + half),
+                                  float(np.mean([q.in_band(t_min) for q in qs])), frac, band, q0.white, n_all,
+                                  chi2_band(q0.dof, max(n_all, 1))))
     return out
 
 
@@ -299,7 +318,7 @@ def campaign(scenario: Any, seeds: Sequence[int], overrides: Mapping[str, Mappin
     return runs, seed_statistics(runs)
 
 
-TABLE_HEADER = ["| quantity | dof | seeds | mean | 95 % CI of the mean | dof in CI | samples in band | "
+TABLE_HEADER = ["| quantity | dof | seeds | mean | 95 % test | consistent | samples in band | "
                 "ANEES in band |", "|---|---|---|---|---|---|---|---|"]
 
 

@@ -52,6 +52,15 @@ class DPRun:
     wind_true: Series  # v_w,t (NED) [n, e]
     wind_est: Series
     diagnostics: dict[str, list[convert.DiagnosticsReading]] = field(default_factory=dict)
+    estimate_cov: Series = field(default_factory=lambda: Series(np.zeros(0), np.zeros((0, 6, 6))))  # P blocks
+    updates: list[convert.DiagnosticsReading] = field(default_factory=list)  # estimator/updates, one per update
+
+    def update_series(self, key: str) -> Series:
+        """A numeric (or list) value of the per-update topic ``estimator/updates`` (empty if not recorded)."""
+        rows = [(d.t, d.values[key]) for d in self.updates if key in d.values and not isinstance(d.values[key], str)]
+        if not rows:
+            return Series(np.zeros(0), np.zeros((0,)))
+        return Series(np.array([r[0] for r in rows]), np.array([r[1] for r in rows], dtype=float))
 
     def diag_series(self, node: str, key: str) -> Series:
         """A numeric (or list) value of one node's diagnostics over time."""
@@ -62,13 +71,14 @@ class DPRun:
         return Series(np.array([r[0] for r in rows]), np.array([r[1] for r in rows], dtype=float))
 
 
-def _series(bag: Bag, topic: str, fn: Any, width: int) -> Series:
+def _series(bag: Bag, topic: str, fn: Any, width: int | tuple[int, ...]) -> Series:
+    shape = (width,) if isinstance(width, int) else width
     try:
         name = bag.resolve(topic)
     except KeyError:
-        return Series.empty(width)
+        return Series(np.zeros(0), np.zeros((0, *shape)))
     if bag.count(name) == 0:
-        return Series.empty(width)
+        return Series(np.zeros(0), np.zeros((0, *shape)))
     ts, vs = [], []
     for m in bag.msgs(name):
         try:
@@ -78,7 +88,7 @@ def _series(bag: Bag, topic: str, fn: Any, width: int) -> Series:
         ts.append(t)
         vs.append(v)
     t = np.asarray(ts)
-    v = np.asarray(vs, dtype=float).reshape(len(ts), width)
+    v = np.asarray(vs, dtype=float).reshape(len(ts), *((width,) if isinstance(width, int) else width))
     # one sample per stamp: the simulator re-sends its first step while the graph starts (lockstep
     # protocol) and the estimator answers each copy; the copies are identical, keep the first
     _, first = np.unique(t, return_index=True)
@@ -89,6 +99,11 @@ def _series(bag: Bag, topic: str, fn: Any, width: int) -> Series:
 def _odom(m: Any) -> tuple[float, np.ndarray]:
     t, eta, nu, _ = convert.from_odometry(m)
     return t, np.r_[eta, nu]
+
+
+def _odom_cov(m: Any) -> tuple[float, np.ndarray]:
+    t, _, _, P = convert.from_odometry(m)
+    return t, P
 
 
 def _odom_std(m: Any) -> tuple[float, np.ndarray]:
@@ -135,6 +150,22 @@ def load_diagnostics(bag: Bag) -> dict[str, list[convert.DiagnosticsReading]]:
     return diags
 
 
+def load_updates(bag: Bag) -> list[convert.DiagnosticsReading]:
+    """The per-update readings of ``estimator/updates`` (one per stamp, in time order; [] if not recorded)."""
+    try:
+        name = bag.resolve("estimator/updates")
+    except KeyError:
+        return []
+    seen: dict[float, convert.DiagnosticsReading] = {}
+    for m in bag.msgs(name):
+        try:
+            for r in convert.from_diagnostics(m):
+                seen.setdefault(r.t, r)
+        except convert.MessageError:
+            continue
+    return [seen[t] for t in sorted(seen)]
+
+
 def load_dp_run(path: str | Path) -> DPRun:
     """Read a DP bag (``dp_lumped`` / ``dp_wind`` or any run of the same graph)."""
     bag = read_bag(path)
@@ -155,10 +186,67 @@ def load_dp_run(path: str | Path) -> DPRun:
         wind_true=_series(bag, "sim/wind_true", _vec2, 2),
         wind_est=_series(bag, "estimator/wind", _vec2, 2),
         diagnostics=diags,
+        estimate_cov=_series(bag, "estimator/odometry", _odom_cov, (6, 6)),
+        updates=load_updates(bag),
     )
 
 
 # ------------------------------------------------------------------------------------------------ KPIs
+
+
+@dataclass
+class BagConsistency:
+    """NEES from the published estimate against the ground truth, NIS from ``estimator/updates`` (t > t_min).
+
+    The Odometry carries the pose and twist covariance blocks only (no cross-covariance), so the 6-D NEES is
+    that of the block-diagonal P (the in-process analysis, :mod:`msv_tools.consistency`, has the full P).
+    """
+
+    t: np.ndarray
+    nees_pose: np.ndarray
+    nees_velocity: np.ndarray
+    nees_state: np.ndarray  # block-diagonal P
+    nis_t: np.ndarray
+    nis: np.ndarray
+    nis_dof: int
+
+    def lines(self, t_min: float = 5.0) -> list[str]:
+        from msv_tools.consistency import chi2_band, in_band_fraction
+
+        keep = self.t > t_min
+        out = []
+        for name, v, n in (("pose", self.nees_pose, 3), ("velocity", self.nees_velocity, 3),
+                           ("[eta, nu] (block-diagonal P)", self.nees_state, 6)):
+            if keep.any():
+                lo, hi = chi2_band(n)
+                out.append(f"NEES {name} (t > {t_min:g} s): mean {np.nanmean(v[keep]):.3f} (dof {n}), "
+                           f"{100 * in_band_fraction(v[keep], n):.1f} % of samples in [{lo:.3f}, {hi:.3f}]")
+        k = self.nis_t > t_min
+        if k.any():
+            lo, hi = chi2_band(self.nis_dof)
+            out.append(f"NIS (per update, t > {t_min:g} s): mean {np.mean(self.nis[k]):.3f} (dof {self.nis_dof}), "
+                       f"{100 * in_band_fraction(self.nis[k], self.nis_dof):.1f} % in [{lo:.3f}, {hi:.3f}]")
+        else:
+            out.append("NIS per update: no estimator/updates recorded")
+        return out
+
+
+def bag_consistency(run: DPRun) -> BagConsistency | None:
+    """NEES and NIS of a recorded run (None without estimate, covariance or ground truth)."""
+    from msv_tools.consistency import nees, state_error
+
+    if run.estimate.t.size == 0 or run.truth.t.size == 0 or run.estimate_cov.t.size != run.estimate.t.size:
+        return None
+    t = run.estimate.t
+    e = state_error(run.estimate.v, run.truth.at(t))
+    P = run.estimate_cov.v
+    nis = run.update_series("nis")
+    dof = run.update_series("dof")
+    d = int(dof.v[0]) if dof.v.size else 3
+    keep = dof.v == d if dof.v.size == nis.v.size else np.ones(nis.v.size, dtype=bool)
+    return BagConsistency(t, nees(e[:, :3], P[:, :3, :3]), nees(e[:, 3:], P[:, 3:, 3:]), nees(e, P),
+                          nis.t[keep], nis.v[keep], d)
+
 
 
 @dataclass

@@ -5,7 +5,7 @@ The run family is detected from the bag (:func:`detect_family`):
 - **DP** (thesis Sec. 9.2, Figs. 9.1-9.8): ``sim/ground_truth``, ``controller/tau`` and ``allocation/actuators``
   with the CyberShip II joints. Read with :func:`msv_tools.dp_analysis.load_dp_run`, KPIs by
   :func:`msv_tools.dp_analysis.compute_kpis`; the RTS-smoothed estimate (8.15) by
-  :func:`msv_estimator.offline.smooth_bag` (re-runs the filter on the bag; skipped with a note if it fails).
+  :func:`msv_tools.offline.smooth_bag` (re-runs the filter on the bag; skipped with a note if it fails).
 - **PF** (Sec. 10.2, Figs. 10.2-10.5): joint ``rudder`` in ``allocation/actuators`` and/or
   ``controller/prediction`` / ``ais/obstacles``. Read with :func:`msv_tools.pf_analysis.load_pf_run` (with the
   targets' true tracks from the traffic's truth CSV), KPIs by :func:`msv_tools.pf_analysis.compute_kpis`.
@@ -39,7 +39,8 @@ from msv_model.wind import true_wind_velocity  # noqa: E402
 from msv_ros import convert  # noqa: E402
 from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame  # noqa: E402
 from msv_tools.bag import Bag, BagError, read_bag  # noqa: E402
-from msv_tools.dp_analysis import DPKpis, DPRun, Series, compute_kpis, load_dp_run  # noqa: E402
+from msv_tools.consistency import chi2_band  # noqa: E402
+from msv_tools.dp_analysis import DPKpis, DPRun, Series, bag_consistency, compute_kpis, load_dp_run  # noqa: E402
 from msv_tools.pf_analysis import TRUTH_CSV, PFKpis, PFRun, load_pf_run  # noqa: E402
 from msv_tools.pf_analysis import compute_kpis as compute_pf_kpis  # noqa: E402
 
@@ -301,7 +302,7 @@ def _smooth(path: Path, report: Report, bag: Bag) -> Smoothed | None:
     """The RTS re-run with the estimator configuration the run had (its recorded ``msv_estimator``
     parameters; for a bag without them the scenario file's, see :func:`run_sim_parameters`' warning)."""
     from msv_estimator.config import config_from_parameters
-    from msv_estimator.offline import smooth_bag  # heavy (casadi models): only when smoothing
+    from msv_tools.offline import smooth_bag  # heavy (casadi models): only when smoothing
 
     try:
         recorded = bag.node_parameters("msv_estimator")
@@ -506,8 +507,14 @@ def _true_std(cfg_value: tuple[float, ...] | None, scenario: dict[str, Any], key
 def _fig_adaptive_r(run: DPRun, cfg: ReportConfig, out: Path, report: Report) -> None:
     """Fig. 9.4 / 9.8: adaptive sqrt(diag R) (EWMA (8.20)) against the true noise std."""
     scenario = report.sim_parameters
-    r_pose = run.diag_series("msv_estimator", "r_std_pose")
-    r_wind = run.diag_series("msv_estimator", "r_std_wind")
+    r_pose = run.update_series("R_std_pose")
+    r_wind = run.update_series("R_std_wind")
+    source = "every update (estimator/updates)"
+    if r_pose.t.size == 0:  # older bags: the 1 Hz diagnostics samples
+        r_pose = run.diag_series("msv_estimator", "r_std_pose")
+        r_wind = run.diag_series("msv_estimator", "r_std_wind")
+        source = "1 Hz diagnostics samples (no estimator/updates recorded)"
+        report.notes.append("adaptive_r.png from the 1 Hz diagnostics: the bag has no estimator/updates")
     if r_pose.t.size == 0:
         report.notes.append("adaptive_r.png not drawn: no r_std_pose in msv_estimator diagnostics")
         return
@@ -517,18 +524,23 @@ def _fig_adaptive_r(run: DPRun, cfg: ReportConfig, out: Path, report: Report) ->
     fig, axes = plt.subplots(1, 2 if has_wind else 1, figsize=(13 if has_wind else 8, 4.5), squeeze=False)
     ax = axes[0, 0]
     colors = ("tab:blue", "tab:orange", "tab:green")
+    mk = {"marker": "o", "ms": 3} if r_pose.t.size < 200 else {"lw": 1.0}
     for i, (name, unit_k) in enumerate((("x [m]", 1.0), ("y [m]", 1.0), ("ψ [rad]", 1.0))):
-        ax.plot(r_pose.t, unit_k * r_pose.v[:, i], color=colors[i], marker="o", ms=3, label=f"adaptive √R {name}")
+        ax.plot(r_pose.t, unit_k * r_pose.v[:, i], color=colors[i], label=f"adaptive √R {name}", **mk)
         ax.axhline(true_pose[i], color=colors[i], ls=":", lw=1.2, label=f"true {name}")
     ax.set_title("pose measurement noise √R_c,η (EWMA (8.20))")
     ax.set_ylabel("std [m] / [rad]")
     _legend(ax, fontsize=7, ncol=2)
-    lines = ["adaptive R (last diagnostics) vs true std: pose "
+    lines = [f"adaptive R (last of {r_pose.t.size} samples, {source}) vs true std: pose "
              + " ".join(f"{a:.4f}/{b:.4f}" for a, b in zip(r_pose.v[-1], true_pose, strict=False))]
+    t_conv = adaptive_r_convergence_time(r_pose, true_pose)
+    lines.append("adaptive R pose std within 10 % of the true std from then on: "
+                 + ", ".join("never" if not np.isfinite(v) else f"{v:.2f} s" for v in t_conv)
+                 + " [x y psi] (thesis Fig. 9.4: about 5 s)")
     if has_wind:
         ax = axes[0, 1]
         for i, name in enumerate(("V_w,a [m/s]", "γ_w,a [rad]")):
-            ax.plot(r_wind.t, r_wind.v[:, i], color=colors[i], marker="o", ms=3, label=f"adaptive √R {name}")
+            ax.plot(r_wind.t, r_wind.v[:, i], color=colors[i], label=f"adaptive √R {name}", **mk)
             ax.axhline(true_wind[i], color=colors[i], ls=":", lw=1.2, label=f"true {name}")
         ax.set_title("wind measurement noise √R_c,w (EWMA (8.20))")
         ax.set_ylabel("std [m/s] / [rad]")
@@ -540,6 +552,44 @@ def _fig_adaptive_r(run: DPRun, cfg: ReportConfig, out: Path, report: Report) ->
     fig.suptitle(f"{run.bag.path.name}: adaptive measurement noise (thesis Fig. 9.4 / 9.8)")
     fig.tight_layout()
     _save(fig, out / "adaptive_r.png", cfg.dpi, report)
+
+
+def adaptive_r_convergence_time(r: Series, true_std: np.ndarray, tol: float = 0.10) -> np.ndarray:
+    """Per component: the time from which the adaptive std stays within ``tol`` of the true std (nan: never)."""
+    from msv_tools.dp_analysis import convergence_time
+
+    out = np.full(r.v.shape[1], np.nan)
+    for i in range(r.v.shape[1]):
+        out[i] = convergence_time(r.t, r.v[:, i] / true_std[i] - 1.0, tol)
+    return out
+
+
+def _fig_consistency(run: DPRun, cfg: ReportConfig, out: Path, report: Report) -> None:
+    """NEES of the published estimate (pose, velocity) at every odometry and NIS at every update, with their
+    two-sided 95 % chi-square bands (dashed), t > 5 s in the KPIs."""
+    c = bag_consistency(run)
+    if c is None:
+        report.notes.append("consistency.png not drawn: no estimator/odometry with covariance or no ground truth")
+        return
+    report.lines.extend(c.lines())
+    has_nis = c.nis.size > 0
+    fig, axes = plt.subplots(3 if has_nis else 2, 1, figsize=(10, 8 if has_nis else 5.5), sharex=True)
+    panels = [(axes[0], c.t, c.nees_pose, 3, "NEES pose (dof 3)"), (axes[1], c.t, c.nees_velocity, 3,
+                                                                    "NEES velocity (dof 3)")]
+    if has_nis:
+        panels.append((axes[2], c.nis_t, c.nis, c.nis_dof, f"NIS per update (dof {c.nis_dof})"))
+    for ax, t, v, n, title in panels:
+        lo, hi = chi2_band(n)
+        ax.semilogy(t, np.maximum(v, 1e-3), color="tab:blue", lw=0.6, label=title)
+        ax.axhline(n, color="k", lw=1.0, label=f"E = {n}")
+        ax.axhline(lo, color="r", ls="--", lw=1.0, label="95 % band (χ²)")
+        ax.axhline(hi, color="r", ls="--", lw=1.0)
+        ax.set_ylabel(title.split(" (")[0])
+        _legend(ax, fontsize=7, loc="upper right")
+    _finish_axes(list(axes))
+    fig.suptitle(f"{run.bag.path.name}: filter consistency")
+    fig.tight_layout()
+    _save(fig, out / "consistency.png", cfg.dpi, report)
 
 
 def dp_run_kpis(run: DPRun, vessel: CyberShip2 | None = None) -> tuple[DPKpis, convert.ReferenceSamples | None]:
@@ -558,7 +608,8 @@ def dp_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
 
     Figures (PNG in ``cfg.out_dir``): ``states.png`` (Fig. 9.1/9.5), ``estimation_error.png``,
     ``disturbances.png`` (Fig. 9.2/9.6), ``tau.png`` and ``actuators.png`` (Fig. 9.3/9.7),
-    ``adaptive_r.png`` (Fig. 9.4/9.8).
+    ``adaptive_r.png`` (Fig. 9.4/9.8, at every update when ``estimator/updates`` is recorded),
+    ``consistency.png`` (NEES / NIS with their chi-square bands).
     """
     cfg = cfg or ReportConfig()
     path = Path(path)
@@ -596,6 +647,7 @@ def dp_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
     _fig_tau(run, cfg, out, report)
     _fig_actuators(run, vessel, cfg, out, report)
     _fig_adaptive_r(run, cfg, out, report)
+    _fig_consistency(run, cfg, out, report)
     return report
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from matplotlib import image as mpimg
+from scipy import stats
 
 from msv_controller.culling_msg import culling_markers
 from msv_controller.culling_view import CullingView
@@ -30,7 +31,7 @@ DPI = 50  # small PNGs: the tests check that they are written and not blank, not
 
 
 def write_dp_bag(path: Path, final_time: float = 2.0, with_pose: bool = True,
-                 run_params: dict | None = None, scenario: str | None = None) -> np.ndarray:
+                 run_params: dict | None = None, scenario: str | None = None, with_updates: bool = False) -> np.ndarray:
     """A few seconds of a consistent DP run: plant, noisy pose, the live AIEKF, tau messages, actuators;
     ``run_params`` ({node: {param: value}}) recorded as the recorder does, ``scenario`` named in ``msv_record``.
 
@@ -59,7 +60,14 @@ def write_dp_bag(path: Path, final_time: float = 2.0, with_pose: bool = True,
                 w.write("/msv/sim/pose_measurement", convert.pose_measurement_msg(tp, run.y_pose[jp], R), ns)
                 est.add_measurement(Channel.POSE, tp, run.y_pose[jp])
                 jp += 1
+            before = est.counters["updates"] + est.counters["gate_rejections"]
             est.step(t)
+            if with_updates and est.counters["updates"] + est.counters["gate_rejections"] > before:
+                f = est.filter  # what the node publishes on estimator/updates
+                w.write("/msv/estimator/updates", convert.diagnostics_msg(t, "msv_estimator/update", {
+                    "channels": "pose", "accepted": True, "updates": 1, "nis": f.nis, "dof": 3,
+                    "gate": f.threshold(3), "innovation": f.y.tolist(),
+                    "R_std_pose": est.R_std(Channel.POSE).tolist()}), ns)
             w.write("/msv/sim/ground_truth", convert.odometry_msg(t, x[:3], x[3:]), ns)
             w.write("/msv/sim/disturbance", convert.wrench_msg(t, D_NED, Frame.WORLD), ns)
             w.write("/msv/sim/actuators_applied", convert.actuators_msg(t, run.u[k]), ns)
@@ -110,7 +118,9 @@ def test_dp_report_writes_figures_and_prints_kpis(dp_bag, tmp_path, capsys):
     # ... whose final position error is the simulated truth's distance to eta* (reference value)
     assert f"position {np.hypot(*(x[-1, :2] - TARGET[:2])):.4f} m" in text
     assert "RMS error re-run filter / RTS smoother" in text and "RTS smoother not drawn" not in text
-    assert "adaptive R (last diagnostics) vs true std: pose" in text and "/0.0500" in text
+    assert "adaptive R (last of " in text and "1 Hz diagnostics samples" in text and "/0.0500" in text
+    assert "adaptive_r.png from the 1 Hz diagnostics: the bag has no estimator/updates" in text
+    assert "NIS per update: no estimator/updates recorded" in text
 
 
 def test_default_directory_next_to_the_bag(dp_bag, tmp_path):
@@ -423,7 +433,7 @@ def test_truncated_bag_banner_on_kpis_and_every_figure(tmp_path, capsys):
 
 def test_smoother_re_runs_with_the_recorded_estimator_configuration(tmp_path, monkeypatch):
     """The RTS re-run gets the estimator configuration of the run (its recorded parameters), not the file's."""
-    import msv_estimator.offline as offline
+    import msv_tools.offline as offline
 
     seen = []
     real = offline.smooth_bag
@@ -443,3 +453,30 @@ def test_smoother_re_runs_with_the_recorded_estimator_configuration(tmp_path, mo
     write_dp_bag(old, final_time=1.0, scenario="dp_lumped")
     report.dp_report(old, report.ReportConfig(out_dir=tmp_path / "figs_old", dpi=DPI))
     assert seen[1] is None  # no recorded parameters: smooth_bag's own fallback (the scenario file)
+
+
+def test_consistency_and_adaptive_r_at_every_update(tmp_path, capsys):
+    """NEES/NIS lines and adaptive R from estimator/updates: the values a direct computation gives (scipy's chi2)."""
+    path = tmp_path / "dp_updates.mcap"
+    write_dp_bag(path, final_time=8.0, with_updates=True)
+    out = tmp_path / "figs"
+    assert report.main([str(path), "-o", str(out), "--dpi", str(DPI), "--no-smooth"]) == report.EXIT_OK
+    text = capsys.readouterr().out
+    assert_pngs(out, ("adaptive_r.png", "consistency.png"))
+    run = load_dp_run(path)
+    assert len(run.updates) == 8 * 20 + 1  # one per 20 Hz pose update (t = 0 included)
+    assert "every update (estimator/updates)" in text and "1 Hz diagnostics" not in text
+    # independent: e^T P^-1 e from the recorded odometry and truth, band from scipy
+    t = run.estimate.t
+    e = run.estimate.v - run.truth.at(t)
+    e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    P = run.estimate_cov.v
+    keep = t > 5.0
+    nees_pose = np.array([ek @ np.linalg.solve(Pk, ek) for ek, Pk in zip(e[keep, :3], P[keep, :3, :3], strict=True)])
+    lo, hi = stats.chi2.ppf(0.025, 3), stats.chi2.ppf(0.975, 3)
+    frac = np.mean((nees_pose >= lo) & (nees_pose <= hi))
+    assert (f"NEES pose (t > 5 s): mean {nees_pose.mean():.3f} (dof 3), {100 * frac:.1f} % of samples in "
+            f"[{lo:.3f}, {hi:.3f}]") in text
+    nis = np.array([u.values["nis"] for u in run.updates if u.t > 5.0])
+    assert f"NIS (per update, t > 5 s): mean {nis.mean():.3f} (dof 3)" in text
+    assert "adaptive R pose std within 10 % of the true std from then on:" in text
