@@ -10,13 +10,13 @@ import pytest
 from msv_estimator.config import combined_config, config_from_parameters, lumped_config
 from msv_estimator.estimator import Estimator
 from msv_estimator.models import Channel
-from msv_estimator.offline import main, scenario_config, smooth_bag
 from msv_estimator.synthetic import simulate
 from msv_model.cybership2 import CyberShip2
 from msv_model.wind import apparent_wind_vector_body
 from msv_ros import convert
 from msv_ros.convert import Frame
 from msv_tools.bag import BagWriter, read_bag
+from msv_tools.offline import main, scenario_config, smooth_bag
 
 
 def test_smooth_bag_reproduces_recorded_odometry(tmp_path, capsys):

@@ -8,7 +8,7 @@ is given. With the same configuration (seed) the re-run reproduces the recorded 
 
 Usage::
 
-    python -m msv_estimator.offline bags/dp_lumped-<time>.mcap      # prints filtered vs smoothed RMS errors
+    python -m msv_tools.offline bags/dp_lumped-<time>.mcap      # prints filtered vs smoothed RMS errors
 """
 
 from __future__ import annotations
