@@ -14,6 +14,7 @@ Usage: ``.venv/bin/python scripts/bench_campaign.py [--runs 6] [--duration 5] [-
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -63,6 +64,8 @@ def main() -> int:
     a = ap.parse_args()
     core.import_runners()
     walls: dict[str, list[float]] = {k: [] for k in ("serial", "dask 1 worker", "dask 2 workers", "pool 2")}
+    busy: dict[str, list[float]] = {k: [] for k in walls}  # sum of the runs' own wall times per round
+    loads: list[float] = []
     startup: dict[str, float] = {}
     reference: list[dict[str, Any]] = []
     t0 = time.perf_counter()
@@ -90,6 +93,8 @@ def main() -> int:
                 else:
                     w, rows = _dask(k1 if name.startswith("dask 1") else k2, sp, f"{tmp}/{rnd}-{name[5]}")
                 walls[name].append(w)
+                busy[name].append(sum(r["wall_time"] for r in rows))
+                loads.append(os.getloadavg()[0])
                 finals = [(r["status"], r["final_x"], r["final_y"]) for r in rows]
                 if not reference:
                     reference = [dict(zip(("status", "x", "y"), f, strict=True)) for f in finals]
@@ -102,16 +107,23 @@ def main() -> int:
     rate = {k: a.runs / statistics.median(v) * 60 for k, v in walls.items()}
     serial_per_run = statistics.median(walls["serial"]) / a.runs
     over1 = statistics.median(walls["dask 1 worker"]) / a.runs - serial_per_run
+    # the engine's own share: elapsed minus the time the worker spent in runs (independent of the host's speed)
+    engine1 = statistics.median([(w - b) / a.runs for w, b in zip(walls["dask 1 worker"], busy["dask 1 worker"],
+                                                                   strict=True)])
+    run1 = statistics.median(busy["dask 1 worker"]) / a.runs
     lines = [
         "## Campaign engine throughput (msv-campaign on Dask)", "",
         f"{a.runs} in-process `dp_lumped` runs of {a.duration:g} s simulated (seeds 1..{a.runs}), per engine, "
         f"{a.rounds} rounds in alternating order, medians; `scripts/bench_campaign.py`. {machine_line()}. "
         "The host is a shared 2-core machine with other work running: ratios within this run are what the "
         "figures say, absolute rates are not the machine's.", "",
-        "| engine | runs / min | wall per round (s) | start-up (s, not counted) |", "|---|---|---|---|",
+        f"Load average (1 min) after each measurement: {min(loads):.1f} to {max(loads):.1f} on 2 cores.", "",
+        "| engine | runs / min | wall per round (s) | runs in parallel (sum of run times / wall) | "
+        "start-up (s, not counted) |", "|---|---|---|---|---|",
     ]
     for k, v in walls.items():
-        lines.append(f"| {k} | {rate[k]:.1f} | {' / '.join(f'{x:.1f}' for x in v)} | "
+        par = statistics.median([b / w for b, w in zip(busy[k], v, strict=True)])
+        lines.append(f"| {k} | {rate[k]:.1f} | {' / '.join(f'{x:.1f}' for x in v)} | {par:.2f} | "
                      f"{startup.get(k, 0.0):.1f} |")
     lines += [
         "",
@@ -119,6 +131,8 @@ def main() -> int:
         f"efficiency {rate['dask 2 workers'] / rate['dask 1 worker'] / 2 * 100:.0f} %.",
         f"- Dask (1 worker) against the serial loop: {over1 * 1e3:+.0f} ms per run "
         f"({over1 / serial_per_run * 100:+.1f} % of a {serial_per_run:.2f} s run).",
+        f"- The engine's own time per run with 1 worker (wall minus the run's time in the worker): "
+        f"{engine1 * 1e3:.0f} ms ({engine1 / run1 * 100:.1f} % of a {run1:.2f} s run).",
         f"- Dask 2 workers against the 2-process pool of bench_pf_seeds: "
         f"{rate['dask 2 workers'] / rate['pool 2']:.2f} x the pool's throughput.",
         f"- Every engine gave the same final states for the same seeds: {mismatches} mismatches.",

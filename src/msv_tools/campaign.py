@@ -283,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"msv-campaign: {line}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        rows = read_journal(out) if out.exists() else []
+        rows = list({r["key"]: r for r in read_journal(out)}.values()) if out.exists() else []  # last row per key
         if rows:
             write_tables(rows, out, campaign.kpis)
         print(f"msv-campaign: interrupted; {len(rows)} rows kept in {out / JOURNAL} (--resume completes it)",

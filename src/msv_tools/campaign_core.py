@@ -32,6 +32,7 @@ import itertools
 import json
 import math
 import os
+import shlex
 import socket
 import time
 import traceback
@@ -93,7 +94,7 @@ class RunSpec:
     def command(self) -> str:
         """The shell command that repeats this run alone (a one-run campaign would give the same row)."""
         dur = f" --duration {self.duration:g}" if self.duration is not None else ""
-        sets = "".join(f" --set {s}" for s in self.overrides)
+        sets = "".join(f" --set {shlex.quote(s)}" for s in self.overrides)
         return f"python -m msv_tools.campaign --one {self.scenario} --seed {self.seed}{dur}{sets}"
 
 
@@ -386,7 +387,7 @@ def scenario_family(sc: scenarios.Scenario) -> str:
 
 def base_row(spec: RunSpec) -> dict[str, Any]:
     return {"campaign": spec.campaign, "key": spec.key, "scenario": spec.scenario, "family": "",
-            "runner": spec.runner, "cell": spec.cell, "overrides": " ".join(spec.overrides), "seed": spec.seed,
+            "runner": spec.runner, "cell": spec.cell, "overrides": json.dumps(list(spec.overrides)), "seed": spec.seed,
             "duration": spec.duration if spec.duration is not None else math.nan, "version": spec.version,
             "git_revision": "", "status": "failed", "error": "", "wall_time": math.nan, "worker": os.getpid(),
             "host": socket.gethostname()}
@@ -498,6 +499,15 @@ def _fmt(v: float) -> str:
     return f"{v:.4g}"
 
 
+def repeat_command(row: Mapping[str, Any]) -> str:
+    """The command that repeats a row's run alone, here (``msv-campaign --one``)."""
+    dur = row.get("duration")
+    spec = RunSpec(campaign="", scenario=str(row["scenario"]), runner=str(row.get("runner", "inprocess")),
+                   seed=int(row["seed"]), cell="", overrides=tuple(json.loads(str(row.get("overrides") or "[]"))),
+                   duration=float(dur) if dur is not None and not math.isnan(float(dur)) else None, version="")
+    return spec.command()
+
+
 def stats_table(stats: Sequence[CellStats]) -> list[str]:
     """The statistics as a Markdown table."""
     lines = [f"| scenario | cell | KPI | n (of ok) | mean | std | min | max | {100 * CONFIDENCE:.0f} % CI of mean "
@@ -521,7 +531,8 @@ def summary_lines(rows: Sequence[Mapping[str, Any]], kpis: Sequence[str] | None 
         lines += stats_table(cell_stats(rows, names))
     if failed:
         lines += ["", "Failed runs:"]
-        lines += [f"- {r['scenario']} [{r['cell']}] seed {r['seed']}: {r.get('error', '')}" for r in failed]
+        lines += [f"- {r['scenario']} [{r['cell']}] seed {r['seed']}: {r.get('error', '')} (alone: "
+                  f"`{repeat_command(r)}`)" for r in failed]
     return lines
 
 

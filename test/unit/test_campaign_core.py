@@ -4,6 +4,7 @@ called directly, and the statistics against scipy's own."""
 from __future__ import annotations
 
 import math
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -148,3 +149,16 @@ def test_pf_row_equals_the_runner_s_own_figures() -> None:
     assert row["solves"] == len(direct.statuses)
     assert row["fallbacks"] == sum(s.startswith("fallback") for s in direct.statuses)
     assert (row["final_x"], row["final_y"]) == (float(direct.x[-1, 0]), float(direct.x[-1, 1]))
+
+
+def test_repeat_command_of_a_row_runs_the_same_run() -> None:
+    spec = core.RunSpec(campaign="t", scenario="dp_lumped", runner="inprocess", seed=3, cell="c",
+                        overrides=("msv_sim.pose_std=[0.1, 0.1, 0.1]", "shared.pose_period=0.05"), duration=2.0,
+                        version="t")
+    row = core.base_row(spec)
+    cmd = core.repeat_command(row)
+    assert cmd == spec.command()
+    argv = shlex.split(cmd)
+    assert argv[:4] == ["python", "-m", "msv_tools.campaign", "--one"]
+    assert argv[argv.index("--set") + 1] == "msv_sim.pose_std=[0.1, 0.1, 0.1]"
+    assert argv[argv.index("--duration") + 1] == "2"
