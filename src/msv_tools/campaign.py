@@ -207,13 +207,15 @@ def run_campaign(campaign: Campaign, out: str | Path, client: Any, resume: bool 
     return CampaignResult(rows=rows, executed=len(new), out=out, wall_time=time.perf_counter() - t0)
 
 
-def local_cluster(workers: int, allowed_failures: int = DEFAULT_ALLOWED_FAILURES) -> Any:
+def local_cluster(workers: int, allowed_failures: int = DEFAULT_ALLOWED_FAILURES, profile: bool = False) -> Any:
     """An embedded cluster: ``workers`` processes (nanny-supervised), one thread and one ``run`` each, on
-    127.0.0.1, no dashboard."""
+    127.0.0.1, no dashboard; the workers' statistical profiler (a stack sample of the running task every 10 ms)
+    off unless ``profile``."""
     import dask
     from distributed import LocalCluster
 
-    with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures)}):
+    with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures),
+                          "distributed.worker.profile.enabled": bool(profile)}):
         return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                             dashboard_address="127.0.0.1:0",
                             worker_dashboard_address="127.0.0.1:0", resources={RESOURCE: 1})
