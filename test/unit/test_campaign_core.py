@@ -86,6 +86,12 @@ def test_run_row_equals_the_direct_inprocess_run_bit_for_bit() -> None:
     assert (row["final_x"], row["final_y"], row["final_psi"]) == tuple(float(v) for v in direct.x[-1, :3])
     assert row["final_position_error"] == float(np.hypot(*direct.x[-1, :2]))  # eta* = 0 in dp_lumped
     assert row["sim_time"] == pytest.approx(1.0)
+    # the command that repeats it alone prints the same row
+    argv = shlex.split(spec.command())
+    assert argv[:3] == ["python", "-m", "msv_tools.campaign"]
+    out = subprocess.run([sys.executable, *argv[1:]], capture_output=True, text=True, timeout=300, check=True).stdout
+    printed = dict(line.split(": ", 1) for line in out.splitlines() if ": " in line)
+    assert printed["status"] == "ok" and printed["final_x"] == repr(row["final_x"])
     # another seed gives another run (the seed reaches the simulator)
     other = core.execute_run(core.RunSpec(**{**spec.__dict__, "seed": 5}))
     assert other["final_x"] != row["final_x"]
