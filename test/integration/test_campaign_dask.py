@@ -184,3 +184,35 @@ def test_cli_refuses_a_bad_file_before_starting_a_cluster(tmp_path: Path) -> Non
     assert r.returncode == 2
     assert r.stderr.startswith("msv-campaign: dp_lumped [msv_sim.dt=0]: node msv_sim, parameter dt")
     assert not (tmp_path / "o").exists()
+
+
+def test_cli_interrupted_then_resumed_completes_only_the_missing_run(serial: dict[int, dict[str, Any]],
+                                                                     tmp_path: Path) -> None:
+    """SIGINT (Ctrl-C) to msv-campaign after its first run: exit code 130, the finished run kept; --resume
+    runs only the other one, and the table equals the serial runs."""
+    import signal
+
+    cfile = tmp_path / "c.yaml"
+    cfile.write_text(json.dumps(DOC))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "msv_tools.campaign", str(cfile), "--workers", "1", "--out", str(out)]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    journal = out / camp.JOURNAL
+    deadline = time.monotonic() + 300
+    while not (journal.exists() and journal.read_text().count("\n") >= 1) and time.monotonic() < deadline:
+        assert p.poll() is None, p.communicate()
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "interrupted; 1 rows kept" in err
+    assert len(camp.read_results(out)) == 1  # the tables hold what finished
+    r = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "1 of 2 runs already done" in r.stderr and "running 1" in r.stderr
+    rows = camp.read_results(out)
+    assert [row["seed"] for row in rows] == [1, 2]
+    kpis = [k for k in core.DP_KPIS if k != "real_time_factor"]
+    for row in rows:
+        assert [row[k] for k in kpis] == pytest.approx([serial[row["seed"]][k] for k in kpis], rel=0, abs=0,
+                                                       nan_ok=True)
