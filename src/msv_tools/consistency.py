@@ -41,6 +41,18 @@ from scipy import stats
 
 from msv_model.frames import wrap_angle
 
+#: A tuning of the AIEKF whose NEES and NIS are consistent over seeds (docs/DP_RESULTS.md, "Consistency"), per
+#: scenario, as overrides (``msv-launch <scenario> --set msv_estimator.<name>=<value>``). The scenarios keep the
+#: thesis's Tab. 9.2 / 9.3 tuning; these differ in
+#: - ``window`` 5 s instead of 1 s: the adaptive R (8.20) averages ~N = 2/alpha - 1 residuals; the inverse of such
+#:   an estimate is biased, E[R_hat^-1] ~ R^-1 N / (N - m - 1), 1.25 for N = 20, m = 3 (NIS 3.64 measured), 1.04
+#:   for N = 100;
+#: - dp_lumped ``p0_disturbance_std`` [0.5, 0.5, 0.1] instead of 5e-3: the true lumped d at t = 0 is the wind
+#:   force of Tab. 9.2's 2 m/s wind, [-0.17, 0.38, 0.07] (N, N, N m), 75 sigma of Tab. 9.2's P_0,d.
+CONSISTENT_TUNING: dict[str, dict[str, dict[str, Any]]] = {
+    "dp_lumped": {"msv_estimator": {"window": 5.0, "p0_disturbance_std": [0.5, 0.5, 0.1]}},
+}
+
 #: two-sided probability of the bands
 BAND_PROBABILITY = 0.95
 #: samples before this time (s) are left out (the initial transient of the adaptive R, as the RMS KPI does)
@@ -338,12 +350,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                     help="parameter override (as msv-launch --set)")
     ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--consistent", action="store_true",
+                    help="apply the scenario's CONSISTENT_TUNING (before the --set values)")
     a = ap.parse_args(argv)
     try:
         ov = scenarios.parse_set(a.set)
     except scenarios.ScenarioError as exc:
         print(f"consistency: {exc}")
         return 2
+    if a.consistent:
+        if a.scenario not in CONSISTENT_TUNING:
+            print(f"consistency: no consistent tuning for {a.scenario} (have {', '.join(CONSISTENT_TUNING)})")
+            return 2
+        merged = {n: dict(v) for n, v in CONSISTENT_TUNING[a.scenario].items()}
+        for n, v in ov.items():
+            merged.setdefault(n, {}).update(v)
+        ov = merged
+        a.set = [f"{n}.{k}={v}" for n, kv in merged.items() for k, v in kv.items()]
     _, st = campaign(Path(a.scenario) if a.scenario.endswith(".yaml") else a.scenario, _seeds(a.seeds), ov,
                      a.duration)
     print(f"{a.scenario} {' '.join(a.set)} seeds {a.seeds}, t > {T_MIN:g} s")

@@ -150,6 +150,16 @@ class PFKpis:
     solve_time_median_ms: float
     solve_time_max_ms: float
     sim_time: float
+    # the encounter phase: solves whose NLP keeps at least one obstacle after culling (culling_means over them)
+    culling_table_encounter: dict[str, tuple[float, float]] = field(default_factory=dict)
+    solves_encounter: int = 0
+    encounter_span: tuple[float, float] = (float("nan"), float("nan"))  # first and last such solve [s]
+    culled_share: dict[str, float] = field(default_factory=dict)  # rule -> share of all culled faces
+    culled_share_encounter: dict[str, float] = field(default_factory=dict)
+    path_end_time: float = float("nan")  # first time theta reaches the path's length (nan: never)
+    path_length: float = float("nan")  # m
+    theta_final: float = float("nan")  # m
+    rms_cross_track_path: float = float("nan")  # m, RMS over t <= path_end_time (the path itself)
 
     def lines(self) -> list[str]:
         per = ", ".join(f"{k} {v[0]:.2f} m (t={v[1]:.1f} s)" for k, v in self.min_signed_distance_by_target.items())
@@ -167,8 +177,34 @@ class PFKpis:
             f"culling (Tab. 10.3): duals {self.dual_before:.1f} -> {self.dual_after:.1f} per solve with obstacles "
             f"({self.solves_with_obstacles}), reduction {100 * self.culling_reduction:.1f} % (thesis 63.08 %)",
             *self.culling_table_lines(),
+            *self.encounter_lines(),
+            *self.path_lines(),
             f"simulated {self.sim_time:.2f} s",
         ]
+
+    def encounter_lines(self) -> list[str]:
+        """Tab. 10.3 over the encounter phase and the share of the culled faces per rule."""
+        out = []
+        if self.culling_table_encounter:
+            out.append(f"culling during the encounters ({self.solves_encounter} solves whose NLP keeps an obstacle, "
+                       f"t = {self.encounter_span[0]:.1f}-{self.encounter_span[1]:.1f} s):")
+            for row, (b, a) in self.culling_table_encounter.items():
+                tb, ta = TAB_10_3[row]
+                out.append(f"  {row:22s} {b:8.2f} {a:8.2f} {_reduction(b, a):8.2f} %   {tb:.2f} / {ta:.2f} / "
+                           f"{_reduction(tb, ta):.2f} %")
+        for name, share in (("all solves", self.culled_share), ("encounters", self.culled_share_encounter)):
+            if share:
+                out.append(f"culled faces by rule ({name}): "
+                           + ", ".join(f"{k} {100 * v:.1f} %" for k, v in share.items()))
+        return out
+
+    def path_lines(self) -> list[str]:
+        if not np.isfinite(self.path_length):
+            return []
+        end = "never" if not np.isfinite(self.path_end_time) else f"t = {self.path_end_time:.1f} s"
+        return [f"path: {self.path_length:.0f} m, theta reaches its end at {end}, theta at the end of the run "
+                f"{self.theta_final:.0f} m (the vessel runs on past the last waypoint); RMS cross-track on the path "
+                f"{self.rms_cross_track_path:.2f} m, over the whole run {self.rms_cross_track:.2f} m"]
 
     def culling_table_lines(self) -> list[str]:
         """Tab. 10.3 as the thesis lays it out, with the thesis's figures beside ours."""
@@ -186,6 +222,21 @@ class PFKpis:
 def _reduction(before: float, after: float) -> float:
     """Reduction in percent, as in Tab. 10.3 (nan if there was nothing before)."""
     return 100.0 * (1.0 - after / before) if before > 0 else float("nan")
+
+
+CULL_RULES = ("frustum", "backface_vessel", "backface_obstacle", "occlusion")
+
+
+def culled_share(diag: dict[str, np.ndarray], select: np.ndarray | None = None) -> dict[str, float]:
+    """Share of each culling rule in all faces culled (``culled_<rule>`` per solve; over ``select`` if given)."""
+    sums = {}
+    for rule in CULL_RULES:
+        a = np.asarray(diag.get(f"culled_{rule}", np.zeros(0)), dtype=float)
+        if select is not None and a.size == select.size:
+            a = a[select]
+        sums[rule] = float(a.sum())
+    total = sum(sums.values())
+    return {k: v / total for k, v in sums.items()} if total > 0 else {}
 
 
 def solves_with_obstacles(diag: dict[str, np.ndarray]) -> np.ndarray:
@@ -278,6 +329,20 @@ def compute_kpis(run: PFRun, model: Mariner | None = None) -> PFKpis:
     db, da = table.get("n_w_lambda + n_w_mu", (0.0, 0.0))
     n_with_obs = int(solves_with_obstacles(diag).sum())
     st = run.mpc_values("solve_time_ms")
+    # the encounter phase: an obstacle survives culling (after ~147 s in pf_kiel every target is behind the vessel
+    # and the frustum removes it whole: those solves have obstacles before culling but none in the NLP)
+    after = np.asarray(diag.get("obstacles_after", np.zeros(0)), dtype=float)
+    enc = after > 0
+    diag_enc = {k: (np.asarray(v)[enc] if np.asarray(v).size == enc.size else np.zeros(0)) for k, v in diag.items()}
+    cull = {f"culled_{r}": run.mpc_values(f"culled_{r}").v for r in CULL_RULES}
+    t_solves = run.mpc_values("obstacles_after").t
+    span = (float(t_solves[enc][0]), float(t_solves[enc][-1])) if enc.any() and t_solves.size == enc.size \
+        else (float("nan"), float("nan"))
+    plen = run.mpc_values("path_length_m")
+    path_length = float(plen.v[-1]) if plen.v.size else float(getattr(run.path, "length", float("nan")))
+    reached = np.nonzero(theta.v >= path_length)[0] if np.isfinite(path_length) else np.zeros(0, dtype=int)
+    t_end = float(theta.t[reached[0]]) if reached.size else float("nan")
+    on_path = run.truth.t <= t_end if np.isfinite(t_end) else np.ones(run.truth.t.size, dtype=bool)
     return PFKpis(
         rms_cross_track=rms,
         rms_cross_track_estimate=float(rms_est),
@@ -300,6 +365,15 @@ def compute_kpis(run: PFRun, model: Mariner | None = None) -> PFKpis:
         solve_time_median_ms=float(np.median(st.v)) if st.v.size else float("nan"),
         solve_time_max_ms=float(np.max(st.v)) if st.v.size else float("nan"),
         sim_time=float(run.truth.t[-1]),
+        culling_table_encounter=culling_means(diag_enc) if enc.any() else {},
+        solves_encounter=int(enc.sum()),
+        encounter_span=span,
+        culled_share=culled_share(cull),
+        culled_share_encounter=culled_share(cull, enc) if enc.size else {},
+        path_end_time=t_end,
+        path_length=path_length,
+        theta_final=float(theta.v[-1]) if theta.v.size else float("nan"),
+        rms_cross_track_path=float(np.sqrt(np.mean(e[on_path] ** 2))) if on_path.any() else float("nan"),
     )
 
 

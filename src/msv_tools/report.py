@@ -534,9 +534,11 @@ def _fig_adaptive_r(run: DPRun, cfg: ReportConfig, out: Path, report: Report) ->
     lines = [f"adaptive R (last of {r_pose.t.size} samples, {source}) vs true std: pose "
              + " ".join(f"{a:.4f}/{b:.4f}" for a, b in zip(r_pose.v[-1], true_pose, strict=False))]
     t_conv = adaptive_r_convergence_time(r_pose, true_pose)
-    lines.append("adaptive R pose std within 10 % of the true std from then on: "
+    sc = adaptive_r_scatter(r_pose, true_pose)
+    lines.append("adaptive R pose std first within 10 % of the true std at "
                  + ", ".join("never" if not np.isfinite(v) else f"{v:.2f} s" for v in t_conv)
-                 + " [x y psi] (thesis Fig. 9.4: about 5 s)")
+                 + " [x y psi] (thesis Fig. 9.4: converges in about 5 s); after 5 s, 5-95 % of std / true: "
+                 + " ".join(f"{a:.2f}-{b:.2f}" for a, b in sc.T))
     if has_wind:
         ax = axes[0, 1]
         for i, name in enumerate(("V_w,a [m/s]", "γ_w,a [rad]")):
@@ -555,13 +557,22 @@ def _fig_adaptive_r(run: DPRun, cfg: ReportConfig, out: Path, report: Report) ->
 
 
 def adaptive_r_convergence_time(r: Series, true_std: np.ndarray, tol: float = 0.10) -> np.ndarray:
-    """Per component: the time from which the adaptive std stays within ``tol`` of the true std (nan: never)."""
-    from msv_tools.dp_analysis import convergence_time
-
+    """Per component: the first time the adaptive std comes within ``tol`` of the true std (nan: never). It does
+    not stay there: single EWMA samples scatter by +-25 % (:func:`adaptive_r_scatter`)."""
     out = np.full(r.v.shape[1], np.nan)
     for i in range(r.v.shape[1]):
-        out[i] = convergence_time(r.t, r.v[:, i] / true_std[i] - 1.0, tol)
+        hit = np.nonzero(np.abs(r.v[:, i] / true_std[i] - 1.0) <= tol)[0]
+        if hit.size:
+            out[i] = float(r.t[hit[0]])
     return out
+
+
+def adaptive_r_scatter(r: Series, true_std: np.ndarray, t_min: float = 5.0) -> np.ndarray:
+    """(2, n): 5th and 95th percentile of adaptive std / true std after ``t_min``."""
+    k = r.t > t_min
+    if not k.any():
+        return np.full((2, r.v.shape[1]), np.nan)
+    return np.percentile(r.v[k] / true_std[: r.v.shape[1]], [5.0, 95.0], axis=0)
 
 
 def _fig_consistency(run: DPRun, cfg: ReportConfig, out: Path, report: Report) -> None:

@@ -74,3 +74,42 @@ def test_culling_table_reductions_are_the_thesis_columns() -> None:
     for row, expected in (("n_w_lambda", 55.09), ("n_w_mu", 71.06), ("n_w_lambda + n_w_mu", 63.08), ("K", 19.44)):
         assert _reduction(*TAB_10_3[row]) == pytest.approx(expected, abs=0.01)
     assert np.isnan(_reduction(0.0, 0.0))
+
+
+def _pf_run_with_solves(rows: list[dict]) -> object:
+    """A PFRun on a straight 100 m path north with one MPC diagnostics reading per row (t = 10 s apart)."""
+    from msv_guidance.path import WaypointPath
+    from msv_ros.convert import DiagnosticsReading, Level
+    from msv_tools.pf_analysis import MPC_NODE, PFRun
+
+    own = _own_sailing_north()
+    diag = [DiagnosticsReading(10.0 * i, MPC_NODE, Level.OK, "", {"status": "optimal", **r})
+            for i, r in enumerate(rows)]
+    return PFRun(bag=None, truth=own, estimate=own, rudder_cmd=Series(own.t, np.zeros((own.t.size, 1))),
+                 rudder_applied=Series(own.t, np.zeros((own.t.size, 1))),
+                 path=WaypointPath.from_waypoints(np.array([[0.0, 0.0], [100.0, 0.0]])), targets={},
+                 diagnostics={MPC_NODE: diag})
+
+
+def test_encounter_phase_culling_shares_and_the_path_end() -> None:
+    from msv_tools.pf_analysis import compute_kpis
+
+    def solve(theta, k_before, k_after, frustum, back_v, duals_after):
+        return {"theta": theta, "path_length_m": 100.0, "obstacles_before": k_before, "obstacles_after": k_after,
+                "dual_before": 100.0 * k_before, "dual_after": duals_after, "culled_frustum": frustum,
+                "culled_backface_vessel": back_v, "culled_backface_obstacle": 0.0, "culled_occlusion": 0.0}
+
+    # two encounter solves (an obstacle left in the NLP), then two with every target culled away by the frustum
+    k = compute_kpis(_pf_run_with_solves([solve(10, 2, 1, 20, 20, 40), solve(60, 2, 2, 0, 40, 60),
+                                          solve(120, 3, 0, 300, 0, 0), solve(180, 3, 0, 300, 0, 0)]))
+    assert k.solves_with_obstacles == 4 and k.solves_encounter == 2
+    assert k.encounter_span == (0.0, 10.0)
+    assert k.culling_table["n_w_lambda + n_w_mu"] == pytest.approx((250.0, 25.0))
+    assert k.culling_table_encounter["n_w_lambda + n_w_mu"] == pytest.approx((200.0, 50.0))
+    assert k.culling_table_encounter["K"] == pytest.approx((2.0, 1.5))
+    assert k.culled_share["frustum"] == pytest.approx(620 / 680)
+    assert k.culled_share_encounter["frustum"] == pytest.approx(20 / 80)
+    # theta passes the 100 m path at the third solve (t = 20 s): RMS on the path over t <= 20 s
+    assert k.path_end_time == 20.0 and k.path_length == 100.0 and k.theta_final == 180.0
+    assert np.isfinite(k.rms_cross_track_path)
+    assert any("runs on past the last waypoint" in line for line in k.lines())

@@ -479,4 +479,7 @@ def test_consistency_and_adaptive_r_at_every_update(tmp_path, capsys):
             f"[{lo:.3f}, {hi:.3f}]") in text
     nis = np.array([u.values["nis"] for u in run.updates if u.t > 5.0])
     assert f"NIS (per update, t > 5 s): mean {nis.mean():.3f} (dof 3)" in text
-    assert "adaptive R pose std within 10 % of the true std from then on:" in text
+    assert "adaptive R pose std first within 10 % of the true std at " in text
+    r = run.update_series("R_std_pose")
+    first = [r.t[np.nonzero(np.abs(r.v[:, i] / 0.05 - 1.0) <= 0.1)[0][0]] for i in range(3)]
+    assert ", ".join(f"{v:.2f} s" for v in first) in text
