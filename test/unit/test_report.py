@@ -24,7 +24,8 @@ from msv_tools import report
 from msv_tools.bag import BagWriter, read_bag
 from msv_tools.dp_analysis import compute_kpis, load_dp_run
 
-DP_FIGURES = ("states.png", "estimation_error.png", "disturbances.png", "tau.png", "actuators.png", "adaptive_r.png")
+DP_FIGURES = ("states.png", "estimation_error.png", "disturbances.png", "tau.png", "actuators.png", "adaptive_r.png",
+              "consistency.png")
 TARGET = np.array([0.1, -0.2, 0.0])  # eta* (NED) published on guidance/reference
 D_NED = np.array([0.2, -0.1, 0.01])  # constant true lumped disturbance
 DPI = 50  # small PNGs: the tests check that they are written and not blank, not how they look
