@@ -41,21 +41,17 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
 
-from msv_allocation.config import AllocationConfig  # noqa: E402
-from msv_allocation.core import Allocator  # noqa: E402
 from msv_controller.feedback_linearization import (  # noqa: E402
-    FeedbackLinearizationController,
     ReferencePoint,
     saturate,
 )
 from msv_estimator.estimator import Estimator, MeasurementStatus  # noqa: E402
 from msv_estimator.models import Channel  # noqa: E402
-from msv_guidance.node import build_reference  # noqa: E402
 from msv_model import CyberShip2  # noqa: E402
 from msv_ros import convert, wire  # noqa: E402
 from msv_ros.convert import MessageError  # noqa: E402
-from msv_sim.config import build_plant  # noqa: E402
 from msv_tools import scenario as scenarios  # noqa: E402
+from msv_tools.inprocess import build_dp_cores  # noqa: E402
 
 DOC = REPO / "docs" / "RELIABILITY.md"
 BEGIN, END = "<!-- campaign:begin -->", "<!-- campaign:end -->"
@@ -179,16 +175,12 @@ def dp_loop(duration: float, scenario: str = "dp_lumped", sim: dict[str, Any] | 
     """
     overrides = {k: v for k, v in (("msv_sim", sim), ("msv_estimator", estimator)) if v}
     sc = scenarios.load_scenario(scenario, overrides or None, duration=duration)
+    cores = build_dp_cores(sc, duration)
+    plant, est, reference, ctrl, alloc = cores.plant, cores.estimator, cores.reference, cores.controller, \
+        cores.allocator
+    model, tau_min, tau_max = cores.model, cores.tau_min, cores.tau_max
     sim_cfg = sc.config("msv_sim")
-    plant = build_plant(sim_cfg)
-    est = Estimator(sc.config("msv_estimator"))
-    reference = build_reference(sc.config("msv_guidance"))
-    ccfg = sc.config("msv_controller")
-    model = CyberShip2(ccfg.vessel)
-    ctrl = FeedbackLinearizationController(model, ccfg.control())
-    alloc = Allocator(model, sc.config("msv_allocation", AllocationConfig))
-    tau_min, tau_max = np.asarray(ccfg.tau_min), np.asarray(ccfg.tau_max)
-    n = int(round(duration / sim_cfg.dt)) + 1
+    n = int(round(duration / cores.dt)) + 1
     t = np.empty(n)
     xs, xh = np.empty((n, 6)), np.empty((n, 6))
     us, ua = np.empty((n, model.n_u)), np.empty((n, model.n_u))

@@ -53,6 +53,41 @@ def node_parameters(scenario: dict[str, Any], node: str) -> dict[str, Any]:
 
 
 @dataclass
+class DPCores:
+    """The cores of a DP loop, each built from the configuration its node would hold."""
+
+    plant: Any  # msv_sim.core.Plant
+    estimator: Estimator
+    reference: Any  # the guidance's reference trajectory (evaluate(t) -> eta*, eta*', eta*'')
+    controller: FeedbackLinearizationController
+    allocator: Allocator
+    model: CyberShip2
+    tau_min: np.ndarray  # controller output limits [N, N, N m] (FRD)
+    tau_max: np.ndarray
+    dt: float  # s, the plant's step
+    final_time: float  # s
+
+
+def build_dp_cores(sc: scenarios.Scenario, duration: float | None = None) -> DPCores:
+    """Plant, estimator, guidance, controller and allocation of a resolved DP scenario (what its nodes build)."""
+    sim_cfg = sc.config("msv_sim")
+    ccfg = sc.config("msv_controller")
+    model = CyberShip2(ccfg.vessel)
+    return DPCores(
+        plant=build_plant(sim_cfg),
+        estimator=Estimator(sc.config("msv_estimator")),
+        reference=build_reference(sc.config("msv_guidance")),
+        controller=FeedbackLinearizationController(model, ccfg.control()),
+        allocator=Allocator(model, sc.config("msv_allocation", AllocationConfig)),
+        model=model,
+        tau_min=np.asarray(ccfg.tau_min),
+        tau_max=np.asarray(ccfg.tau_max),
+        dt=float(sim_cfg.dt),
+        final_time=float(duration if duration is not None else sim_cfg.final_time),
+    )
+
+
+@dataclass
 class InprocessResult:
     t: np.ndarray  # (K,) sample times
     x: np.ndarray  # (K, 6) true state
@@ -77,21 +112,14 @@ def run_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
     estimator tick with the plant's :class:`~msv_sim.core.StepOutput` and the estimator (read-only use: the
     consistency analysis reads P, the NIS and the adaptive R there, :mod:`msv_tools.consistency`).
     """
-    sc = resolve(scenario, duration)
-    sim_cfg = sc.config("msv_sim")
-    plant = build_plant(sim_cfg)
-    est = Estimator(sc.config("msv_estimator"))
-    reference = build_reference(sc.config("msv_guidance"))
-    ccfg = sc.config("msv_controller")
-    model = CyberShip2(ccfg.vessel)
-    ctrl = FeedbackLinearizationController(model, ccfg.control())
-    alloc = Allocator(model, sc.config("msv_allocation", AllocationConfig))
-    final = float(duration if duration is not None else sim_cfg.final_time)
-    n = int(round(final / sim_cfg.dt)) + 1
+    cores = build_dp_cores(resolve(scenario, duration), duration)
+    plant, est, reference, ctrl, alloc = cores.plant, cores.estimator, cores.reference, cores.controller, \
+        cores.allocator
+    tau_min, tau_max = cores.tau_min, cores.tau_max
+    n = int(round(cores.final_time / cores.dt)) + 1
     t = np.empty(n)
-    xs, xh, us = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, model.n_u))
+    xs, xh, us = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, cores.model.n_u))
     parts = {k: np.empty(n) for k in ("sim", "estimator", "controller", "allocation")}
-    tau_min, tau_max = np.asarray(ccfg.tau_min), np.asarray(ccfg.tau_max)
     wall0 = time.perf_counter()
     for k in range(n):
         w0 = time.perf_counter()
