@@ -192,7 +192,8 @@ def solver_table(situations, figs: dict[str, float], args: argparse.Namespace, l
         "solves where fatrop's result was not usable or unsafe and IPOPT solved again (its time counted). "
         "*plan diff*: largest difference of the planned rudder to IPOPT's (same form and culling), deg. fatrop runs "
         "without culling only: with culling it hangs inside its first iteration on one of these situations (no "
-        "time limit of its own, so the IPOPT fallback cannot catch it; docs/MPC.md).",
+        "time limit of its own, so the IPOPT fallback cannot catch it; docs/MPC.md); "
+        f"fatrop rows for: {args.fatrop_forms} (without culling it hangs at t = 64 s with signed_distance).",
         "",
         "| form | solver | culling | encounter: iterations | solve median | iteration median | iteration p95 | "
         "solve total | IPOPT/fatrop it. median | whole run: solve median | iteration median | iteration p95 | "
@@ -204,8 +205,10 @@ def solver_table(situations, figs: dict[str, float], args: argparse.Namespace, l
     for form in forms:
         # fatrop with culling hangs inside its first iteration on a recorded situation (t = 4.9 s, docs/MPC.md),
         # so it runs without culling only (--fatrop-culling adds that row for a situation set that does not hang)
-        variants = {f"{sv}_{c}": dict(form=form, culling=c == "on", solver=sv)
-                    for sv, c in (("ipopt", "on"), ("ipopt", "off"), ("fatrop", "off"))}
+        pairs = [("ipopt", "on"), ("ipopt", "off")]
+        if args.fatrop_forms == "all" or form.value in args.fatrop_forms.split(","):
+            pairs.append(("fatrop", "off"))
+        variants = {f"{sv}_{c}": dict(form=form, culling=c == "on", solver=sv) for sv, c in pairs}
         if args.fatrop_culling:
             variants["fatrop_on"] = dict(form=form, culling=True, solver="fatrop")
         best = best_replays(variants, situations, args.repeats)
@@ -259,6 +262,8 @@ def main() -> None:
     ap.add_argument("--solvers", action="store_true",
                     help="only the table of IPOPT against fatrop per form (section mpc_solvers), encounter phase first")
     ap.add_argument("--fatrop-culling", action="store_true", help="with --solvers: also fatrop with culling")
+    ap.add_argument("--fatrop-forms", default="all",
+                    help="with --solvers: the forms with fatrop rows (comma-separated, default all)")
     ap.add_argument("--forms", default="", help="with --solvers: comma-separated constraint forms (default: all)")
     args = ap.parse_args()
     load = os.getloadavg()[0]
