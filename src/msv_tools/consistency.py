@@ -24,7 +24,10 @@ Checks per quantity (chi-square quantiles from ``scipy.stats.chi2``, t quantiles
 :func:`run_consistency` runs a DP scenario in process (:func:`msv_tools.inprocess.run_inprocess`) and samples the
 estimator at every tick (100 Hz) and every measurement update; :func:`campaign` repeats it over seeds.
 
-    python -m msv_tools.consistency dp_lumped --seeds 1-8 [--set msv_estimator.q_nu_std=[...]]
+    python -m msv_tools.consistency dp_lumped --seeds 1-8 [--consistent] [--riccati] [--set NODE.PARAM=VALUE]
+
+:func:`steady_state_check` compares the filter's covariance at the end of a run with the Riccati steady state
+P_inf of the model linearized at the set-point (Sec. 9.2.1: P -> P_inf), from ``scipy.linalg.solve_discrete_are``.
 """
 
 from __future__ import annotations
@@ -259,6 +262,73 @@ def run_consistency(scenario: Any, overrides: Mapping[str, Mapping[str, Any]] | 
                           np.sqrt(np.maximum(np.einsum("kii->ki", P), 0.0)), e, mm)
 
 
+# ------------------------------------------------------------------------------------------------ Riccati
+
+
+@dataclass
+class SteadyState:
+    """The filter's covariance at the end of a run against the Riccati steady state P_inf (Sec. 9.2.1)."""
+
+    t: float  # time of the filter's last update
+    P_filter: np.ndarray  # posterior P of that update
+    P_inf: np.ndarray  # posterior steady state of the linearized multi-rate system
+    R: np.ndarray  # the measurement covariance used
+
+    def std_ratio(self) -> np.ndarray:
+        """sqrt(diag P_filter / diag P_inf)."""
+        return np.sqrt(np.diag(self.P_filter) / np.diag(self.P_inf))
+
+
+def riccati_steady_state(model: Any, x: np.ndarray, u: np.ndarray, dt: float, steps_per_update: int,
+                         R: np.ndarray) -> np.ndarray:
+    """Posterior steady-state covariance of the filter linearized at (x, u): the discrete algebraic Riccati
+    equation (``scipy.linalg.solve_discrete_are``) of the map from one update to the next, A_y = A^s,
+    Q_y = sum_{i<s} A^i Q_k A^iT (s prediction steps of dt per measurement, Q_k = G Q_c G^T dt), C of (9.4d)."""
+    from scipy import linalg
+
+    _, A = model.propagate(np.asarray(x, dtype=float), np.asarray(u, dtype=float), dt)
+    Qk = model.Q(dt)
+    Ay, Qy = np.eye(A.shape[0]), np.zeros_like(A)
+    for _ in range(steps_per_update):
+        Qy = A @ Qy @ A.T + Qk
+        Ay = A @ Ay
+    _, C = model.measure(np.asarray(x, dtype=float))
+    C = C[: R.shape[0]]
+    P = linalg.solve_discrete_are(Ay.T, C.T, Qy, R)  # prior steady state
+    S = C @ P @ C.T + R
+    return P - P @ C.T @ np.linalg.solve(S, C @ P)
+
+
+def steady_state_check(scenario: Any = "dp_lumped", overrides: Mapping[str, Mapping[str, Any]] | None = None,
+                       duration: float | None = None) -> SteadyState:
+    """Run a DP scenario in process and compare the filter's P after its last update with the Riccati steady
+    state at the final true state, the true d and the applied actuators, with the filter's R of that update
+    (its adaptive R, or the fixed one with ``adaptive: false``)."""
+    from msv_estimator.models import Channel
+    from msv_tools import scenario as scenarios
+    from msv_tools.inprocess import run_inprocess
+
+    sc = scenarios.load_scenario(scenario, {k: dict(v) for k, v in (overrides or {}).items()}, duration=duration)
+    last: dict[str, Any] = {}
+    count = [0]
+
+    def obs(out: Any, est: Any) -> None:
+        n = est.counters["updates"]
+        if n != count[0]:
+            count[0] = n
+            f = est.filter
+            last.update(t=float(out.t), P=f.P.copy(), R=f.channels[Channel.POSE].R.copy(), x=np.asarray(out.x),
+                        d=np.asarray(out.d_lumped_ned), u=np.asarray(out.u_applied), model=est.model,
+                        dt=est.cfg.dt_ekf, s=int(round(est.cfg.dt_y / est.cfg.dt_ekf)))
+
+    run_inprocess(sc, duration, observer=obs)
+    if not last:
+        raise ValueError("no measurement update in the run")
+    x = np.r_[last["x"], last["d"]] if last["model"].n_x == 9 else last["x"]
+    P_inf = riccati_steady_state(last["model"], x, last["u"], last["dt"], last["s"], last["R"])
+    return SteadyState(last["t"], last["P"], P_inf, last["R"])
+
+
 # ------------------------------------------------------------------------------------------------ over seeds
 
 
@@ -350,6 +420,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                     help="parameter override (as msv-launch --set)")
     ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--riccati", action="store_true",
+                    help="also compare the filter's final P with the Riccati steady state (one run, file seeds)")
     ap.add_argument("--consistent", action="store_true",
                     help="apply the scenario's CONSISTENT_TUNING (before the --set values)")
     a = ap.parse_args(argv)
@@ -374,6 +446,11 @@ def main(argv: list[str] | None = None) -> int:
         print(line)
     for s in st:
         print(s.line())
+    if a.riccati:
+        ss = steady_state_check(a.scenario, ov, a.duration)
+        print(f"P -> P_inf (scipy.linalg.solve_discrete_are at the final state, the R of the last update, "
+              f"t = {ss.t:.2f} s): sqrt(diag P / diag P_inf) = " + " ".join(f"{v:.4f}" for v in ss.std_ratio()))
+        print("  sqrt(diag P_inf) = " + " ".join(f"{v:.4g}" for v in np.sqrt(np.diag(ss.P_inf))))
     return 0
 
 
