@@ -179,7 +179,8 @@ class NMPCConfig:
     compile_flags: str = "-O1"
     # NLP solver: "ipopt" (the reference) or "fatrop" (CasADi's structure-exploiting interior-point solver on the
     # stage-wise form of the same NLP, nmpc_stagewise.py); a fatrop solve that is not usable is solved again by
-    # IPOPT from the same guess (fallback_solves counts them)
+    # IPOPT from the same guess (MPCResult.solver_fallback). fatrop is for study only: slower here, and it has
+    # hung on recorded pf_kiel situations (docs/MPC.md)
     solver: str = "ipopt"
 
     def __post_init__(self) -> None:
@@ -360,6 +361,10 @@ class PathFollowingNMPC:
         self._last: MPCResult | None = None
         self._theta_prev: float | None = None
         self._collision: Any = None
+        if self.cfg.solver == "fatrop":
+            log.warning("mpc.solver fatrop: for study only; it is slower than IPOPT here and has hung on recorded "
+                        "pf_kiel situations (no time limit of its own, so the IPOPT fallback cannot catch a hang; "
+                        "docs/MPC.md)")
         self._build()
 
     # ---------------------------------------------------------------------------------------------- build
