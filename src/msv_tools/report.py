@@ -296,6 +296,7 @@ class Smoothed:
     x_filtered: np.ndarray  # (N, n)
     idx_d: slice | None
     idx_wind: slice | None
+    std_filtered: np.ndarray | None = None  # (N, n) sqrt(diag P) of the re-run filter (every filter step)
 
 
 def _smooth(path: Path, report: Report, bag: Bag) -> Smoothed | None:
@@ -311,7 +312,8 @@ def _smooth(path: Path, report: Report, bag: Bag) -> Smoothed | None:
         report.notes.append(f"RTS smoother not drawn: {type(e).__name__}: {e}")
         return None
     std = np.sqrt(np.clip(np.diagonal(res.P, axis1=1, axis2=2), 0.0, None))
-    return Smoothed(res.t, res.x, std, res.x_filtered, est.model.idx_d, est.model.idx_wind)
+    std_f = np.sqrt(np.clip(np.diagonal(res.P_filtered, axis1=1, axis2=2), 0.0, None))
+    return Smoothed(res.t, res.x, std, res.x_filtered, est.model.idx_d, est.model.idx_wind, std_f)
 
 
 def _smoothed_wind_ned(sm: Smoothed) -> np.ndarray | None:
@@ -430,6 +432,9 @@ def _fig_disturbances(run: DPRun, sm: Smoothed | None, cfg: ReportConfig, out: P
         if d_std.t.size and d_std.v.ndim == 2 and d_std.v.shape[1] == 3:
             ax.plot(d_std.t, d_std.v[:, i], color="tab:blue", marker="o", ms=3, lw=1.0,
                     label="filter √P_d (diagnostics)")
+        if sm is not None and sm.idx_d is not None and sm.std_filtered is not None:
+            ax.plot(sm.t, sm.std_filtered[:, sm.idx_d.start + i], color="tab:red", lw=0.8,
+                    label="filter √P_d (re-run, every step)")
         if sm is not None and sm.idx_d is not None:
             ax.plot(sm.t, sm.std[:, sm.idx_d.start + i], color="tab:green", lw=1.0, ls="--", label="smoother √P_d")
         ax.set_yscale("log")
@@ -445,6 +450,11 @@ def _fig_disturbances(run: DPRun, sm: Smoothed | None, cfg: ReportConfig, out: P
             ax.set_ylabel(f"v_w,t {comp} [m/s]")
         ax_v, ax_b = axes[3, 1], axes[4, 1]
         if sm is not None and sm.idx_wind is not None:
+            if sm.std_filtered is not None:  # Fig. 9.6b: the filter's sigma beside the smoother's
+                ax_v.plot(sm.t, sm.std_filtered[:, sm.idx_wind.start], color="tab:red", lw=0.8,
+                          label="filter (re-run)")
+                ax_b.plot(sm.t, np.degrees(sm.std_filtered[:, sm.idx_wind.start + 1]), color="tab:red", lw=0.8,
+                          label="filter (re-run)")
             ax_v.plot(sm.t, sm.std[:, sm.idx_wind.start], color="tab:green", ls="--", label="smoother")
             ax_b.plot(sm.t, np.degrees(sm.std[:, sm.idx_wind.start + 1]), color="tab:green", ls="--",
                       label="smoother")

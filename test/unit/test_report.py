@@ -484,3 +484,28 @@ def test_consistency_and_adaptive_r_at_every_update(tmp_path, capsys):
     r = run.update_series("R_std_pose")
     first = [r.t[np.nonzero(np.abs(r.v[:, i] / 0.05 - 1.0) <= 0.1)[0][0]] for i in range(3)]
     assert ", ".join(f"{v:.2f} s" for v in first) in text
+
+
+def test_disturbance_figure_has_the_filters_sigma_beside_the_smoothers(dp_bag, tmp_path, monkeypatch):
+    """Fig. 9.2/9.6 b: the re-run filter's sqrt(P_d) at every step next to the smoother's, which is never larger
+    (the RTS smoother's covariance is at most the filter's)."""
+    path, _ = dp_bag
+    figs = {}
+    real_save = report._save
+
+    def keep(fig, p, dpi, rep):
+        figs[p.name] = [(ln.get_label(), ln.get_xdata(), ln.get_ydata()) for ax in fig.axes for ln in ax.get_lines()]
+        real_save(fig, p, dpi, rep)
+
+    monkeypatch.setattr(report, "_save", keep)
+    report.make_report(path, report.ReportConfig(out_dir=tmp_path / "f", dpi=DPI))
+    lines = figs["disturbances.png"]
+    filt = [ln for ln in lines if ln[0] == "filter √P_d (re-run, every step)"]
+    smooth = [ln for ln in lines if ln[0] == "smoother √P_d"]
+    assert len(filt) == len(smooth) == 3
+    for (_, tf, yf), (_, ts, ys) in zip(filt, smooth, strict=True):
+        np.testing.assert_array_equal(tf, ts)
+        assert tf.size > 100  # every filter step, not the 1 Hz diagnostics
+        assert np.all(np.asarray(ys) <= np.asarray(yf) * (1 + 1e-9))
+        mid = tf.size // 2  # equal at the last step (RTS starts there), smaller before
+        assert np.asarray(ys)[mid] < np.asarray(yf)[mid] and np.asarray(ys)[-1] == pytest.approx(np.asarray(yf)[-1])
