@@ -41,7 +41,7 @@ from msv_model.mariner import Mariner
 from msv_ros import convert
 from msv_ros.convert import MARINER_ACTUATORS
 from msv_tools.bag import Bag, read_bag
-from msv_tools.dp_analysis import Series, _odom, _series, load_diagnostics
+from msv_tools.dp_analysis import Series, _odom, _odom_std, _pose, _series, load_diagnostics
 
 TRUTH_CSV = DATA_DIR / "pf_kiel_traffic_truth.csv"
 MPC_NODE = "msv_mpc"
@@ -74,6 +74,8 @@ class PFRun:
     targets: dict[int, TruthTrack]  # true tracks of the traffic (truth CSV)
     predictions: list[Prediction] = field(default_factory=list)
     diagnostics: dict[str, list[convert.DiagnosticsReading]] = field(default_factory=dict)
+    estimate_std: Series = field(default_factory=lambda: Series.empty(6))  # sqrt(diag P) of the EKF's odometry
+    measurement: Series = field(default_factory=lambda: Series.empty(3))  # sim/pose_measurement
 
     def mpc_values(self, key: str) -> Series:
         """A numeric value of the MPC's per-solve diagnostics over time (missing in a reading: skipped)."""
@@ -121,6 +123,8 @@ def load_pf_run(path: str | Path, truth_csv: str | Path = TRUTH_CSV) -> PFRun:
         targets=truth_tracks(truth_csv),
         predictions=preds,
         diagnostics=diags,
+        estimate_std=_series(bag, "estimator/odometry", _odom_std, 6),
+        measurement=_series(bag, "sim/pose_measurement", _pose, 3),
     )
 
 

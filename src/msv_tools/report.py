@@ -860,6 +860,107 @@ def _fig_cross_track(run: PFRun, kpis: PFKpis, cfg: ReportConfig, out: Path, rep
     _save(fig, out / "cross_track.png", cfg.dpi, report)
 
 
+PF_STATE_LABELS = ("x (north) [m]", "y (east) [m]", "ψ [deg]", "u [m/s]", "v [m/s]", "r [deg/s]")
+
+
+def _fig_ekf_states(run: PFRun, cfg: ReportConfig, out: Path, report: Report) -> None:
+    """Fig. 10.6: the path-following EKF's states (10.11) against the truth and the pose measurements (red
+    crosses), and the filter's sigma (sqrt diag P of estimator/odometry)."""
+    if run.estimate.t.size == 0:
+        report.notes.append("ekf_states.png not drawn: no estimator/odometry")
+        return
+    fig, axes = plt.subplots(6, 2, figsize=(13, 14), sharex=True)
+    deg = (2, 5)
+    for i in range(6):
+        k = np.degrees(1.0) if i in deg else 1.0
+        ax = axes[i, 0]
+        if i < 3 and run.measurement.t.size:
+            m = run.measurement.v[:, i]
+            m = np.degrees(np.asarray(wrap_angle(m))) if i == 2 else m
+            ax.plot(run.measurement.t, m, "x", color="r", ms=2.5, label="measured (sim/pose_measurement)")
+        tv = run.truth.v[:, i] if i != 2 else np.asarray(wrap_angle(run.truth.v[:, 2]))
+        ev = run.estimate.v[:, i] if i != 2 else np.asarray(wrap_angle(run.estimate.v[:, 2]))
+        ax.plot(run.truth.t, k * tv, color="k", lw=1.2, label="true")
+        ax.plot(run.estimate.t, k * ev, color="tab:blue", lw=0.9, ls="--", label="EKF estimate")
+        ax.set_ylabel(PF_STATE_LABELS[i])
+        ax = axes[i, 1]
+        if run.estimate_std.t.size:
+            ax.semilogy(run.estimate_std.t, k * run.estimate_std.v[:, i], color="tab:blue", lw=1.0,
+                        label="EKF σ = √P")
+            err = np.abs(run.estimate.v[:, i] - run.truth.at(run.estimate.t)[:, i])
+            if i == 2:
+                err = np.abs(np.asarray(wrap_angle(err)))
+            ax.semilogy(run.estimate.t, np.maximum(k * err, 1e-9), color="0.6", lw=0.5, label="|x̂ − x|")
+        ax.set_ylabel("σ " + PF_STATE_LABELS[i])
+    _legend(axes[0, 0], fontsize=7, loc="upper right")
+    _legend(axes[0, 1], fontsize=7, loc="upper right")
+    _finish_axes(list(axes[-1]))
+    fig.suptitle(f"{run.bag.path.name}: path-following EKF states and σ (thesis Fig. 10.6)")
+    fig.tight_layout()
+    if run.estimate_std.t.size:
+        keep = run.estimate_std.t > 5.0
+        if keep.any():
+            report.lines.append("EKF sigma, mean over t > 5 s [x y psi u v r]: " + " ".join(
+                f"{v:.4g}" for v in np.mean(run.estimate_std.v[keep], axis=0)))
+    _save(fig, out / "ekf_states.png", cfg.dpi, report)
+
+
+#: Fig. 10.2's styles per constraint form, as its caption names them
+FORM_STYLES = {"indicator": ("tab:red", "-", "indicator"), "distance": ("tab:green", "--", "distance"),
+               "signed_distance_unit_norm": ("tab:orange", "-.", "signed distance [161]"),
+               "signed_distance": ("tab:purple", ":", "signed distance (7.56)")}
+
+
+def _constraint_form(bag: Bag) -> str:
+    params = bag.node_parameters("msv_mpc") or {}
+    v = params.get("mpc.constraint_form")
+    return str(v).lower() if v is not None else "unknown"
+
+
+def compare_pf(paths: Sequence[Path], cfg: ReportConfig | None = None) -> Report:
+    """Fig. 10.2 as the thesis draws it: the tracks of several PF runs (e.g. the four constraint forms) in one
+    north-east plot and their cross-track errors in one plot, each labelled with its form and RMS."""
+    cfg = cfg or ReportConfig()
+    truth_csv = Path(cfg.truth_csv) if cfg.truth_csv is not None else TRUTH_CSV
+    runs = [load_pf_run(p, truth_csv) for p in paths]
+    out = cfg.out_dir or Path(paths[0]).with_name("compare_report")
+    out.mkdir(parents=True, exist_ok=True)
+    report = Report(Family.PF, out)
+    fig_ne, ax_ne = plt.subplots(figsize=(9, 9))
+    fig_ct, ax_ct = plt.subplots(figsize=(11, 4))
+    drawn_path = False
+    for p, run in zip(paths, runs, strict=True):
+        if run.path is None or run.truth.t.size == 0:
+            report.notes.append(f"{Path(p).name}: no guidance/path or ground truth, left out")
+            continue
+        form = _constraint_form(run.bag)
+        color, ls, name = FORM_STYLES.get(form, ("0.3", "-", form))
+        e = run.path.cross_track_errors(run.truth.v[:, :2])
+        rms = float(np.sqrt(np.mean(e**2)))
+        report.lines.append(f"{Path(p).name}: constraint form {form}, RMS cross-track {rms:.2f} m, max |e_cte| "
+                            f"{np.max(np.abs(e)):.1f} m")
+        if not drawn_path:
+            _draw_path(ax_ne, run)
+            drawn_path = True
+        ax_ne.plot(run.truth.v[:, 1], run.truth.v[:, 0], color=color, ls=ls, lw=1.4, label=f"{name}")
+        ax_ct.plot(run.truth.t, e, color=color, ls=ls, lw=1.2, label=f"{name}, RMS {rms:.2f} m")
+    ax_ne.set_xlabel("east [m]")
+    ax_ne.set_ylabel("north [m]")
+    ax_ne.set_aspect("equal", adjustable="datalim")
+    ax_ne.set_title("true tracks per constraint form (thesis Fig. 10.2a)")
+    _legend(ax_ne, fontsize=8)
+    ax_ct.axhline(0.0, color="k", lw=0.6)
+    ax_ct.set_ylabel("cross-track error [m]")
+    ax_ct.set_title("cross-track error (10.13) per constraint form (thesis Fig. 10.2b)")
+    _legend(ax_ct, fontsize=8, loc="upper right")
+    _finish_axes([ax_ct])
+    for f in (fig_ne, fig_ct):
+        f.tight_layout()
+    _save(fig_ne, out / "compare_ne_plane.png", cfg.dpi, report)
+    _save(fig_ct, out / "compare_cross_track.png", cfg.dpi, report)
+    return report
+
+
 def _fig_theta_rudder(run: PFRun, cfg: ReportConfig, out: Path, report: Report) -> None:
     """Fig. 10.3: path parameter theta (left) and rudder angle (right) with its bounds (10.2)."""
     from msv_model.mariner import Mariner
@@ -1082,7 +1183,7 @@ def pf_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
     """Draw the PF figures of Sec. 10.2 of a bag and compute its KPIs (:mod:`msv_tools.pf_analysis`).
 
     Figures: ``ne_plane.png`` (Fig. 10.2a), ``cross_track.png`` (10.2b), ``theta_rudder.png`` (10.3),
-    ``mpc_snapshots.png`` (10.4), ``culling.png`` (10.5).
+    ``mpc_snapshots.png`` (10.4), ``culling.png`` (10.5), ``ekf_states.png`` (10.6).
     """
     cfg = cfg or ReportConfig()
     path = Path(path)
@@ -1105,6 +1206,7 @@ def pf_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
     _fig_theta_rudder(run, cfg, out, report)
     _fig_snapshots(run, ais, kpis, cfg, out, report)
     _fig_culling(run, kpis, cfg, out, report)
+    _fig_ekf_states(run, cfg, out, report)
     report.notes.append(f"targets' true tracks from {truth_csv.name}")
     return report
 
@@ -1128,6 +1230,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="msv-report", description=__doc__.split("\n", 1)[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("bag", type=Path, help="a bag (directory or .mcap) recorded by msv-launch / msv-record")
+    ap.add_argument("--compare", type=Path, nargs="+", default=None, metavar="BAG",
+                    help="PF: further bags drawn with BAG in one north-east and one cross-track plot (Fig. 10.2), "
+                         "labelled by their recorded constraint form")
     ap.add_argument("-o", "--out", type=Path, default=None, help="figure directory (default: <bag stem>_report/)")
     ap.add_argument("--family", choices=[f.value for f in Family], default=None,
                     help="skip the detection (dp / pf)")
@@ -1150,8 +1255,15 @@ def main(argv: list[str] | None = None) -> int:
     if not opts.bag.exists():
         print(f"msv-report: {opts.bag}: no such file or directory", file=sys.stderr)
         return EXIT_BAD_BAG
+    for extra in opts.compare or []:
+        if not extra.exists():
+            print(f"msv-report: {extra}: no such file or directory", file=sys.stderr)
+            return EXIT_BAD_BAG
     try:
-        report = make_report(opts.bag, cfg, Family(opts.family) if opts.family else None)
+        if opts.compare:
+            report = compare_pf([opts.bag, *opts.compare], cfg)
+        else:
+            report = make_report(opts.bag, cfg, Family(opts.family) if opts.family else None)
     except ReportError as e:
         print(f"msv-report: {e}", file=sys.stderr)
         return EXIT_BAD_BAG
@@ -1170,8 +1282,8 @@ def main(argv: list[str] | None = None) -> int:
     return EXIT_OK
 
 
-__all__ = ["Family", "Report", "ReportConfig", "ReportError", "detect_family", "dp_report", "main", "make_report",
-           "ais_tracks", "pf_report"]
+__all__ = ["Family", "Report", "ReportConfig", "ReportError", "compare_pf", "detect_family", "dp_report", "main",
+           "make_report", "ais_tracks", "pf_report"]
 
 
 if __name__ == "__main__":

@@ -207,9 +207,11 @@ def _culling_view(t: float, i: int, pred: np.ndarray) -> CullingView:
                        radar_center=pred[0, :2], radar_range=1500.0)
 
 
-def write_pf_bag(path: Path, final_time: float = 60.0) -> dict[str, np.ndarray]:
-    """A fake but consistent PF run on the first leg: a Mariner 5 m sinusoidally east of the path, the two
-    TARGETS reported on ais/obstacles, an MPC prediction and diagnostics every 2 s."""
+def write_pf_bag(path: Path, final_time: float = 60.0, amplitude: float | None = None,
+                 form: str | None = None) -> dict[str, np.ndarray]:
+    """A fake but consistent PF run on the first leg: a Mariner 5 m (``amplitude``) sinusoidally east of the path,
+    the two TARGETS reported on ais/obstacles, an MPC prediction and diagnostics every 2 s; ``form`` recorded as
+    the msv_mpc parameter mpc.constraint_form."""
     from msv_ais_bridge.msg import marker_array
     from msv_ais_bridge.obstacles import Obstacle
     from msv_ais_bridge.tracks import footprint
@@ -217,17 +219,20 @@ def write_pf_bag(path: Path, final_time: float = 60.0) -> dict[str, np.ndarray]:
     u0, dt = 7.7, 0.1
     t = np.arange(0.0, final_time + dt / 2, dt)
     north = u0 * t
-    east = CTE_AMPLITUDE * np.sin(2 * np.pi * t / 30.0)
+    east = (CTE_AMPLITUDE if amplitude is None else amplitude) * np.sin(2 * np.pi * t / 30.0)
     rudder = np.radians(10.0) * np.sin(2 * np.pi * t / 30.0)
     theta, dual_b, dual_a = [], [], []
     with BagWriter(path) as w:
+        if form is not None:
+            w.add_run_parameters({"msv_mpc": {"mpc.constraint_form": form}})
         w.write("/msv/guidance/path", convert.path_msg(0.0, WAYPOINTS), 0)
         for k, tk in enumerate(t):
             tk = float(tk)
             ns = int(round(tk * 1e9))
             eta = np.array([north[k], east[k], 0.0])
             w.write("/msv/sim/ground_truth", convert.odometry_msg(tk, eta, np.array([u0, 0.0, 0.0])), ns)
-            w.write("/msv/estimator/odometry", convert.odometry_msg(tk, eta, np.array([u0, 0.0, 0.0])), ns)
+            P = np.diag([0.5, 0.5, 0.01, 0.1, 0.1, 0.002]) ** 2 * (1.0 + tk / 60.0)
+            w.write("/msv/estimator/odometry", convert.odometry_msg(tk, eta, np.array([u0, 0.0, 0.0]), P), ns)
             u = convert.actuators_msg(tk, rudder[k : k + 1], MARINER_ACTUATORS)
             w.write("/msv/allocation/actuators", u, ns)
             w.write("/msv/sim/actuators_applied", u, ns)
@@ -509,3 +514,56 @@ def test_disturbance_figure_has_the_filters_sigma_beside_the_smoothers(dp_bag, t
         assert np.all(np.asarray(ys) <= np.asarray(yf) * (1 + 1e-9))
         mid = tf.size // 2  # equal at the last step (RTS starts there), smaller before
         assert np.asarray(ys)[mid] < np.asarray(yf)[mid] and np.asarray(ys)[-1] == pytest.approx(np.asarray(yf)[-1])
+
+
+def test_pf_ekf_states_figure_draws_the_published_sigma(pf_bag, tmp_path, monkeypatch):
+    """Fig. 10.6: ekf_states.png holds the EKF's sigma as published in the odometry covariance."""
+    path, _ = pf_bag
+    figs = {}
+    real_save = report._save
+
+    def keep(fig, p, dpi, rep):
+        figs[p.name] = [(ln.get_label(), ln.get_xdata(), ln.get_ydata()) for ax in fig.axes for ln in ax.get_lines()]
+        real_save(fig, p, dpi, rep)
+
+    monkeypatch.setattr(report, "_save", keep)
+    report.make_report(path, report.ReportConfig(out_dir=tmp_path / "f", dpi=DPI, truth_csv=path.with_suffix(".csv")))
+    sig = [ln for ln in figs["ekf_states.png"] if ln[0] == "EKF σ = √P"]
+    assert len(sig) == 6
+    t = np.asarray(sig[0][1])
+    np.testing.assert_allclose(sig[0][2], 0.5 * np.sqrt(1.0 + t / 60.0), rtol=1e-9)  # x [m]
+    np.testing.assert_allclose(sig[2][2], np.degrees(0.01) * np.sqrt(1.0 + t / 60.0), rtol=1e-9)  # psi [deg]
+
+
+def test_compare_draws_each_form_with_its_caption_style(tmp_path, capsys, monkeypatch):
+    """Fig. 10.2: msv-report BAG --compare BAG...: one north-east and one cross-track plot, each run labelled by
+    its recorded constraint form and styled as the thesis's caption names it, with its RMS."""
+    bags = []
+    for form, amp in (("INDICATOR", 3.0), ("SIGNED_DISTANCE", 6.0)):
+        p = tmp_path / f"{form.lower()}.mcap"
+        write_pf_bag(p, final_time=30.0, amplitude=amp, form=form)
+        bags.append(p)
+    figs = {}
+    real_save = report._save
+
+    def keep(fig, p, dpi, rep):
+        figs[p.name] = [(ln.get_label(), ln.get_color(), ln.get_linestyle(), ln.get_ydata())
+                        for ax in fig.axes for ln in ax.get_lines()]
+        real_save(fig, p, dpi, rep)
+
+    monkeypatch.setattr(report, "_save", keep)
+    out = tmp_path / "cmp"
+    assert report.main([str(bags[0]), "--compare", str(bags[1]), "-o", str(out), "--dpi", str(DPI),
+                        "--truth", str(bags[0].with_suffix(".csv"))]) == report.EXIT_OK
+    text = capsys.readouterr().out
+    assert_pngs(out, ("compare_ne_plane.png", "compare_cross_track.png"))
+    ct = {ln[0].split(",")[0]: ln for ln in figs["compare_cross_track.png"] if "RMS" in str(ln[0])}
+    assert set(ct) == {"indicator", "signed distance (7.56)"}
+    assert ct["indicator"][1] == "tab:red" and ct["indicator"][2] == "-"
+    assert ct["signed distance (7.56)"][1] == "tab:purple" and ct["signed distance (7.56)"][2] == ":"
+    for name, amp in (("indicator", 3.0), ("signed distance (7.56)", 6.0)):
+        e = np.asarray(ct[name][3])
+        assert np.max(np.abs(e)) == pytest.approx(amp, rel=0.02)
+        assert f"{name}, RMS {np.sqrt(np.mean(e ** 2)):.2f} m" == ct[name][0]
+    assert "constraint form indicator, RMS cross-track" in text and "constraint form signed_distance" in text
+    assert report.main([str(bags[0]), "--compare", str(tmp_path / "missing.mcap")]) == report.EXIT_BAD_BAG
