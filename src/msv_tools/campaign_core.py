@@ -310,7 +310,7 @@ def dp_kpis(sc: scenarios.Scenario) -> dict[str, Any]:
     actuator bounds and rate limits, as the report does)."""
     from typing import cast
 
-    from msv_guidance.node import build_reference
+    from msv_guidance.config import build_reference
     from msv_model import CyberShip2
     from msv_tools.bag import Bag
     from msv_tools.dp_analysis import DPRun, Series, compute_kpis

@@ -23,7 +23,7 @@ from msv_allocation.core import Allocator
 from msv_controller.feedback_linearization import FeedbackLinearizationController, ReferencePoint, saturate
 from msv_estimator.estimator import Estimator
 from msv_estimator.models import Channel
-from msv_guidance.node import build_reference
+from msv_guidance.config import build_reference
 from msv_model import CyberShip2
 from msv_sim.config import build_plant
 from msv_tools import scenario as scenarios

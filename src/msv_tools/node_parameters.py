@@ -38,7 +38,7 @@ def _estimator(given: Mapping[str, Any]) -> list[ParameterSet]:
 
 
 def _guidance(given: Mapping[str, Any]) -> list[ParameterSet]:
-    from msv_guidance.node import GuidanceNodeConfig, validate_config
+    from msv_guidance.config import GuidanceNodeConfig, validate_config
 
     return [ParameterSet(GuidanceNodeConfig(), validate_config)]
 

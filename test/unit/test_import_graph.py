@@ -157,3 +157,14 @@ def test_the_checker_sees_a_violation() -> None:
     assert _violation("msv_sim.node", "msv_estimator") is None
     assert _violation("msv_tools.report", "msv_estimator") is None
     assert _violation("msv_nlp.problem", "msv_model") is None
+
+
+def test_the_in_process_runners_do_not_load_rclpy() -> None:
+    """The ROS-free runners (DP loop, campaigns) build their cores from configs that live outside node modules."""
+    import subprocess
+    import sys
+
+    code = ("import sys, msv_tools.inprocess, msv_tools.campaign_core; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'rclpy'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[]", f"loaded by the in-process runners: {out}"
