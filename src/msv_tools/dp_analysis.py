@@ -6,6 +6,7 @@ thing the same way.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -262,6 +263,7 @@ class DPKpis:
     max_rate_ratio: float  # max |du/dt| / rate_max of u_cmd (<= 1 inside the rate limits)
     sim_time: float
     real_time_factor: float  # from the simulator's diagnostics (nan if absent)
+    designed: DesignedResponse | None = None  # deviation from Tab. 9.2's designed error response
 
     def lines(self) -> list[str]:
         def fmt(t: float) -> str:
@@ -278,7 +280,78 @@ class DPKpis:
             f"actuators: max bound violation {self.max_bound_violation:.3g}, max rate / limit "
             f"{self.max_rate_ratio:.3f}",
             f"simulated {self.sim_time:.2f} s, real-time factor {self.real_time_factor:.2f}",
+            *([] if self.designed is None else self.designed.lines()),
         ]
+
+
+#: closed-loop poles of the x, y, psi error dynamics (Tab. 9.2), as msv_controller's defaults
+TAB_9_2_POLES = ((-0.2, -0.2), (-0.2, -0.2), (-0.6, -0.7))
+
+
+@dataclass
+class DesignedResponse:
+    """The pose error against the designed linear error response e_ddot + p1 e_dot + p0 e = 0 (6.12) of the
+    poles, per DOF [x, y, psi]: RMS of (e - e_designed) in % of the run's initial error |e_i(0)|, with the designed
+    response started from the true e, e_dot (NED) at t = 0 (whole run) and again at the end of the first
+    actuator-rate-limited phase (the first contiguous stretch from the start in which some actuator command moves
+    at its rate limit), where the linear design can first be followed."""
+
+    phase_end: float  # s
+    whole: np.ndarray  # (3,) %
+    after_phase: np.ndarray  # (3,) %
+
+    def lines(self) -> list[str]:
+        return [f"designed error response (Tab. 9.2 poles), RMS deviation in % of the initial error [x y psi]: "
+                f"whole run {' / '.join(f'{v:.2f}' for v in self.whole)} %, from the end of the first "
+                f"rate-limited phase (t = {self.phase_end:.2f} s) {' / '.join(f'{v:.2f}' for v in self.after_phase)} %"]
+
+
+def designed_response(truth: Series, target: np.ndarray, u_cmd: Series, u_rate_max: np.ndarray,
+                      poles: Sequence[tuple[float, float]] = TAB_9_2_POLES) -> DesignedResponse | None:
+    """:class:`DesignedResponse` of a run (None without ground truth or commands)."""
+    from scipy.linalg import expm
+
+    if truth.t.size < 3 or u_cmd.t.size < 3:
+        return None
+    t, x = truth.t, truth.v
+    e = x[:, :3] - np.asarray(target, dtype=float)
+    e[:, 2] = np.asarray(wrap_angle(e[:, 2]))
+    c, s_ = np.cos(x[:, 2]), np.sin(x[:, 2])
+    edot = np.column_stack([c * x[:, 3] - s_ * x[:, 4], s_ * x[:, 3] + c * x[:, 4], x[:, 5]])  # eta_dot = R nu
+    dt = np.diff(u_cmd.t)
+    ok = dt > 0
+    rates = np.zeros((u_cmd.t.size - 1, u_cmd.v.shape[1]))
+    rates[ok] = np.abs(np.diff(u_cmd.v, axis=0))[ok] / dt[ok, None]
+    limited = np.any(rates >= 0.999 * np.asarray(u_rate_max), axis=1)
+    k = int(np.argmax(limited)) if limited.any() else 0
+    while k < limited.size and limited[k]:
+        k += 1
+    phase_end = float(u_cmd.t[min(k, u_cmd.t.size - 1)])
+    k_truth = int(np.searchsorted(t, phase_end))
+
+    def deviation(k0: int) -> np.ndarray:
+        out = np.full(3, np.nan)
+        if k0 >= t.size - 1:
+            return out
+        tt = t[k0:] - t[k0]
+        for i, p in enumerate(poles):
+            p0, p1 = float(p[0] * p[1]), float(-(p[0] + p[1]))
+            A = np.array([[0.0, 1.0], [-p0, -p1]])
+            h_last, Phi = float("nan"), np.eye(2)
+            z = np.array([e[k0, i], edot[k0, i]])
+            des = np.empty(tt.size)
+            des[0] = z[0]
+            for j in range(1, tt.size):  # exact on any grid: z(t_j) = expm(A (t_j - t_{j-1})) z(t_{j-1})
+                h = round(float(tt[j] - tt[j - 1]), 9)  # the grid's float noise must not recompute expm
+                if h != h_last:
+                    Phi, h_last = expm(A * h), h
+                z = Phi @ z
+                des[j] = z[0]
+            scale = abs(e[0, i])
+            out[i] = 100.0 * float(np.sqrt(np.mean((e[k0:, i] - des) ** 2))) / scale if scale > 0 else np.nan
+        return out
+
+    return DesignedResponse(phase_end, deviation(0), deviation(k_truth))
 
 
 def convergence_time(t: np.ndarray, err: np.ndarray, tol: float) -> float:
@@ -320,6 +393,8 @@ def compute_kpis(run: DPRun, target: np.ndarray | None = None, u_min: np.ndarray
             rates = np.abs(np.diff(u, axis=0))[ok] / dt[ok, None]
             rate_ratio = float(np.max(rates / u_rate_max)) if rates.size else 0.0
     rtf = run.diag_series("msv_sim", "real_time_factor")
+    designed = designed_response(run.truth, target, run.u_cmd, np.asarray(u_rate_max)) \
+        if u_rate_max is not None else None
     return DPKpis(
         final_position_error=float(pos_err[-1]),
         final_heading_error=float(abs(head_err[-1])),
@@ -332,4 +407,5 @@ def compute_kpis(run: DPRun, target: np.ndarray | None = None, u_min: np.ndarray
         max_rate_ratio=rate_ratio,
         sim_time=float(t[-1]),
         real_time_factor=float(rtf.v[-1]) if rtf.v.size else float("nan"),
+        designed=designed,
     )
