@@ -297,6 +297,7 @@ class Smoothed:
     idx_d: slice | None
     idx_wind: slice | None
     std_filtered: np.ndarray | None = None  # (N, n) sqrt(diag P) of the re-run filter (every filter step)
+    p_inf_ratio: np.ndarray | None = None  # sqrt(diag P / diag P_inf) at the re-run's end (Sec. 9.2.1)
 
 
 def _smooth(path: Path, report: Report, bag: Bag) -> Smoothed | None:
@@ -313,7 +314,20 @@ def _smooth(path: Path, report: Report, bag: Bag) -> Smoothed | None:
         return None
     std = np.sqrt(np.clip(np.diagonal(res.P, axis1=1, axis2=2), 0.0, None))
     std_f = np.sqrt(np.clip(np.diagonal(res.P_filtered, axis1=1, axis2=2), 0.0, None))
-    return Smoothed(res.t, res.x, std, res.x_filtered, est.model.idx_d, est.model.idx_wind, std_f)
+    ratio = None
+    try:  # P -> P_inf: the re-run's final P against the Riccati steady state at its final estimate
+        from msv_estimator.models import Channel
+        from msv_tools.consistency import riccati_steady_state
+
+        f = est.filter
+        if f is not None and Channel.POSE in f.channels and len(est.channels) == 1:
+            steps = max(1, int(round(est.cfg.dt_y / est.cfg.dt_ekf)))
+            P_inf = riccati_steady_state(est.model, f.x, est.u_applied, est.cfg.dt_ekf, steps,
+                                         f.channels[Channel.POSE].R)
+            ratio = np.sqrt(np.diag(f.P) / np.diag(P_inf))
+    except Exception as e:  # noqa: BLE001 (a DARE without a solution is a note, not a failed report)
+        report.notes.append(f"P -> P_inf check not done: {type(e).__name__}: {e}")
+    return Smoothed(res.t, res.x, std, res.x_filtered, est.model.idx_d, est.model.idx_wind, std_f, ratio)
 
 
 def _smoothed_wind_ned(sm: Smoothed) -> np.ndarray | None:
@@ -662,6 +676,10 @@ def dp_report(path: str | Path, cfg: ReportConfig | None = None) -> Report:
             rs = np.sqrt(np.mean(e_s[keep] ** 2, axis=0))
             report.lines.append(f"RMS error re-run filter / RTS smoother (t >= {t_skip:g} s) [x y psi u v r]: "
                                 + " ".join(f"{a:.4f}/{b:.4f}" for a, b in zip(rf, rs, strict=True)))
+        if sm.p_inf_ratio is not None:
+            report.lines.append("P -> P_inf (Sec. 9.2.1; scipy.linalg.solve_discrete_are at the final estimate, the "
+                                "last adaptive R): sqrt(diag P / diag P_inf) at the end = "
+                                + " ".join(f"{v:.3f}" for v in sm.p_inf_ratio))
     _fig_states(run, ref, sm, cfg, out, report)
     _fig_estimation_error(run, sm, cfg, out, report)
     _fig_disturbances(run, sm, cfg, out, report)

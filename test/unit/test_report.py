@@ -119,6 +119,10 @@ def test_dp_report_writes_figures_and_prints_kpis(dp_bag, tmp_path, capsys):
     # ... whose final position error is the simulated truth's distance to eta* (reference value)
     assert f"position {np.hypot(*(x[-1, :2] - TARGET[:2])):.4f} m" in text
     assert "RMS error re-run filter / RTS smoother" in text and "RTS smoother not drawn" not in text
+    ratio = re.search(r"sqrt\(diag P / diag P_inf\) at the end = (.*)", text)
+    assert ratio is not None
+    values = [float(v) for v in ratio.group(1).split()]
+    assert len(values) == 9 and all(0.0 < v < 10.0 for v in values)  # 2 s: not yet at the steady state
     assert "adaptive R (last of " in text and "1 Hz diagnostics samples" in text and "/0.0500" in text
     assert "adaptive_r.png from the 1 Hz diagnostics: the bag has no estimator/updates" in text
     assert "NIS per update: no estimator/updates recorded" in text
