@@ -167,7 +167,7 @@ def main() -> int:
         "",
         f"Client: {counts['messages']} messages, {counts['bytes'] / 1e6:.1f} MB over {segs} connected segments. "
         f"Ratio client / no client: median {med[1] / med[0]:.2f}, p99 {p99[1] / p99[0]:.2f}. Without a client the "
-        "bridge holds no ROS subscription (test/integration/test_guidance_node.py checks it on the graph), so the "
+        "bridge holds no ROS subscription (test/integration/test_guidance_graph.py checks it on the graph), so the "
         "loop's publishers have no extra reader.",
         "",
         f"`scripts/bench_foxglove.py --duration {a.duration:g} --segment {a.segment:g} --domain-id {a.domain_id}`; "
