@@ -52,11 +52,15 @@ KNOWN_KEYS = {"name", "scenario", "scenarios", "runner", "seeds", "duration", "s
 ESTIMATOR_SEED_OFFSET = 1000
 CONFIDENCE = 0.95
 
+# NEES / NIS of the DP estimator (msv_tools.consistency: time means after its T_MIN and fractions of samples in
+# the 95 % chi-square band); nees_ext only for the lumped model
+CONSISTENCY_KPIS = tuple(f"{q}_{w}" for q in ("nees_pose", "nees_velocity", "nees_state", "nees_ext", "nis")
+                         for w in ("mean", "in_band"))
 # KPI columns per scenario family (the analyses' KPIs; see dp_kpis / pf_kpis)
 DP_KPIS = ("final_position_error", "final_heading_error", "position_convergence_time",
            "heading_convergence_time", "rms_est_x", "rms_est_y", "rms_est_psi", "rms_est_u", "rms_est_v",
            "rms_est_r", "max_bound_violation", "max_rate_ratio", "final_x", "final_y", "final_psi", "sim_time",
-           "real_time_factor")
+           "real_time_factor", *CONSISTENCY_KPIS)
 PF_KPIS = ("rms_cross_track", "rms_cross_track_estimate", "max_abs_cross_track", "min_signed_distance",
            "collision", "closest_t", "solves", "fallbacks", "rudder_max_ratio", "rudder_rate_ratio", "final_x",
            "final_y", "final_psi", "sim_time", "real_time_factor")
@@ -307,16 +311,19 @@ class _NoBag:
 def dp_kpis(sc: scenarios.Scenario) -> dict[str, Any]:
     """Run a DP scenario in process (:func:`msv_tools.inprocess.run_inprocess`) and compute the KPIs of
     :func:`msv_tools.dp_analysis.compute_kpis` (against the set-point at the final time, with the vessel's
-    actuator bounds and rate limits, as the report does)."""
+    actuator bounds and rate limits, as the report does), and the estimator's NEES / NIS of
+    :func:`msv_tools.consistency.run_consistency` from the same run (its observer samples the estimator)."""
     from typing import cast
 
     from msv_guidance.config import build_reference
     from msv_model import CyberShip2
     from msv_tools.bag import Bag
+    from msv_tools.consistency import consistency_of, sampler
     from msv_tools.dp_analysis import DPRun, Series, compute_kpis
     from msv_tools.inprocess import run_inprocess
 
-    r = run_inprocess(sc)
+    sampled = sampler()  # NEES / NIS read from the same run (msv_tools.consistency.run_consistency's figures)
+    r = run_inprocess(sc, observer=sampled)
     vessel = CyberShip2(sc.config("msv_controller").vessel)
     target = np.asarray(build_reference(sc.config("msv_guidance")).evaluate(float(r.t[-1]))[0], dtype=float)[:3]
     empty = Series.empty(6)
@@ -336,6 +343,7 @@ def dp_kpis(sc: scenarios.Scenario) -> dict[str, Any]:
     for name, v in zip(("x", "y", "psi", "u", "v", "r"), k.rms_estimation_error, strict=True):
         out[f"rms_est_{name}"] = float(v)
     out.update(final_x=float(r.x[-1, 0]), final_y=float(r.x[-1, 1]), final_psi=float(r.x[-1, 2]))
+    out.update(consistency_of(sampled).row())
     return out
 
 

@@ -240,6 +240,18 @@ def run_consistency(scenario: Any, overrides: Mapping[str, Mapping[str, Any]] | 
     sc = scenarios.load_scenario(scenario, ov, duration=duration)
     s = _Sampler()
     run_inprocess(sc, duration, observer=s)
+    return consistency_of(s, mismatch_spans)
+
+
+def sampler() -> _Sampler:
+    """A new observer for :func:`msv_tools.inprocess.run_inprocess`; :func:`consistency_of` turns what it read
+    into a :class:`ConsistencyRun` (so a caller that runs the loop itself, e.g. a campaign run, needs no
+    second simulation)."""
+    return _Sampler()
+
+
+def consistency_of(s: _Sampler, mismatch_spans: Sequence[tuple[float, float]] = ()) -> ConsistencyRun:
+    """The NEES / NIS quantities of a run sampled by ``s`` (see :func:`run_consistency`)."""
     t = np.asarray(s.t)
     x, xh, P = np.asarray(s.x), np.asarray(s.x_hat), np.asarray(s.P)
     e = state_error(xh[:, :6], x)

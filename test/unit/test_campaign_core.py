@@ -168,3 +168,24 @@ def test_repeat_command_of_a_row_runs_the_same_run() -> None:
     assert argv[:4] == ["python", "-m", "msv_tools.campaign", "--one"]
     assert argv[argv.index("--set") + 1] == "msv_sim.pose_std=[0.1, 0.1, 0.1]"
     assert argv[argv.index("--duration") + 1] == "2"
+
+
+def test_dp_row_carries_the_consistency_figures_of_the_same_run() -> None:
+    """NEES / NIS in a DP row come from the run itself (the in-process loop's observer) and equal
+    msv_tools.consistency.run_consistency's for the same seed and overrides; the loop's results do not change."""
+    from msv_tools.consistency import run_consistency
+
+    spec = core.RunSpec(campaign="t", scenario="dp_lumped", runner="inprocess", seed=3, cell="-",
+                        overrides=("msv_sim.wind_speed=2.5",), duration=6.0, version="t")
+    row = core.execute_run(spec)
+    assert row["status"] == "ok", row["error"]
+    ref = run_consistency("dp_lumped", {"msv_sim": {"wind_speed": 2.5}}, seed=3, duration=6.0).row()
+    assert set(ref) == set(core.CONSISTENCY_KPIS)  # lumped model: nees_ext too
+    for k, v in ref.items():
+        assert np.isfinite(v), k  # 6 s > T_MIN: every figure has samples
+        assert row[k] == v, (k, row[k], v)
+    other = core.execute_run(core.RunSpec(**{**spec.__dict__, "seed": 4}))
+    assert other["nis_mean"] != row["nis_mean"]  # the seed reaches the figures
+    direct = run_inprocess(scenarios.load_scenario(
+        "dp_lumped", {"msv_sim": {"wind_speed": 2.5}, "msv_estimator": {"seed": 1003}}, duration=6.0, seed=3))
+    assert row["final_x"] == float(direct.x[-1, 0])  # sampling does not disturb the run
