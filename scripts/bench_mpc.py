@@ -27,7 +27,6 @@ from typing import Any
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from msv_ais_bridge.obstacles import Obstacle
 from msv_ais_bridge.traffic import DATA_DIR, PF_KIEL_START, PF_KIEL_WAYPOINTS, truth_tracks
 from msv_controller.collision import ConstraintForm
 from msv_controller.culling import FACE_RULES
@@ -35,6 +34,7 @@ from msv_controller.geometry import signed_distance, transform_points
 from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC
 from msv_guidance.path import WaypointPath
 from msv_model.frames import geodetic_to_ned
+from msv_model.obstacles import Obstacle
 from msv_tools.benchmarks import emit_section, machine_line
 
 

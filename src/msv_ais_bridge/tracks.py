@@ -4,7 +4,7 @@ The thesis (Sec. 10.2) predicts each obstacle from "its currently observed headi
 observed speed within the last minute of AIS data transmission if that particular vessel lies in the
 simulated radar range of the controlled vessel for that amount of time. Otherwise, the speed is estimated
 based on the most recent transmitted data". :meth:`Tracker.snapshot` implements exactly that, and returns
-:class:`~msv_ais_bridge.obstacles.Obstacle` objects in the local NED frame about the scenario origin.
+:class:`~msv_model.obstacles.Obstacle` objects in the local NED frame about the scenario origin.
 
 Per report the tracker does O(1) work and no coordinate conversion (AIS rates can be thousands of
 sentences per second); the geodetic → NED conversion runs vectorised over all targets in each snapshot.
@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from msv_ais_bridge.decode import DropReason, PositionReport, Report, StaticReport
-from msv_ais_bridge.obstacles import Obstacle
 from msv_model.frames import geodetic_to_ned
+from msv_model.obstacles import Obstacle
 
 
 @dataclass(frozen=True)

@@ -402,7 +402,7 @@ class TruthTrack:
 
     def polygon_at(self, t: float) -> np.ndarray:
         """True footprint in NED at ``t``, shape (n, 2), m."""
-        from msv_ais_bridge.obstacles import polygon_world
+        from msv_model.obstacles import polygon_world
 
         p, psi = self.pose(t)
         return polygon_world(p, psi, self.polygon)

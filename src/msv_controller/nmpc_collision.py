@@ -7,7 +7,7 @@ Glue between :mod:`msv_controller.nmpc` and the dual constraints of :mod:`msv_co
   on it could not be influenced); AIS targets are assigned to slots by MMSI so that an obstacle keeps its slot
   (and its shifted dual warm start) between iterations; more targets than slots: the closest are kept;
 - each obstacle is moved along its predicted track (linear prediction, Sec. 10.2:
-  :func:`msv_ais_bridge.obstacles.predict_polygons`) to the stage times ``t_i + k dt``;
+  :func:`msv_model.obstacles.predict_polygons`) to the stage times ``t_i + k dt``;
 - culling (7.57)-(7.61) fixes dual variables at zero through their bounds; the NLP is never rebuilt;
 - the collision row of each stage/obstacle pair is softened by a slack ``s >= 0`` (``CollisionConfig.soft``),
   weighted in the cost by ``S`` (10.5) plus an optional exact (L1) penalty.
@@ -24,7 +24,6 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from msv_ais_bridge.obstacles import Obstacle, predict
 from msv_controller.collision import (
     CollisionConfig,
     CollisionConstraintSet,
@@ -37,6 +36,7 @@ from msv_controller.culling import FACE_RULES, CullingConfig, CullingResult, cul
 from msv_controller.culling_view import CullingView, culling_view
 from msv_controller.geometry import ConvexPolygon, rotation
 from msv_model.fastcall import BufferedFunction
+from msv_model.obstacles import Obstacle, predict
 
 log = logging.getLogger(__name__)
 

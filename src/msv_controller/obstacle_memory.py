@@ -11,7 +11,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from msv_ais_bridge.obstacles import Obstacle
+from msv_model.obstacles import Obstacle
 
 HISTORY = 8  # reports kept per target for the report delay
 

@@ -704,7 +704,7 @@ class AisTrack:
     mmsi: int
     t: np.ndarray  # (K,) report times [s]
     position: np.ndarray  # (K, 2) [north, east] [m]
-    reports: list[Any]  # (K,) msv_ais_bridge.obstacles.Obstacle
+    reports: list[Any]  # (K,) msv_model.obstacles.Obstacle
 
     def latest(self, t: float, timeout: float) -> Any | None:
         """The last report at or before ``t`` if not older than ``timeout`` [s], else None."""
@@ -1089,9 +1089,9 @@ def _fig_snapshots(run: PFRun, ais: dict[int, AisTrack], kpis: PFKpis, cfg: Repo
     """Fig. 10.4: MPC iterations with the predicted vessel positions and the targets' predicted positions, and,
     where the bag has ``controller/culling``, the faces the NLP got and those culled per rule, the reference
     path points p(theta_k) and the radar range."""
-    from msv_ais_bridge.obstacles import polygon_world, predict
     from msv_controller.geometry import transform_points
     from msv_model.mariner import Mariner
+    from msv_model.obstacles import polygon_world, predict
 
     hull = np.asarray(Mariner().geometry.footprint, dtype=float)
     n = len(run.predictions)

@@ -159,7 +159,7 @@ def test_marker_array_layout_and_inverse() -> None:
     c, s = math.cos(yaw), math.sin(yaw)
     world_enu = np.array([[fp.pose.position.x + c * p.x - s * p.y, fp.pose.position.y + s * p.x + c * p.y]
                           for p in fp.points[:-1]])
-    from msv_ais_bridge.obstacles import polygon_world
+    from msv_model.obstacles import polygon_world
 
     assert world_enu == pytest.approx(polygon_world(obs[0].position, obs[0].heading, obs[0].polygon)[:, ::-1])
     from rclpy.serialization import deserialize_message, serialize_message

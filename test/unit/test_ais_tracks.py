@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from msv_ais_bridge.decode import KNOT, DropReason, PositionReport, StaticReport
-from msv_ais_bridge.obstacles import Obstacle, PredictionDirection, polygon_world, predict, predict_polygons
 from msv_ais_bridge.tracks import Tracker, TrackerConfig, footprint
 from msv_model.frames import ned_to_geodetic
+from msv_model.obstacles import Obstacle, PredictionDirection, polygon_world, predict, predict_polygons
 
 ORIGIN = (54.36658, 10.13914)
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from msv_ais_bridge.obstacles import Obstacle, polygon_world
 from msv_controller.culling_msg import culling_markers, culling_view_from_markers
 from msv_controller.culling_view import OBSTACLE_OUTCOMES, VESSEL_OUTCOMES, culling_view
 from msv_controller.nmpc import MPCStatus, NMPCConfig, PathFollowingNMPC
 from msv_guidance.path import WaypointPath
+from msv_model.obstacles import Obstacle, polygon_world
 from msv_ros.convert import MessageError
 
 STRAIGHT = WaypointPath.from_waypoints([[0.0, 0.0], [5000.0, 0.0]])  # due north

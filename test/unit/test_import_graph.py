@@ -54,8 +54,6 @@ GLUE_MODULES = {
 
 # (importing module, imported package): the rule it breaks and where it belongs. Remove an entry with its fix.
 KNOWN: dict[tuple[str, str], str] = {
-    ("msv_controller.nmpc_collision", "msv_ais_bridge"): "core to core: Obstacle is a vessel-world type (msv_model)",
-    ("msv_controller.obstacle_memory", "msv_ais_bridge"): "core to core: Obstacle is a vessel-world type (msv_model)",
     ("msv_controller.nmpc", "msv_guidance"): "core to core: the waypoint path the NMPC follows",
 }
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from msv_ais_bridge.obstacles import Obstacle
 from msv_controller.nmpc import USABLE, NMPCConfig, PathFollowingNMPC
 from msv_guidance.path import WaypointPath
+from msv_model.obstacles import Obstacle
 
 STRAIGHT = WaypointPath.from_waypoints([[0.0, 0.0], [5000.0, 0.0]])
 HULL = np.array([[40.0, 0.0], [30.0, 7.0], [-40.0, 7.0], [-40.0, -7.0], [30.0, -7.0]])

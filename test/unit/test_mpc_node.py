@@ -131,7 +131,7 @@ def test_obstacle_delay_uses_the_newest_report_old_enough(rclpy_context) -> None
     """obstacle_delay: a solve at t sees per target its newest report stamped <= t - delay (lockstep
     reproducibility: independent of when the bridge's last snapshot arrived)."""
     from msv_ais_bridge.msg import marker_array
-    from msv_ais_bridge.obstacles import Obstacle
+    from msv_model.obstacles import Obstacle
 
     h = Harness(rclpy_context, [Parameter("obstacle_delay", value=2.0)])
     try:
@@ -217,8 +217,8 @@ def test_culling_markers_per_solve_while_subscribed(harness) -> None:
     from visualization_msgs.msg import MarkerArray
 
     from msv_ais_bridge.msg import marker_array
-    from msv_ais_bridge.obstacles import Obstacle
     from msv_controller.culling_msg import culling_view_from_markers
+    from msv_model.obstacles import Obstacle
 
     harness.send_path([[0.0, 0.0], [5000.0, 0.0]])
     box = np.array([[50.0, 10.0], [50.0, -10.0], [-50.0, -10.0], [-50.0, 10.0]])

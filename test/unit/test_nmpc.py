@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from msv_ais_bridge.obstacles import Obstacle, predict_polygons
 from msv_controller.geometry import signed_distance, transform_points
 from msv_controller.nmpc import MPCStatus, NMPCConfig, PathFollowingNMPC
 from msv_guidance.path import WaypointPath
+from msv_model.obstacles import Obstacle, predict_polygons
 
 # Solves here check what the plan satisfies, not how fast it is found (scripts/bench_mpc.py measures that): a
 # budget a loaded 2-core CI machine cannot exhaust, so the iteration limit is what ends a solve.
@@ -604,9 +604,9 @@ def test_compiled_nlp_falls_back_without_a_compiler(tmp_path, monkeypatch: pytes
 def test_obstacle_track_is_the_footprint_posed_at_each_predicted_position() -> None:
     """The NLP's obstacle at each stage: the footprint's hull (body frame) posed with the obstacle's heading at the
     predicted position (7.2)-(7.3), the same polygon as the AIS bridge's predicted footprint."""
-    from msv_ais_bridge.obstacles import predict
     from msv_controller.geometry import ConvexPolygon
     from msv_controller.nmpc_collision import obstacle_track
+    from msv_model.obstacles import predict
 
     rng = np.random.default_rng(4)
     for _ in range(5):

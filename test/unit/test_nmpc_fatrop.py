@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from msv_ais_bridge.obstacles import Obstacle
 from msv_controller import nmpc_stagewise
 from msv_controller.nmpc import MPCStatus, NMPCConfig, PathFollowingNMPC
 from msv_guidance.path import WaypointPath
+from msv_model.obstacles import Obstacle
 
 TEST_BUDGET = 20.0  # s: the iteration limit ends a solve, not a loaded CI machine (as in test_nmpc.py)
 STRAIGHT = WaypointPath.from_waypoints([[0.0, 0.0], [5000.0, 0.0]])

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from msv_ais_bridge.obstacles import Obstacle
 from msv_controller.obstacle_memory import HISTORY, ObstacleMemory
+from msv_model.obstacles import Obstacle
 
 HULL = np.array([[10.0, 0.0], [-10.0, 4.0], [-10.0, -4.0]])
 

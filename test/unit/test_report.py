@@ -217,8 +217,8 @@ def write_pf_bag(path: Path, final_time: float = 60.0, amplitude: float | None =
     the two TARGETS reported on ais/obstacles, an MPC prediction and diagnostics every 2 s; ``form`` recorded as
     the msv_mpc parameter mpc.constraint_form."""
     from msv_ais_bridge.msg import marker_array
-    from msv_ais_bridge.obstacles import Obstacle
     from msv_ais_bridge.tracks import footprint
+    from msv_model.obstacles import Obstacle
 
     u0, dt = 7.7, 0.1
     t = np.arange(0.0, final_time + dt / 2, dt)
