@@ -34,7 +34,7 @@ from msv_allocation.config import AllocationConfig, validate
 from msv_allocation.nonlinear import NonlinearAllocation
 from msv_allocation.qp import LinearizedQP, allocation_cost
 from msv_model.cybership2 import CyberShip2
-from msv_model.fastcall import BufferedFunction
+from msv_numeric.fastcall import BufferedFunction
 
 
 class AllocationInputError(ValueError):

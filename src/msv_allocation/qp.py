@@ -41,7 +41,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from msv_model.fastcall import BufferedFunction
+from msv_numeric.fastcall import BufferedFunction
 
 _SOLVED = (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 _SOLVED_VALUES = frozenset(int(s) for s in _SOLVED)

@@ -53,7 +53,7 @@ import numpy as np
 
 from msv_model.base import rotation_ca
 from msv_model.cybership2 import CyberShip2
-from msv_model.fastcall import BufferedFunction
+from msv_numeric.fastcall import BufferedFunction
 
 
 def _drotation_ca(psi: ca.SX) -> ca.SX:

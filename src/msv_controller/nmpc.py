@@ -53,8 +53,8 @@ from msv_controller.nlp_compile import compiled_nlpsol
 from msv_controller.nmpc_collision import CollisionBlock, shift_stages
 from msv_controller.nmpc_stagewise import StagewiseSolver
 from msv_guidance.path import SEG_PARAMS, PathWindow, WaypointPath, path_error_ca, path_point_ca, timing_law
-from msv_model.fastcall import BufferedSolver
 from msv_model.mariner import Mariner
+from msv_numeric.fastcall import BufferedSolver
 
 log = logging.getLogger(__name__)
 
@@ -779,7 +779,7 @@ class PathFollowingNMPC:
 
     def _nlpsol(self, name: str, nlp: dict[str, Any], warm: bool = False) -> BufferedSolver:
         """IPOPT on ``nlp``: its functions compiled (``compiled_nlp_dir``), else evaluated by CasADi's SX VM;
-        called on numpy buffers (:class:`msv_model.fastcall.BufferedSolver`: the same solve without the DM
+        called on numpy buffers (:class:`msv_numeric.fastcall.BufferedSolver`: the same solve without the DM
         conversion of each argument and result, 0.5-1 ms per solve).
 
         The objective and constraints go through CasADi's common subexpression elimination first (``ca.cse``):

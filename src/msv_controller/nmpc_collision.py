@@ -35,8 +35,8 @@ from msv_controller.collision import (
 from msv_controller.culling import FACE_RULES, CullingConfig, CullingResult, cull, input_sequences
 from msv_controller.culling_view import CullingView, culling_view
 from msv_controller.geometry import ConvexPolygon, rotation
-from msv_model.fastcall import BufferedFunction
 from msv_model.obstacles import Obstacle, predict
+from msv_numeric.fastcall import BufferedFunction
 
 log = logging.getLogger(__name__)
 

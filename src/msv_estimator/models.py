@@ -42,8 +42,8 @@ from msv_estimator.config import EstimatorConfig, ModelKind
 from msv_model import wind
 from msv_model.base import rotation_ca
 from msv_model.cybership2 import CyberShip2
-from msv_model.fastcall import BufferedFunction
 from msv_model.frames import wrap_angle
+from msv_numeric.fastcall import BufferedFunction
 
 
 class Channel(enum.Enum):

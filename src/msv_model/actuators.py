@@ -17,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from msv_model.base import VesselModel
-from msv_model.fastcall import BufferedFunction
+from msv_numeric.fastcall import BufferedFunction
 
 
 def limited_ca(model: VesselModel, u: Any, u_cmd: Any, dt: Any) -> Any:

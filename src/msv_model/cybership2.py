@@ -24,8 +24,8 @@ import numpy as np
 
 from msv_model import propulsion, wind
 from msv_model.base import rotation_ca
-from msv_model.fastcall import BufferedFunction
 from msv_model.params import CyberShip2Params, load_cybership2
+from msv_numeric.fastcall import BufferedFunction
 
 ACTUATOR_NAMES = ("propeller_port", "rudder_port", "propeller_starboard", "rudder_starboard", "tunnel_bow")
 
@@ -141,7 +141,7 @@ class CyberShip2:
         self.C_fun = ca.Function("C", [x], [self.C_ca(nu)])
         self.D_fun = ca.Function("D", [x], [self.D_ca(nu)])
         self.tau_wind = ca.Function("tau_wind", [x, Vw, bw], [self.wind_force_ca(x, Vw, bw)])
-        # numeric evaluation through preallocated buffers (msv_model.fastcall): ~3 us instead of ~70 us a call
+        # numeric evaluation through preallocated buffers (msv_numeric.fastcall): ~3 us instead of ~70 us a call
         self._num = {name: BufferedFunction(getattr(self, name))
                      for name in ("f", "f_tau", "g", "dg_du", "C_fun", "D_fun", "tau_wind")}
 

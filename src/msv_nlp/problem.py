@@ -16,7 +16,7 @@ from typing import Any, NamedTuple
 import casadi as ca
 import numpy as np
 
-from msv_model.fastcall import BufferedFunction
+from msv_numeric.fastcall import BufferedFunction
 
 #: a CasADi SX or MX expression (typed as Any: CasADi's stubs cannot express the SX/MX-generic code here)
 Symbolic = Any

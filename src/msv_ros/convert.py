@@ -43,7 +43,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker
 
 from msv_model import frames
-from msv_model.fastcall import all_finite
+from msv_numeric.fastcall import all_finite
 
 MAP_FRAME = "map"
 BODY_FRAME = "base_link"

@@ -22,10 +22,10 @@ import numpy as np
 
 from msv_model.actuators import limited_ca, within_bounds
 from msv_model.base import VesselModel, rotation_ca
-from msv_model.fastcall import BufferedFunction
 from msv_model.frames import wrap_angle
 from msv_model.integrators import rk4_step
 from msv_model.wind import apparent_wind
+from msv_numeric.fastcall import BufferedFunction
 
 
 class WindMode(enum.Enum):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from msv_model import CyberShip2
-from msv_model.fastcall import BufferedFunction, BufferedSolver
+from msv_numeric.fastcall import BufferedFunction, BufferedSolver
 
 
 def test_equals_plain_call_on_the_model() -> None:
@@ -65,7 +65,7 @@ def test_buffered_solver_equals_the_keyword_call_of_an_nlpsol() -> None:
 
 def test_all_finite_is_numpys_test():
     """all_finite agrees with np.isfinite(a).all(), including sums that overflow and arrays of any shape."""
-    from msv_model.fastcall import all_finite
+    from msv_numeric.fastcall import all_finite
 
     rng = np.random.default_rng(3)
     cases = [np.zeros(0), np.array([1e308, 1e308, -1e308]), np.array([[1.0, 2.0], [3.0, np.nan]]),

@@ -2,10 +2,13 @@
 
 Layers, lowest first; a module may import its own package and any lower layer, never a higher one:
 
-0. ``msv_model`` — the vessel models and frames, used by everyone;
-1. ``msv_nlp`` — the interior-point SQP solver;
+0. ``msv_numeric`` — CasADi call buffers, shared by models, solvers and codecs;
+1. ``msv_model`` — the vessel models, frames and obstacles, used by everyone; and beside it, not importing it,
+   ``msv_nlp`` — the interior-point SQP solver;
 2. the pure cores: ``msv_sim``, ``msv_estimator``, ``msv_allocation``, ``msv_guidance``, ``msv_controller``,
-   ``msv_ais_bridge`` (their modules never import rclpy or ``msv_ros``, and no core imports another core);
+   ``msv_ais_bridge`` (their modules never import rclpy or ``msv_ros``);
+
+below ``msv_ros`` no package imports another of its own layer (no core imports another core);
 3. ``msv_ros`` — message conversion, QoS, parameter binding, node machinery;
 4. the ROS glue inside the core packages (:data:`GLUE_MODULES`: the nodes and their message builders), which may
    import any core and ``msv_ros``;
@@ -25,7 +28,8 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[2] / "src"
 
 LAYER = {
-    "msv_model": 0,
+    "msv_numeric": 0,
+    "msv_model": 1,
     "msv_nlp": 1,
     "msv_sim": 2,
     "msv_estimator": 2,
@@ -91,8 +95,8 @@ def _violation(module: str, target: str) -> str | None:
         return None if layer >= 3 else f"{module} (layer {layer}) imports rclpy"
     if LAYER[target] > layer:
         return f"{module} (layer {layer}) imports {target} (layer {LAYER[target]}): upward"
-    if layer == 2 and LAYER[target] == 2:
-        return f"{module} (core) imports another core, {target}"
+    if layer <= 2 and LAYER[target] == layer:
+        return f"{module} (layer {layer}) imports another package of its layer, {target}"
     return None
 
 
@@ -154,7 +158,8 @@ def test_the_checker_sees_a_violation() -> None:
     assert _violation("msv_sim.node", "rclpy") is None
     assert _violation("msv_sim.node", "msv_estimator") is None
     assert _violation("msv_tools.report", "msv_estimator") is None
-    assert _violation("msv_nlp.problem", "msv_model") is None
+    assert _violation("msv_nlp.problem", "msv_model") is not None  # the solver does not know the vessel models
+    assert _violation("msv_nlp.problem", "msv_numeric") is None
 
 
 def test_the_in_process_runners_do_not_load_rclpy() -> None:
