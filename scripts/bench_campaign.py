@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Throughput of msv-campaign's engine: the same runs (``dp_lumped`` in process, seeds 1..N, short duration)
 as a plain serial loop in this process, on an embedded Dask LocalCluster with 1 and 2 single-thread worker
-processes, and on a ``concurrent.futures.ProcessPoolExecutor`` of 2 processes (the pool
-``scripts/bench_pf_seeds.py`` uses), measured in one run, in rounds of alternating order.
+processes, and on a ``concurrent.futures.ProcessPoolExecutor`` of 2 processes (a plain
+pool without a scheduler), measured in one run, in rounds of alternating order.
 
 Prints, and writes section ``campaign`` of docs/BENCHMARKS.md: runs per minute per engine, the efficiency of 2
 workers against 1, the engine's per-run overhead against the serial loop, the cluster's start-up time (not
@@ -133,7 +133,7 @@ def main() -> int:
         f"({over1 / serial_per_run * 100:+.1f} % of a {serial_per_run:.2f} s run).",
         f"- The engine's own time per run with 1 worker (wall minus the run's time in the worker): "
         f"{engine1 * 1e3:.0f} ms ({engine1 / run1 * 100:.1f} % of a {run1:.2f} s run).",
-        f"- Dask 2 workers against the 2-process pool of bench_pf_seeds: "
+        f"- Dask 2 workers against a plain 2-process pool: "
         f"{rate['dask 2 workers'] / rate['pool 2']:.2f} x the pool's throughput.",
         f"- Every engine gave the same final states for the same seeds: {mismatches} mismatches.",
     ]
