@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> None:
             f"QP and pseudo-inverse rows: best of {args.repeat} replays (lowest median; other engineers share the "
             "2 cores). Nonlinear rows: one solve per sampled step.",
             "",
-            "Target (issue 2): QP median ≤ 100 µs (OSQP solve).",
+            "Target: QP median ≤ 100 µs (OSQP solve).",
         ]
     )
     emit_section("allocation", md, write=not args.no_write)

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark of the DP node graph (issue 2, item 10): real-time factor of the lockstep graph for ``dp_lumped``
+"""Benchmark of the DP node graph: real-time factor of the lockstep graph for ``dp_lumped``
 against the same loop in one process without ROS (ratio = middleware cost), and the closed-loop latency in
 real-time mode; each in three layouts: one process per node spinning rclpy's SingleThreadedExecutor
 (``executor``, ``MSV_SPIN=executor``), one process per node spinning ``msv_ros.node_utils.spin_lean`` (``lean``,
@@ -582,7 +582,7 @@ def main(argv: list[str] | None = None) -> int:
                          f"{_fmt(f.lat_median_ms, '.2f')} ms, p99 {_fmt(f.lat_p99_ms, '.2f')} ms)")
         return f"{layout}: " + ", ".join(parts)
 
-    md += ["", "Targets (issue 2), per layout: lockstep graph ≥ 5× real time (best of the lockstep runs): "
+    md += ["", "Targets, per layout: lockstep graph ≥ 5× real time (best of the lockstep runs): "
            + "; ".join(f"{lay}: {'met' if lock_best(lay) >= 5 else 'NOT met'} ({_fmt(lock_best(lay))}×; "
                        f"{sum(r >= 5 for r in lock_rtfs(lay))} of {len(lock_rtfs(lay))} runs ≥ 5×)"
                        for lay in spins if lay in LOCKSTEP_LAYOUTS)

@@ -9,7 +9,7 @@ of a seeded synthetic run of the shared model (so the operating points are reali
 - tick: one :meth:`Estimator.step` of the multi-rate core at 100 Hz with a measurement every 5th tick, averaged;
 - for reference, one plain ``casadi.Function.__call__`` of the same F, A (numpy -> DM -> numpy).
 
-Targets (issue 2): predict <= 200 us, iterated update <= 500 us. Writes section ``estimator`` of
+Targets: predict <= 200 us, iterated update <= 500 us. Writes section ``estimator`` of
 docs/BENCHMARKS.md. Each figure is from the best (lowest median) of ``--repeat`` interleaved runs: other engineers
 share the 2 cores. Usage: ``python scripts/bench_estimator.py [--n 2000] [--repeat 5]``.
 """

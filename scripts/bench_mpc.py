@@ -400,7 +400,7 @@ def main() -> None:
                  for r in on]
     med_ok = all(r[2]["it_med"] <= 20.0 for r in on)
     p95_ok = all(r[2]["it_p95"] <= 100.0 for r in on)
-    md += ["", "Targets (issue 3): iteration median <= 20 ms and p95 <= 100 ms with culling "
+    md += ["", "Targets: iteration median <= 20 ms and p95 <= 100 ms with culling "
            f"({'met' if med_ok and p95_ok else 'not met'} by every form: medians "
            f"{min(r[2]['it_med'] for r in on):.1f}-{max(r[2]['it_med'] for r in on):.1f} ms, p95 "
            f"{min(r[2]['it_p95'] for r in on):.1f}-{max(r[2]['it_p95'] for r in on):.1f} ms); culling at most half "

@@ -89,7 +89,7 @@ class EstimatorConfig:
     # after this many consecutive rejections of one channel the gate is opened once (re-acquisition)
     gate_max_consecutive: int = field(default=20, metadata=_AT_LEAST_ONE)
     measurement_timeout: float = field(
-        default=2.0, metadata=_NON_NEGATIVE)  # s without a measurement -> coasting flag (issue 2, bad input)
+        default=2.0, metadata=_NON_NEGATIVE)  # s without a measurement -> coasting flag
     # a measurement stamped further ahead of the filter time is rejected (a bogus future stamp would otherwise
     # make every later, correct stamp look "backwards")
     max_future_stamp: float = 1.0
@@ -211,10 +211,10 @@ def combined_config(**overrides: object) -> EstimatorConfig:
 
 
 def mariner_config(**overrides: object) -> EstimatorConfig:
-    """Sec. 10.1.3: standard EKF (no adaptation, N_iekf = 1), dt = 0.05 s (issue 3 item 6), G = I.
+    """Sec. 10.1.3: standard EKF (no adaptation, N_iekf = 1), dt = 0.05 s (Tab. 10.2: Delta t_ekf = Delta t_y), G = I.
 
     The thesis prints no Q, P_0 for this EKF; the defaults below are own choices (documented in
-    docs/ESTIMATOR.md). R = diag(3.87^2, 3.87^2, 0.32^2) is the pose noise of issue 3 item 1.
+    docs/ESTIMATOR.md). R = diag(3.87^2, 3.87^2, 0.32^2) is Tab. 10.2's pose noise sqrt(R_c,eta).
     """
     kw: dict[str, object] = {
         "model": ModelKind.MARINER,

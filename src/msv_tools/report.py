@@ -1,4 +1,4 @@
-"""``msv-report BAG``: the figures of a recorded run as PNG, and its KPIs (issue 2 item 8, issue 3 item 7).
+"""``msv-report BAG``: the figures of a recorded run as PNG, and its KPIs.
 
 The run family is detected from the bag (:func:`detect_family`):
 
