@@ -1244,10 +1244,28 @@ def make_report(path: str | Path, cfg: ReportConfig | None = None, family: Famil
     return dp_report(path, cfg) if family is Family.DP else pf_report(path, cfg)
 
 
+def _campaign_main(opts: argparse.Namespace) -> int:
+    from msv_tools.campaign_report import CampaignReportError, campaign_report
+
+    try:
+        rep = campaign_report(opts.campaign, opts.out, dpi=opts.dpi)
+    except (CampaignReportError, OSError) as e:
+        print(f"msv-report: {e}", file=sys.stderr)
+        return EXIT_BAD_BAG
+    print(f"{opts.campaign}: campaign of {len(rep.rows)} runs, report in {rep.out_dir}")
+    for f in rep.files:
+        print(f"  wrote {f.name}")
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="msv-report", description=__doc__.split("\n", 1)[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("bag", type=Path, help="a bag (directory or .mcap) recorded by msv-launch / msv-record")
+    ap.add_argument("bag", type=Path, nargs="?", help="a bag (directory or .mcap) recorded by msv-launch / msv-record")
+    ap.add_argument("--campaign", type=Path, default=None, metavar="DIR",
+                    help="instead of a bag: the results directory of msv-campaign (KPI box plots per grid cell, "
+                         "bootstrap intervals of the means, worst seeds; figures and campaign_report.md in -o, "
+                         "default DIR/report)")
     ap.add_argument("--compare", type=Path, nargs="+", default=None, metavar="BAG",
                     help="PF: further bags drawn with BAG in one north-east and one cross-track plot (Fig. 10.2), "
                          "labelled by their recorded constraint form")
@@ -1266,6 +1284,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--truth", type=Path, default=None, metavar="CSV",
                     help="PF: truth CSV of the traffic (default: the pf_kiel traffic's)")
     opts = ap.parse_args(argv)
+    if opts.campaign is not None:
+        return _campaign_main(opts)
+    if opts.bag is None:
+        ap.error("a bag is needed (or --campaign DIR)")
     cfg = ReportConfig(out_dir=opts.out, smooth=not opts.no_smooth, dpi=opts.dpi,
                        pose_std_true=tuple(opts.pose_std) if opts.pose_std else None,
                        wind_std_true=tuple(opts.wind_std) if opts.wind_std else None,
