@@ -73,6 +73,10 @@ def nees(e: np.ndarray, P: np.ndarray) -> np.ndarray:
     """e_k^T P_k^-1 e_k for errors (K, n) and covariances (K, n, n) (NaN where P_k is singular)."""
     e = np.asarray(e, dtype=float)
     P = np.asarray(P, dtype=float)
+    try:  # all at once (the same LAPACK solve per k); one by one only if some P_k is singular
+        return np.einsum("ki,ki->k", e, np.linalg.solve(P, e[:, :, None])[:, :, 0])
+    except np.linalg.LinAlgError:
+        pass
     out = np.full(e.shape[0], np.nan)
     for k in range(e.shape[0]):
         try:
