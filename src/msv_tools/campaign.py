@@ -9,7 +9,8 @@ Without ``--scheduler`` an embedded :class:`distributed.LocalCluster` of ``--wor
 thread each is started (CasADi / OSQP objects are not thread-safe); with it, the campaign runs on that
 scheduler's workers, which must offer the resource ``run`` (``dask worker ADDRESS --nthreads 1 --resources
 run=1``): each run takes one ``run``, so a worker process never runs two at once. The file format, the results
-schema and the statistics are described in docs/CAMPAIGNS.md and :mod:`msv_tools.campaign_core`.
+schema and the statistics are described in docs/CAMPAIGNS.md and :mod:`msv_tools.campaign_core`;
+``msv-report --campaign DIR`` draws the results (:mod:`msv_tools.campaign_report`).
 
 Every finished run is appended to ``DIR/runs.jsonl`` as it arrives, so an interrupted campaign loses only the
 runs in flight; ``--resume`` runs only those whose key (scenario, runner, overrides, seed, duration, project
@@ -299,8 +300,8 @@ def main(argv: list[str] | None = None) -> int:
             cluster.close()
     print("\n".join(core.summary_lines(res.rows, campaign.kpis)))
     rate = res.executed / res.wall_time * 60 if res.wall_time > 0 and res.executed else math.nan
-    print(f"\n{res.executed} runs executed in {res.wall_time:.1f} s ({rate:.1f} runs/min); tables in {out}",
-          file=sys.stderr)
+    print(f"\n{res.executed} runs executed in {res.wall_time:.1f} s ({rate:.1f} runs/min); tables in {out} "
+          f"(figures and Markdown report: msv-report --campaign {out})", file=sys.stderr)
     return 0 if all(r["status"] == "ok" for r in res.rows) else 1
 
 
