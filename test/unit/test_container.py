@@ -55,7 +55,7 @@ def test_launcher_builds_the_container_command():
     cmd = container_command(sc, ["--ros-args", "-r", "__ns:=/msv"])
     assert cmd[1:3] == ["-m", "msv_ros.container"]
     nodes = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--node"]
-    assert nodes == ["msv_sim=msv-sim", "msv_estimator=msv-estimator:sim_time", "msv_guidance=msv-guidance",
+    assert nodes == ["msv_sim=msv-sim", "msv_estimator=msv-estimator:sim_time", "msv_guidance=msv-guidance:sim_time",
                      "msv_controller=msv-controller:sim_time", "msv_allocation=msv-allocation:sim_time"]
     assert cmd[-3:] == ["--ros-args", "-r", "__ns:=/msv"]
     assert container_command(sc, [], busy_poll=True)[3] == "--busy-poll"
