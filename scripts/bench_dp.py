@@ -511,9 +511,9 @@ def main(argv: list[str] | None = None) -> int:
     speeds = [r.real_time_factor for r in inproc]
     if len(speeds) == 2 and min(speeds) < 0.8 * max(speeds):
         md += ["", f"**The host's speed changed during this benchmark**: the same in-process loop ran at "
-               f"{speeds[0]:.1f}x real time before the graph runs and {speeds[1]:.1f}x after them (this VM shares "
+               f"{speeds[0]:.1f}x real time before the graph runs and {speeds[1]:.1f}x after them (the host shares "
                "its cores with other machines). Compare the layouts of one plan step (they run interleaved), "
-               "not one run with another, and not these absolute figures with another day's."]
+               "not one run with another, and not these absolute figures with another run's."]
     cpu_runs = [f for f in runs if f.mode == "lockstep" and f.cpu_ms]
     if cpu_runs:
         names = sorted({k for f in cpu_runs for k in f.cpu_ms}, key=lambda k: (k == "recorder", k))

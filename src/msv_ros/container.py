@@ -111,7 +111,7 @@ def share_clock_subscription(nodes: Sequence[Node]) -> int:
 
     Every rclpy node with ``use_sim_time`` has a TimeSource with its own ``/clock`` subscription, so in a
     container each tick is delivered and taken once per node (about 5 % of a lockstep ``dp_lumped`` step with
-    four sim-time nodes: ``scripts/bench_dp_ab.py``, 2026-12-17). Here the first sim-time node's TimeSource
+    four sim-time nodes: ``scripts/bench_dp_ab.py``). Here the first sim-time node's TimeSource
     keeps its subscription and drives the clocks of the others (``TimeSource.attach_clock``); theirs are
     detached from their nodes (``TimeSource.detach_node``: the subscription is destroyed). Their
     ``use_sim_time`` stays true and still works: set to false, a node's clock goes back to system time.

@@ -81,13 +81,14 @@ def spin_lean(nodes: Node | Sequence[Node], other_period: float = 0.2, busy_poll
     wait-set round per hop (Fast DDS delivers within a participant during ``publish``). A failed take costs
     about 1.4 us, a wait-set round several tens, so the gain is small: the lockstep ``dp_lumped`` container ran
     4.00-4.32x real time with sweeps against 3.60-3.88x without in three interleaved pairs of runs, and
-    2.90 / 3.68x against 3.30 / 3.11x in ``scripts/bench_dp.py`` an hour later on a slower host (2026-12-17):
+    2.90 / 3.68x against 3.30 / 3.11x in ``scripts/bench_dp.py`` on a slower host:
     within that host's noise. ``MSV_SWEEP=0`` in the environment turns the sweeps off.
 
     With ``busy_poll=True`` the wait never blocks: the thread polls its wait set and keeps one core busy all the
-    time. On this VM a thread that sleeps between steps comes back slowly (in real time the same chain took
-    ~1.6x as long per step as in lockstep, where it never sleeps); polling cuts most of that at the price of a core,
-    the classic trade of low-latency control loops. Use it for one process (a container), not for every node.
+    time. On a shared virtual machine a thread that sleeps between steps comes back slowly (in real time the same
+    chain took ~1.6x as long per step as in lockstep, where it never sleeps); polling cuts most of that at the
+    price of a core, the classic trade of low-latency control loops. Use it for one process (a container), not
+    for every node.
 
     With ``MSV_TRACE=<dir>`` every callback and
     publish is timed (:mod:`msv_ros.trace`); the trace file is named after the node, or ``container`` for
