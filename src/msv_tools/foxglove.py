@@ -192,11 +192,31 @@ class ParameterProxy:
         self.executor.shutdown()
         self.node.destroy_node()
 
-    def _call(self, node: str, kind: str, srv: Any, request: Any) -> Any:
+    _SERVICES = (("get_parameters", GetParameters), ("list_parameters", ListParameters),
+                 ("set_parameters", SetParameters))
+
+    def _client(self, node: str, kind: str, srv: Any) -> Any:
         key = (node, kind)
         if key not in self._clients:
             self._clients[key] = self.node.create_client(srv, f"{node}/{kind}")
-        cli = self._clients[key]
+        return self._clients[key]
+
+    def prepare(self) -> None:
+        """Create the service clients of every node of the graph ahead of a client's request (called on each
+        discovery), so that DDS has matched them by the time a request waits on them: creating one on the
+        first request costs that request the endpoints' discovery, seconds on a loaded host. Never blocks:
+        skipped while a request holds the lock."""
+        if not self._lock.acquire(blocking=False):
+            return
+        try:
+            for node in self._nodes():
+                for kind, srv in self._SERVICES:
+                    self._client(node, kind, srv)
+        finally:
+            self._lock.release()
+
+    def _call(self, node: str, kind: str, srv: Any, request: Any) -> Any:
+        cli = self._client(node, kind, srv)
         if not cli.wait_for_service(timeout_sec=self.timeout):
             raise TimeoutError(f"{node}/{kind} not available")
         fut = cli.call_async(request)
@@ -393,6 +413,7 @@ class FoxgloveBridge(Node):
                                   message_encoding="cdr", context=self.ctx)
             self._channels[topic] = ch
             self._topic_of[ch.id()] = (topic, type_name)
+        self.params.prepare()
 
     def _subscribe(self, channel_id: int, client_id: int) -> None:
         if not self._subs.subscribe(channel_id, client_id) or channel_id not in self._topic_of:

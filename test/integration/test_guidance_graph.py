@@ -1,14 +1,16 @@
 """Goals into a running DP graph: from rclpy, and from a Foxglove WebSocket client through ``msv-foxglove``.
 
-Both launch ``dp_lumped`` (lockstep) with a faster reference filter (omega_n = 0.15 rad/s, still below the
-position poles of Tab. 9.2) and publish, once simulated time passes 30 s (the start transient of Tab. 9.2 is
-over), a goal 1 m north and 0.5 m east with heading 10 deg. Checked on the recorded bag and on what the client received:
+One graph serves both (a launch costs a minute of the suite): ``dp_lumped`` (lockstep) with a faster reference
+filter (omega_n = 0.15 rad/s, still below the position poles of Tab. 9.2). Shortly before simulated time 30 s an
+rclpy peer publishes bad goals; at 30 s (the start transient of Tab. 9.2 is over) the Foxglove client publishes
+a goal 1 m north and 0.5 m east with heading 10 deg. Checked on the recorded bag and on what the client
+received:
 
 - the reference of the bag (its windows stitched) is, from the goal's time on, the third-order filter's
   response from eta* = 0 (from rest) to the goal (ODE solver, independent of the filter's matrix exponential);
 - the vessel follows it (ground truth within 0.1 m / 2 deg of eta*(t) from 5 s after the goal on) and ends
   within 5 cm / 1 deg of the goal (the filter has done 98 % after 50 s);
-- every bad goal sent before the good one is refused with its reason and the run goes on;
+- every bad goal (rclpy peer) is refused with its reason, the client's garbage too, and the run goes on;
 - the Foxglove client speaks the protocol itself (``websockets``; server written by foxglove-sdk): it finds
   ``/msv/estimator/odometry`` among the advertised channels, decodes the CDR it receives with the advertised
   ``ros2msg`` schema (mcap_ros2's dynamic decoder, not our code), sees the bridge subscribe the ROS topic only
@@ -145,65 +147,16 @@ def _peer(domain: int) -> tuple[Any, Any, Any]:
     return ctx, node, ex
 
 
-def test_goal_from_rclpy_moves_the_vessel_bad_goals_refused(tmp_path: Path) -> None:
-    from conftest import next_domain_id
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PoseStamped
-    from rosgraph_msgs.msg import Clock
-
-    from msv_ros import convert, qos
-
-    domain = next_domain_id()
-    bag = tmp_path / "goal.mcap"
-    th, box = _launch_in_thread(bag, domain, None)
-    ctx, node, ex = _peer(domain)
-    state: dict[str, Any] = {"t": 0.0, "refusals": [], "accepted": 0}
-
-    def on_clock(m: Clock) -> None:
-        state["t"] = convert.from_clock(m)
-
-    def on_diag(arr: DiagnosticArray) -> None:
-        for st in arr.status:
-            vals = {kv.key: kv.value for kv in st.values}
-            if "last_refusal" in vals and vals["last_refusal"] not in state["refusals"]:
-                state["refusals"].append(vals["last_refusal"])
-            state["accepted"] = max(state["accepted"], int(vals.get("goals_accepted", "0") or 0))
-
-    node.create_subscription(Clock, "/clock", on_clock, qos.CLOCK)
-    node.create_subscription(DiagnosticArray, "/msv/msv_guidance/diagnostics", on_diag, qos.COMMAND)
-    pub = node.create_publisher(PoseStamped, "/msv/guidance/goal_pose", qos.COMMAND)
-    try:
-        while th.is_alive() and state["t"] < T_GOAL - 2.0:
-            ex.spin_once(timeout_sec=0.05)
-        bad = [(_goal_pose(GOAL_NED, frame="odom"), "frame_id"),
-               (_goal_pose(np.array([math.nan, 0.0, 0.0])), "non-finite"),
-               (_goal_pose(GOAL_NED, stamp=1e4), "ahead of the clock"),
-               (_goal_pose(np.array([500.0, 0.0, 0.0])), "max_distance")]
-        q = _goal_pose(GOAL_NED)
-        q.pose.orientation.w = 3.0
-        bad.append((q, "unit length"))
-        for msg, _ in bad:
-            pub.publish(msg)
-            ex.spin_once(timeout_sec=0.05)
-        while th.is_alive() and state["t"] < T_GOAL:
-            ex.spin_once(timeout_sec=0.05)
-        pub.publish(_goal_pose(GOAL_NED))
-        t_sent = state["t"]
-        while th.is_alive():
-            ex.spin_once(timeout_sec=0.1)
-        th.join(timeout=60)
-    finally:
-        ex.shutdown()
-        node.destroy_node()
-        import rclpy
-
-        rclpy.try_shutdown(context=ctx)
-    res = box["result"]
-    assert res.returncode == 0, f"{res.reason}, died {res.died}, logs in {res.log_dir}"
-    for _, reason in bad:
-        assert any(reason in r for r in state["refusals"]), (reason, state["refusals"])
-    assert state["accepted"] == 1
-    _check_run(bag, t_sent - 0.5)
+def _bad_goals() -> list[tuple[Any, str]]:
+    """Goals the guidance node must refuse, each with a word of its reason."""
+    bad = [(_goal_pose(GOAL_NED, frame="odom"), "frame_id"),
+           (_goal_pose(np.array([math.nan, 0.0, 0.0])), "non-finite"),
+           (_goal_pose(GOAL_NED, stamp=1e4), "ahead of the clock"),
+           (_goal_pose(np.array([500.0, 0.0, 0.0])), "max_distance")]
+    q = _goal_pose(GOAL_NED)
+    q.pose.orientation.w = 3.0
+    bad.append((q, "unit length"))
+    return bad
 
 
 # ------------------------------------------------------------------------------------------ Foxglove client
@@ -254,11 +207,17 @@ def _bridge_subscribers(node: Any, topic: str) -> int:
     return sum(1 for i in node.get_subscriptions_info_by_topic(topic) if i.node_name == "msv_foxglove")
 
 
-def test_foxglove_client_sees_the_graph_and_its_goal_moves_the_vessel(tmp_path: Path) -> None:
+def test_goals_from_rclpy_and_a_foxglove_client(tmp_path: Path) -> None:
+    """One graph serves both goal paths: bad goals from an rclpy peer are refused with their reasons, the good
+    one comes from the Foxglove client through the bridge and moves the vessel."""
     import websockets
     from conftest import next_domain_id
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
     from mcap_ros2._dynamic import generate_dynamic
     from rclpy.serialization import serialize_message
+
+    from msv_ros import qos
 
     domain = next_domain_id()
     port = _free_port()
@@ -266,6 +225,18 @@ def test_foxglove_client_sees_the_graph_and_its_goal_moves_the_vessel(tmp_path: 
     th, box = _launch_in_thread(bag, domain, port)
     ctx, node, ex = _peer(domain)
     out: dict[str, Any] = {}
+    state: dict[str, Any] = {"refusals": [], "accepted": 0}
+
+    def on_diag(arr: DiagnosticArray) -> None:
+        for st in arr.status:
+            vals = {kv.key: kv.value for kv in st.values}
+            if "last_refusal" in vals and vals["last_refusal"] not in state["refusals"]:
+                state["refusals"].append(vals["last_refusal"])
+            state["accepted"] = max(state["accepted"], int(vals.get("goals_accepted", "0") or 0))
+
+    node.create_subscription(DiagnosticArray, "/msv/msv_guidance/diagnostics", on_diag, qos.COMMAND)
+    goal_pub = node.create_publisher(PoseStamped, "/msv/guidance/goal_pose", qos.COMMAND)
+    bad = _bad_goals()
 
     async def client() -> None:
         deadline = time.monotonic() + 60.0
@@ -298,10 +269,17 @@ def test_foxglove_client_sees_the_graph_and_its_goal_moves_the_vessel(tmp_path: 
                 ex.spin_once(timeout_sec=0.01)
             out["subs_after"] = _bridge_subscribers(node, odom)
             # parameters of a node, by foxglove_bridge's naming
-            await c.send_json(op="getParameters", parameterNames=["/msv/msv_guidance.omega_n"], id="p1")
-            until = time.monotonic() + 10.0  # the first call waits for the service's discovery
-            while not c.params and time.monotonic() < until:
-                await c.pump(0.2)
+            # the bridge creates its service clients on discovery, so one request normally suffices; on a
+            # loaded host a request may still time out (reported as a status), and a user asks again
+            for attempt in range(3):
+                await c.send_json(op="getParameters", parameterNames=["/msv/msv_guidance.omega_n"],
+                                  id=f"p{attempt}")
+                until = time.monotonic() + 10.0
+                while not c.params and time.monotonic() < until:
+                    await c.pump(0.2)
+                if c.params:
+                    break
+            out["param_attempts"] = attempt + 1
             out["params"] = list(c.params)
             # not allowed: publishing on the controller's command topic
             await c.send_json(op="advertise", channels=[{"id": 2, "topic": "/msv/controller/tau", "encoding": "cdr",
@@ -313,8 +291,15 @@ def test_foxglove_client_sees_the_graph_and_its_goal_moves_the_vessel(tmp_path: 
                                                          "schemaEncoding": "ros2msg", "schema": ""}])
             t_sim = 0.0
             sent = None
+            bad_sent = False
             while th.is_alive():
                 await c.pump(0.2)
+                ex.spin_once(timeout_sec=0.01)
+                if not bad_sent and t_sim >= T_GOAL - 2.0:
+                    for msg, _ in bad:
+                        goal_pub.publish(msg)
+                        ex.spin_once(timeout_sec=0.05)
+                    bad_sent = True
                 for _sid, _t, payload in c.messages[-5:]:
                     m = decode(payload)
                     t_sim = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
@@ -324,6 +309,9 @@ def test_foxglove_client_sees_the_graph_and_its_goal_moves_the_vessel(tmp_path: 
                     sent = t_sim
                 if t_sim >= DURATION - 1.0:
                     break
+            until = time.monotonic() + 5.0  # the last diagnostics (1 Hz wall at most)
+            while time.monotonic() < until and (state["accepted"] < 1 or len(state["refusals"]) < len(bad)):
+                ex.spin_once(timeout_sec=0.1)
             out["sent"] = sent
             out["status"] = list(c.status)
             out["decoded"] = [decode(p) for sid, _t, p in c.messages if sid == 7]
@@ -350,5 +338,8 @@ def test_foxglove_client_sees_the_graph_and_its_goal_moves_the_vessel(tmp_path: 
     assert p["name"] == "/msv/msv_guidance.omega_n" and p["value"] == pytest.approx(OMEGA)
     assert any("/msv/controller/tau" in s and "not allowed" in s for s in out["status"]), out["status"]
     assert any("does not deserialize" in s for s in out["status"]), out["status"]
+    for _, reason in bad:
+        assert any(reason in r for r in state["refusals"]), (reason, state["refusals"])
+    assert state["accepted"] == 1  # the client's goal, not the garbage nor the bad ones
     assert out["sent"] is not None
     _check_run(bag, out["sent"] - 0.5)
