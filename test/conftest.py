@@ -8,12 +8,9 @@ engineers at once - never see each other's topics.
 
 from __future__ import annotations
 
-import fcntl
 import itertools
 import os
 import sys
-import tempfile
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,6 +26,7 @@ os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 # DDS on loopback + shared memory only (the project's Fast DDS profile; MSV_DDS_NETWORK is never set in tests)
 os.environ.pop("MSV_DDS_NETWORK", None)
 from msv_ros import dds as _dds  # noqa: E402
+from msv_ros import domains as _domains  # noqa: E402
 
 _dds.apply()
 
@@ -36,7 +34,6 @@ _span = TEST_DOMAIN_MAX - TEST_DOMAIN_MIN + 1
 _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
 _offset = (os.getpid() + 7 * int("".join(c for c in _worker if c.isdigit()) or 0)) % _span
 _counter = itertools.count()
-_LOCK_DIR = Path(tempfile.gettempdir()) / "msv_ros_domain_locks"
 
 
 def next_domain_id() -> int:
@@ -48,22 +45,12 @@ def acquire_domain_id(timeout: float = 120.0) -> tuple[int, int]:
     """A domain id in 80..99 that no other test process on this machine holds: (id, lock fd).
 
     Every test process (every engineer's) takes an exclusive ``flock`` on ``/tmp/msv_ros_domain_locks/<id>``
-    for the duration of a test, so concurrent test runs never share a domain. Close the fd to release.
+    (:mod:`msv_ros.domains`, as campaign graph runs do) for the duration of a test, so concurrent test runs
+    never share a domain. Close the fd to release.
     """
-    _LOCK_DIR.mkdir(exist_ok=True)
-    deadline = time.monotonic() + timeout
-    while True:
-        for _ in range(_span):
-            domain = next_domain_id()
-            fd = os.open(_LOCK_DIR / str(domain), os.O_CREAT | os.O_RDWR, 0o666)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                return domain, fd
-            except OSError:
-                os.close(fd)
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"no free ROS_DOMAIN_ID in {TEST_DOMAIN_MIN}..{TEST_DOMAIN_MAX} for {timeout} s")
-        time.sleep(0.2)
+    lease = _domains.acquire(TEST_DOMAIN_MIN, TEST_DOMAIN_MAX, timeout,
+                             order=lambda: [next_domain_id() for _ in range(_span)])
+    return lease.domain, lease.fd
 
 
 # A default for code that calls rclpy.init() without the fixture (never domain 0).
