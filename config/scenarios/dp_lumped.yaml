@@ -50,7 +50,7 @@ parameters:
     ros__parameters:
       vessel: cybership2
       diagnostics_period: 1.0              # counters + last values once per simulated second
-      pair_timeout: 0.5                    # s (wall) a tau* waits for the odometry of its stamp
+      sync_timeout: 0.5                    # s (wall) a tau* waits for the odometry of its stamp
       nlp_max_cpu_time: 0.5                # the fallback ends on its iteration limit, not on the machine's load
 # Real-time runs (msv-launch --realtime): an answer after its step is worth nothing, so the nonlinear fallback of
 # the allocation gets a per-solve CPU limit and a wall budget below the 10 ms step (lockstep keeps them unbounded

@@ -69,7 +69,7 @@ parameters:
   msv_mpc:
     ros__parameters:
       obstacle_timeout: 400.0              # s: >= the bridge's stale_timeout (moored ships report every 180 s)
-      odometry_timeout: 2.0                # s (wall): lockstep answers come from the odometry, not the tick timer
+      sync_timeout: 2.0                    # s (wall) a tick waits for its odometry: lockstep answers come from it
       obstacle_delay: 2.0                  # s: per target the newest report >= 2 s old (two 1 Hz AIS snapshots):
                                            # independent of when the bridge's snapshots arrive (lockstep repeatable)
       diagnostics_period: 0.0              # one diagnostics message per solve (pf_analysis)

@@ -23,14 +23,12 @@ re-sent with its stamp and the event counted. A demand beyond capacity is satura
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -40,6 +38,7 @@ from msv_model.cybership2 import CyberShip2
 from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
 from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, defer, run_node
+from msv_ros.sync import LockstepSync, Release, validate_sync
 
 
 @dataclass(frozen=True)
@@ -52,13 +51,16 @@ class NodeParams:
         Vessel parameter set for :class:`~msv_model.cybership2.CyberShip2` (bundled name or YAML path).
     diagnostics_period : float
         Minimum simulated time between two diagnostics messages [s]; 0 publishes one per τ*.
-    pair_timeout : float
+    sync_timeout : float
         Wall-clock seconds a τ* waits for the odometry with its stamp (deterministic lockstep runs); 0 = never.
+    sync_give_up : int
+        Consecutive misses after which τ* no longer waits for the odometry; 0 = never give up.
     """
 
     vessel: str = "cybership2"
     diagnostics_period: float = 0.0
-    pair_timeout: float = 0.05  # s of wall time a tau* waits for the odometry of its stamp (0: never wait)
+    sync_timeout: float = 0.05  # s of wall time a tau* waits for the odometry of its stamp (0: never wait)
+    sync_give_up: int = 0  # consecutive misses after which tau* no longer waits for the odometry (0: never)
 
 
 def _validate_node(p: NodeParams) -> None:
@@ -66,6 +68,7 @@ def _validate_node(p: NodeParams) -> None:
         raise ValueError(f"diagnostics_period: must be >= 0, got {p.diagnostics_period}")
     if not p.vessel:
         raise ValueError("vessel: must not be empty")
+    validate_sync(p)
 
 
 class AllocationNode(Node):
@@ -89,10 +92,10 @@ class AllocationNode(Node):
         self.pub_tau = self.create_publisher(WrenchStamped, "allocation/tau_realized", qos.COMMAND)
         self._tau_subscribed = Subscribed(self.pub_tau)  # recorder / viewers only
         self._x_by_stamp: dict[int, np.ndarray] = {}
-        self._pending: tuple[int, bytes | WrenchStamped] | None = None  # (stamp ns, tau*) waiting for its x̂
-        self._pending_since = 0.0
-        self._pair_timer = self.create_timer(0.002, self._on_pair_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._pair_timer.cancel()  # runs only while a tau* waits for its odometry
+        # a τ* (stamp ns -> payload (ns, message)) waits for the odometry of its stamp
+        self._sync: LockstepSync[tuple[int, bytes | WrenchStamped]] = LockstepSync(
+            self, self._lacking, self._release, lambda: self.node_params.config, self.diag.problem, what="tau*",
+            fallback="allocating with the latest estimate")
         # (raw: the serialized bytes, read by msv_ros.wire; rclpy's message objects cost more than DDS here)
         self.create_subscription(Odometry, "estimator/odometry", self.on_odometry, qos.COMMAND, raw=True)
         self.create_subscription(WrenchStamped, "controller/tau", self.on_tau, qos.COMMAND, raw=True)
@@ -112,45 +115,33 @@ class AllocationNode(Node):
         self._x_by_stamp[ns] = self._x_hat
         while len(self._x_by_stamp) > 64:
             self._x_by_stamp.pop(next(iter(self._x_by_stamp)))
-        if self._pending is not None and self._pending[0] == ns:
-            pending, self._pending = self._pending, None
-            self._pair_timer.cancel()
-            self._allocate(*pending, self._x_hat)
+        self._sync.update()
 
     def on_tau(self, msg: bytes | WrenchStamped) -> None:
         """Allocate τ* with the x̂ of the same stamp, publish u* with the stamp of τ*.
 
         τ* and x̂ come from different nodes, so DDS may deliver τ* first: then τ* waits (at most
-        ``pair_timeout`` s of wall time, reported) for the odometry of its stamp, so that a lockstep run does
-        not depend on delivery order. After the timeout the latest x̂ is used.
+        ``sync_timeout`` s of wall time, reported) for the odometry of its stamp, so that a lockstep run does
+        not depend on delivery order. After the timeout, or when a newer τ* comes, the latest x̂ is used.
         """
-        if self._pending is not None:  # a newer τ* while one waits: the waiting one goes first
-            pending, self._pending = self._pending, None
-            self._pair_timer.cancel()
-            self._allocate(*pending, self._x_hat)
         try:
             ns = wire.stamp_ns(msg)
         except MessageError as e:  # no stamp to answer with: the simulator re-asks (lockstep) or steps on
+            self._sync.overtake()  # as a newer τ*, it ends the wait of a waiting one
             self.diag.problem("rejected_tau", f"{e}; no command for it")
             return
-        x = self._x_by_stamp.get(ns)
-        if x is None and self._x_hat is not None and self.node_params.config.pair_timeout > 0:
-            self._pending = (ns, msg)
-            self._pending_since = time.monotonic()
-            self._pair_timer.reset()
-            return
-        self._allocate(ns, msg, x if x is not None else self._x_hat)
+        self._sync.trigger(convert.from_stamp_ns(ns), (ns, msg))
 
-    def _on_pair_timer(self) -> None:
-        if self._pending is None:
-            self._pair_timer.cancel()
-            return
-        if time.monotonic() - self._pending_since < self.node_params.config.pair_timeout:
-            return
-        pending, self._pending = self._pending, None
-        self._pair_timer.cancel()
-        self.diag.problem("unpaired_tau", "no odometry with the stamp of tau*: allocating with the latest estimate")
-        self._allocate(*pending, self._x_hat)
+    def _lacking(self, t: float, payload: tuple[int, bytes | WrenchStamped]) -> list[str]:
+        """``odometry`` while the odometry of the τ*'s stamp has not come (once any odometry has)."""
+        return ["odometry"] if payload[0] not in self._x_by_stamp and self._x_hat is not None else []
+
+    def _release(self, t: float, payload: tuple[int, bytes | WrenchStamped], why: Release) -> None:
+        ns, msg = payload
+        x = self._x_by_stamp.get(ns)
+        if x is not None:
+            self._sync.hit("odometry")
+        self._allocate(ns, msg, x if x is not None else self._x_hat)
 
     def _allocate(self, ns: int, msg: bytes | WrenchStamped, x_hat: np.ndarray | None) -> None:
         """Allocate τ* of ``msg`` (stamped ``ns``) and publish u* with exactly that stamp."""

@@ -8,9 +8,10 @@ Thin: converts each message once (msv_ros.convert; ENU/FLU -> NED/FRD), calls
   planned rudder at t by piece-wise linear interpolation (6.69). When t has reached the next MPC time
   (the grid t_i = i t_hor / N of simulated time, :func:`~msv_controller.nmpc.next_mpc_time`) the OCP is solved
   first, from this x_hat, and the answer uses the new plan.
-- sub ``/clock``: a tick whose odometry has not come within ``odometry_timeout`` s of *wall* time (a steady
-  timer; simulated time stands still while the lockstep simulator waits) is answered directly with the current
-  plan (or rudder hold), so that a dead or decimating estimator never blocks the simulator (reported).
+- sub ``/clock``: a tick whose odometry has not come within ``sync_timeout`` s of *wall* time
+  (:class:`msv_ros.sync.LockstepSync`; simulated time stands still while the lockstep simulator waits) is
+  answered directly with the current plan (or rudder hold), so that a dead or decimating estimator never blocks
+  the simulator (reported ``sync_timeout_odometry``).
 - sub ``guidance/path`` (nav_msgs/Path, latched): the waypoints (NED after conversion).
 - sub ``ais/obstacles`` (MarkerArray): AIS targets (``msv_ais_bridge.obstacles``); DELETE markers drop a
   target, targets not refreshed for ``obstacle_timeout`` s are dropped. With ``obstacle_delay`` > 0 a solve at t
@@ -63,6 +64,7 @@ from msv_model.mariner import Mariner
 from msv_ros import convert, qos, wire
 from msv_ros.convert import MARINER_ACTUATORS, MessageError
 from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, run_node
+from msv_ros.sync import LockstepSync, Release, validate_sync
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,8 @@ class MPCNodeParams:
     Attributes
     ----------
     obstacle_timeout : s of simulated time after which a target without a new report is dropped
-    odometry_timeout : wall s after a /clock tick without its odometry after which the tick is answered directly
+    sync_timeout : wall s after a /clock tick without its odometry after which the tick is answered directly
+    sync_give_up : consecutive ticks without their odometry after which ticks are answered at once (0: never)
     diagnostics_period : minimum simulated time between two diagnostics messages (s); 0: one per MPC solve
     waypoints : optional flat list [x_1, y_1, x_2, y_2, ...] of NED waypoints (m) used until a
         ``guidance/path`` message arrives
@@ -83,7 +86,8 @@ class MPCNodeParams:
     """
 
     obstacle_timeout: float = 120.0
-    odometry_timeout: float = 0.2
+    sync_timeout: float = 0.2
+    sync_give_up: int = 0
     diagnostics_period: float = 0.0
     waypoints: list[float] = field(default_factory=list)
     obstacle_delay: float = 0.0
@@ -93,10 +97,9 @@ class MPCNodeParams:
 
 
 def _validate_node(p: MPCNodeParams) -> None:
-    if not (p.obstacle_timeout > 0.0 and p.odometry_timeout > 0.0 and p.diagnostics_period >= 0.0
-            and p.obstacle_delay >= 0.0):
-        raise ValueError("obstacle_timeout and odometry_timeout must be > 0, diagnostics_period and obstacle_delay "
-                         ">= 0")
+    if not (p.obstacle_timeout > 0.0 and p.diagnostics_period >= 0.0 and p.obstacle_delay >= 0.0):
+        raise ValueError("obstacle_timeout must be > 0, diagnostics_period and obstacle_delay >= 0")
+    validate_sync(p, allow_no_wait=False)  # a tick answered before its odometry would not use the estimate
     if len(p.waypoints) % 2:
         raise ValueError("waypoints: need an even number of values [x1, y1, x2, y2, ...]")
 
@@ -131,7 +134,10 @@ class MPCNode(Node):
         self._last_odom_t: float | None = None
         self._x_hat: np.ndarray | None = None
         self._last_msg: bytes | None = None  # the last answer, serialized (re-sent for a re-sent step)
-        self._pending: tuple[int, float, float] | None = None  # (stamp ns, t, wall time) of an unanswered tick
+        # a /clock tick (payload: its stamp [ns]) waits for its odometry, which answers it
+        self._sync: LockstepSync[int] = LockstepSync(
+            self, self._lacking, self._release, lambda: self.node_params.config, self.diag.problem, what="tick",
+            fallback="answering with the current plan")
         # background solves (solve_in_background): one worker; the solve in flight and its MPC time
         self._worker = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="mpc_solve")
                         if np_.solve_in_background else None)
@@ -151,8 +157,9 @@ class MPCNode(Node):
         # (raw: the serialized bytes, read by msv_ros.wire, as the DP nodes do)
         self.create_subscription(Odometry, "estimator/odometry", self.on_odometry, qos.COMMAND, raw=True)
         self.create_subscription(Clock, "/clock", self.on_clock, qos.CLOCK)
-        steady = RosClock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(max(0.01, 0.25 * np_.odometry_timeout), self.on_tick_timer, clock=steady)
+        if self._worker is not None:  # collects a finished background solve (the odometry collects too)
+            self.create_timer(max(0.01, 0.25 * np_.sync_timeout), self._collect,
+                              clock=RosClock(clock_type=ClockType.STEADY_TIME))
         c = self.mpc.cfg
         self.get_logger().info(
             f"NMPC ready: N={c.N}, t_hor={c.t_hor} s, form {c.constraint_form.value} "
@@ -211,6 +218,7 @@ class MPCNode(Node):
             self._answer(stamp, t, resend=True)
             return
         self._last_odom_t = t
+        self._sync.hit("odometry")
         self._collect()
         if self._next_solve is None or t >= self._next_solve - 1e-6 or t < self._next_solve - 2 * self.dt_mpc:
             if self._worker is None:
@@ -224,27 +232,17 @@ class MPCNode(Node):
         self._answer(stamp, t, resend=True)
 
     def on_clock(self, msg: Clock) -> None:
-        t = convert.from_clock(msg)
-        if self._last_answered is not None and t <= self._last_answered:
-            return  # already answered (its odometry came first)
-        self._pending = (convert.stamp_ns(msg.clock), t, time.monotonic())
+        if self._sync.held is not None:  # a newer tick: the lockstep simulator gave up the waiting one
+            self._sync.drop()
+        self._sync.trigger(convert.from_clock(msg), convert.stamp_ns(msg.clock))
 
-    def on_tick_timer(self) -> None:
-        """Answer a tick whose odometry did not come in time (wall clock); collect a finished background solve."""
-        self._collect()
-        if self._pending is None:
-            return
-        stamp, t, wall = self._pending
-        if self._last_answered is not None and t <= self._last_answered:
-            self._pending = None
-            return
-        tout = self.node_params.config.odometry_timeout
-        if time.monotonic() - wall < tout:
-            return
-        self._pending = None
-        self.diag.problem("no_odometry", f"no estimate for the tick t={t:.3f} s within {tout} s: answering with "
-                          "the current plan")
-        self._answer(stamp, t)
+    def _lacking(self, t: float, _: int) -> list[str]:
+        """``odometry`` until the step ``t`` is answered (its odometry answers it)."""
+        return ["odometry"] if self._last_answered is None or t > self._last_answered else []
+
+    def _release(self, t: float, stamp: int, why: Release) -> None:
+        if self._last_answered is None or t > self._last_answered:  # not answered by its odometry
+            self._answer(stamp, t)
 
     # -------------------------------------------------------------------------------------- helpers
     def _obstacles_for(self, t: float) -> list[Any]:
@@ -322,8 +320,6 @@ class MPCNode(Node):
                 self.pub_u.publish(self._last_msg)
                 self.diag.count("answers_resent")
             return  # already answered this step
-        if self._pending is not None and self._pending[1] <= t:
-            self._pending = None
         u = self.mpc.current_command(t)
         if not np.all(np.isfinite(u)):
             u = np.zeros(1)
@@ -331,6 +327,7 @@ class MPCNode(Node):
         self.pub_u.publish(m)
         self._last_msg = m
         self._last_answered = t
+        self._sync.update()  # a waiting tick up to t is answered now
 
     def _report(self, t: float, r: MPCResult) -> None:
         d = self.diag

@@ -16,11 +16,12 @@ namespace, docs/INTERFACES.md):
 tau*_c goes out first; tau_fb and the diagnostics values follow through ``msv_ros.node_utils.defer`` (in a
 container: once the chain has reached the simulator).
 
-Input pairing: when a feed-forward is on and its input has been seen before, the odometry of t_k waits until
-the d_hat (and wind) of t_k has arrived too, so the result does not depend on the order in which DDS delivers
-the estimator's messages (a second run gives the same tau). After ``sync_timeout`` seconds of wall time the
-latest values are used instead (reported); after ``sync_give_up`` consecutive timeouts the node stops waiting
-for that input (reported), e.g. when the estimator publishes it at a lower rate.
+Input pairing (:class:`msv_ros.sync.LockstepSync`): when a feed-forward is on and its input has been seen
+before, the odometry of t_k waits until the d_hat (and wind) of t_k has arrived too, so the result does not
+depend on the order in which DDS delivers the estimator's messages (a second run gives the same tau). After
+``sync_timeout`` seconds of wall time, or when a newer odometry overtakes it, the latest values are used instead
+(reported); after ``sync_give_up`` consecutive misses the node stops waiting for that input (reported), e.g. when
+the estimator publishes it at a lower rate.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from msv_model.wind import true_wind_from_velocity
 from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
 from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, defer, run_node
+from msv_ros.sync import LockstepSync, Release, validate_sync
 
 
 @dataclass(frozen=True)
@@ -68,8 +70,8 @@ class ControllerNodeConfig:
     reference_wait : wall-clock seconds after start-up during which odometry waits for the first reference
         (so that a run does not depend on whether guidance's latched reference or the first estimate comes
         first); after it the controller holds the first estimate until a reference arrives. 0 = never wait.
-    sync_timeout : wall-clock seconds an odometry message waits for the d_hat / wind of its stamp.
-    sync_give_up : consecutive timeouts after which the node stops waiting for that input.
+    sync_timeout : wall-clock seconds an odometry message waits for the d_hat / wind of its stamp (0: never).
+    sync_give_up : consecutive misses after which the node stops waiting for that input (0: never).
     diagnostics_period : simulated seconds between diagnostics messages.
     """
 
@@ -109,22 +111,17 @@ def validate_config(cfg: ControllerNodeConfig) -> None:
         raise ValueError(f"tau_min {lo.tolist()} must be below tau_max {hi.tolist()}")
     if not (math.isfinite(cfg.reference_wait) and cfg.reference_wait >= 0):
         raise ValueError(f"reference_wait must be >= 0, got {cfg.reference_wait}")
-    if not (math.isfinite(cfg.sync_timeout) and cfg.sync_timeout >= 0):
-        raise ValueError(f"sync_timeout must be >= 0, got {cfg.sync_timeout}")
-    if cfg.sync_give_up < 1:
-        raise ValueError(f"sync_give_up must be >= 1, got {cfg.sync_give_up}")
+    validate_sync(cfg)
     if not cfg.diagnostics_period > 0:
         raise ValueError(f"diagnostics_period must be > 0, got {cfg.diagnostics_period}")
 
 
 class _Input:
-    """Latest value of a feed-forward input, its stamp, and whether odometry should wait for it."""
+    """Latest value of a feed-forward input and its stamp."""
 
     def __init__(self) -> None:
         self.value: np.ndarray | None = None
         self.t = -math.inf
-        self.sync = True
-        self.timeouts = 0
 
 
 class ControllerNode(Node):
@@ -152,8 +149,12 @@ class ControllerNode(Node):
         self._last_t: float | None = None
         self._safe_tau = np.zeros(3)
         self._safe_tau_fb = np.zeros(3)
-        self._pending: tuple[float, np.ndarray, float] | None = None  # (t, x_hat, wall time of arrival)
+        # an odometry that came while the first reference is awaited (reference_wait): (t, x_hat)
+        self._early: tuple[float, np.ndarray] | None = None
         self._reference_deadline = time.monotonic() + cfg.reference_wait
+        self._sync: LockstepSync[np.ndarray] = LockstepSync(
+            self, self._lacking, self._release, lambda: self.params.config, self.diag.problem, what="odometry",
+            fallback="using the latest", count_overtaken=True)
 
         # inputs first, the trigger (odometry) last: when several are ready, rclpy handles them in this order
         self.create_subscription(MultiDOFJointTrajectory, "guidance/reference", self.on_reference, qos.LATCHED)
@@ -161,10 +162,9 @@ class ControllerNode(Node):
         self.create_subscription(WrenchStamped, "estimator/disturbance", self.on_disturbance, qos.COMMAND, raw=True)
         self.create_subscription(Vector3Stamped, "estimator/wind", self.on_wind, qos.COMMAND, raw=True)
         self.create_subscription(Odometry, "estimator/odometry", self.on_odometry, qos.COMMAND, raw=True)
-        # wall-clock timer for the pairing timeout (simulated time stands still while lockstep waits for us)
-        self._wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self._sync_timer = self.create_timer(0.005, self._on_sync_timer, clock=self._wall)
-        self._sync_timer.cancel()  # runs only while an odometry message waits
+        # the end of the reference wait (wall clock: simulated time stands still while lockstep waits for us)
+        self._early_timer = self.create_timer(max(cfg.reference_wait, 1e-3), self._end_reference_wait,
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diag.set("reference_source", "none")
         self.get_logger().info(
             f"DP controller ready: poles x {cfg.poles_x}, y {cfg.poles_y}, psi {cfg.poles_psi}; feed-forward "
@@ -186,11 +186,7 @@ class ControllerNode(Node):
         self.get_logger().info(
             f"reference received: {s.t.size} points, t in [{s.t[0]:.3f}, {s.t[-1]:.3f}] s"
         )
-        if self._pending is not None:
-            if self._inputs_ready(self._pending[0]):
-                self._answer_pending()
-            else:  # the wait for d_hat / wind starts now
-                self._pending = (self._pending[0], self._pending[1], time.monotonic())
+        self._end_reference_wait()  # the wait for d_hat / wind of an early odometry starts now
 
     def on_disturbance(self, msg: bytes | WrenchStamped) -> None:
         try:
@@ -214,15 +210,7 @@ class ControllerNode(Node):
             self.diag.problem(f"backwards_{name}", f"stamp {t:.6f} s < last {inp.t:.6f} s; ignored")
             return
         inp.value, inp.t = value, t
-        if self._pending is not None and self._inputs_ready(self._pending[0]):
-            self._answer_pending()
-
-    def _answer_pending(self) -> None:
-        assert self._pending is not None
-        t_p, x_p, _ = self._pending
-        self._pending = None
-        self._sync_timer.cancel()
-        self._compute_and_publish(t_p, x_p)
+        self._sync.update()
 
     # ------------------------------------------------------------------ trigger
     def on_odometry(self, msg: bytes | Odometry) -> None:
@@ -243,17 +231,13 @@ class ControllerNode(Node):
             self._publish_fallback(t)
             return
         x_hat = np.concatenate([eta, nu])
-        if self._pending is not None:
-            if self._waiting_for_reference():  # still starting up: only the newest estimate is answered
+        if self._waiting_for_reference():  # still starting up: only the newest estimate is answered
+            if self._early is not None:
                 self.diag.count("replaced_while_waiting_for_reference")
-                self._pending = None
-            else:  # a newer estimate overtook one still waiting: answer the old one now
-                self._flush_pending(reason="overtaken")
-        if not self._inputs_ready(t):
-            self._pending = (t, x_hat, time.monotonic())
-            self._sync_timer.reset()
+            self._early = (t, x_hat)
             return
-        self._compute_and_publish(t, x_hat)
+        self._end_reference_wait()
+        self._sync.trigger(t, x_hat)
 
     def _needed(self) -> list[tuple[str, _Input]]:
         cfg = self.params.config
@@ -264,47 +248,24 @@ class ControllerNode(Node):
             out.append(("wind", self._wind))
         return out
 
+    def _lacking(self, t: float, _: np.ndarray) -> list[str]:
+        """The feed-forward inputs (seen before) whose newest stamp is behind ``t``."""
+        return [name for name, inp in self._needed() if inp.value is not None and inp.t < t]
+
+    def _release(self, t: float, x_hat: np.ndarray, why: Release) -> None:
+        self._compute_and_publish(t, x_hat)
+
     def _waiting_for_reference(self) -> bool:
         return self._reference is None and time.monotonic() < self._reference_deadline
 
-    def _inputs_ready(self, t: float) -> bool:
-        """False while the first reference is awaited or a synced feed-forward input (seen before) lacks ``t``."""
-        if self._waiting_for_reference():
-            return False
-        return all(not (inp.sync and inp.value is not None and inp.t < t) for _, inp in self._needed())
-
-    def _on_sync_timer(self) -> None:
-        if self._pending is None:
-            self._sync_timer.cancel()
-            return
+    def _end_reference_wait(self) -> None:
+        """A reference came or the wait for it ended: the early odometry (if any) goes to the synchronizer."""
         if self._waiting_for_reference():
             return
-        t, x_hat, arrival = self._pending
-        if self._inputs_ready(t):
-            self._answer_pending()
-        elif time.monotonic() - arrival >= self.params.config.sync_timeout:
-            self._flush_pending(reason="timeout")
-
-    def _flush_pending(self, reason: str) -> None:
-        assert self._pending is not None
-        t, x_hat, _ = self._pending
-        self._pending = None
-        self._sync_timer.cancel()
-        give_up = self.params.config.sync_give_up
-        for name, inp in self._needed():
-            if inp.sync and inp.value is not None and inp.t < t:
-                inp.timeouts += 1
-                self.diag.problem(
-                    f"sync_{reason}_{name}",
-                    f"no {name} stamped {t:.6f} s (latest {inp.t:.6f} s); using the latest",
-                )
-                if inp.timeouts >= give_up:
-                    inp.sync = False
-                    self.diag.problem(
-                        f"sync_off_{name}",
-                        f"{give_up} consecutive misses: no longer waiting for {name} (using the latest value)",
-                    )
-        self._compute_and_publish(t, x_hat)
+        self._early_timer.cancel()
+        early, self._early = self._early, None
+        if early is not None:
+            self._sync.trigger(*early)
 
     # ------------------------------------------------------------------ control
     def _refresh_controller(self) -> None:
@@ -333,9 +294,9 @@ class ControllerNode(Node):
         self._refresh_controller()
         cfg = self._cfg
         t0 = time.perf_counter()
-        for _, inp in self._needed():
+        for name, inp in self._needed():
             if inp.value is not None and inp.t >= t:
-                inp.timeouts = 0
+                self._sync.hit(name)
         try:
             ref = self._reference_at(t, x_hat)
             out = self.ctrl.compute(x_hat, ref, d_hat=self._dist.value, x_w_hat=self._wind.value)

@@ -30,13 +30,14 @@ Topics (relative to the node's namespace, docs/INTERFACES.md):
 - out ``msv_estimator/diagnostics`` (DiagnosticArray): NIS, adaptive R std, iterations, gate rejections,
   timeouts / coasting, stale input, rejected messages, step time.
 
-Lockstep determinism: DDS does not order messages across topics, so a measurement may arrive after the tick
-of its own stamp. A tick at which a regularly arriving measurement is due (its channel's last stamp + its last
-interval) therefore waits for it, at most ``sync_timeout`` s of wall time (reported); after ``sync_give_up``
-consecutive timeouts that channel's ticks stop waiting until it is back on schedule. A measurement that still
-comes late is fused at the next tick (stamp = filter time), so nothing is lost. Likewise a tick waits for the
-command stamped with the filter time (it drives the propagation to the tick) as long as every previous command
-arrived before its tick: in lockstep the simulator only steps after that command, but its /clock may overtake it.
+Lockstep determinism (:class:`msv_ros.sync.LockstepSync`): DDS does not order messages across topics, so a
+measurement may arrive after the tick of its own stamp. A tick at which a regularly arriving measurement is due
+(its channel's last stamp + its last interval, :class:`msv_ros.sync.PeriodicSchedule`) therefore waits for it, at
+most ``sync_timeout`` s of wall time (reported; 0: ticks never wait); after ``sync_give_up`` consecutive timeouts
+that channel's ticks stop waiting until it is back on schedule. A measurement that still comes late is fused at
+the next tick (stamp = filter time), so nothing is lost. Likewise a tick waits for the command stamped with the
+filter time (it drives the propagation to the tick) as long as every previous command arrived before its tick: in
+lockstep the simulator only steps after that command, but its /clock may overtake it.
 
 Look-ahead (``look_ahead``, on by default): when the command stamped with the filter time arrives, the node
 has the core compute the next tick's first propagation step (:meth:`Estimator.prepare`) and, unless a
@@ -64,8 +65,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped, Vector3Stamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.clock import Clock as RclClock
-from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
@@ -85,6 +84,7 @@ from msv_model.wind import apparent_wind_from_vector
 from msv_ros import qos, wire
 from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame, Level, MessageError, diagnostics_msg
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
+from msv_ros.sync import LockstepSync, PeriodicSchedule, Release, validate_sync
 
 # estimator counters that are problems (logged, level WARN) when they grow; divergences are logged with their
 # reason (level ERROR), bad covariances by on_pose
@@ -108,9 +108,8 @@ class EstimatorNodeConfig(EstimatorConfig):
     # a tick this far behind the filter time is a restarted simulation: the filter starts again there
     restart_threshold: float = 1.0
     # lockstep determinism: a tick at which a regularly arriving measurement is due waits (wall time) for it
-    sync_measurements: bool = True
-    sync_timeout: float = 0.05  # s of wall time a tick waits for a due measurement
-    sync_give_up: int = 3  # consecutive timeouts of a channel after which its ticks no longer wait
+    sync_timeout: float = 0.05  # s of wall time a tick waits for a due measurement (0: ticks never wait)
+    sync_give_up: int = 3  # consecutive timeouts of a channel after which its ticks no longer wait (0: never)
     # once the command of a step is in, compute the next tick's propagation step and encode its messages, so
     # that a tick without a measurement only publishes (module docstring); the same messages either way
     look_ahead: bool = True
@@ -122,45 +121,7 @@ def validate_node_config(cfg: EstimatorNodeConfig) -> None:
         raise ValueError(f"diagnostics_period must be > 0, got {cfg.diagnostics_period}")
     if not cfg.restart_threshold > 0.0:
         raise ValueError(f"restart_threshold must be > 0, got {cfg.restart_threshold}")
-    if not (math.isfinite(cfg.sync_timeout) and cfg.sync_timeout >= 0.0):
-        raise ValueError(f"sync_timeout must be >= 0 s, got {cfg.sync_timeout}")
-    if cfg.sync_give_up < 1:
-        raise ValueError(f"sync_give_up must be >= 1, got {cfg.sync_give_up}")
-
-
-class _Schedule:
-    """Arrival schedule of one measurement channel, learned from its stamps (period = last interval).
-
-    Before the first measurement, one is expected at every multiple of ``initial_period`` (``dt_y``, Tab. 9.2:
-    the simulator samples at t = 0, dt_y, 2 dt_y, ...), so that already the first ticks are deterministic.
-    """
-
-    def __init__(self, initial_period: float) -> None:
-        self.initial_period = initial_period
-        self.last: float | None = None
-        self.period: float | None = None
-        self.timeouts = 0
-        self.sync = True
-
-    def note(self, t: float) -> None:
-        """A measurement stamped ``t`` was buffered."""
-        if self.last is not None and t > self.last:
-            interval = t - self.last
-            if not self.sync and self.period is not None and abs(interval - self.period) < 1e-6:
-                self.sync, self.timeouts = True, 0  # back on its schedule: wait for it again
-            self.period = interval
-        self.last = t
-        if self.sync:
-            self.timeouts = 0
-
-    def due(self, t: float) -> bool:
-        """True if this channel's next measurement is stamped ``t`` and has not arrived yet."""
-        if not self.sync:
-            return False
-        if self.last is None:
-            k = round(t / self.initial_period)
-            return abs(t - k * self.initial_period) < 1e-6
-        return self.period is not None and abs(t - (self.last + self.period)) < 1e-6
+    validate_sync(cfg)
 
 
 class EstimatorNode(Node):
@@ -184,17 +145,19 @@ class EstimatorNode(Node):
         self.layout = MARINER_ACTUATORS if cfg.model is ModelKind.MARINER else CYBERSHIP2_ACTUATORS
         self.diag = Diagnostics(self, period=cfg.diagnostics_period)
         self._reported = dict.fromkeys(COUNTER_KEYS, 0)
-        self._schedules = {c: _Schedule(self.params.config.dt_y) for c in self.est.channels}
-        self._pending_tick: tuple[float, float] | None = None  # (t, wall time it arrived)
+        # the measurement schedules (dt_y, Tab. 9.2: the simulator samples at t = 0, dt_y, 2 dt_y, ...)
+        self._schedules = {c: PeriodicSchedule(cfg.dt_y) for c in self.est.channels}
+        # a tick waits for its due measurements and its command; a late command stops the waiting for commands
+        # at once, until they are on schedule again
+        self._sync: LockstepSync[None] = LockstepSync(
+            self, self._lacking, self._release, lambda: self.params.config, self.diag.problem, what="tick",
+            fallback="the tick goes on without it (a late measurement is fused at the next tick, a late command "
+            "replaced by the last one)", give_up_after={"actuators": 1})
         self._diag_t: float | None = None  # sim time the diagnostics values were last filled
         self._step_max_s = 0.0  # longest core step since then
         # look-ahead: ((t, x bytes, P bytes), messages) of the predicted estimate of the next tick
         self._ahead_msgs: tuple[tuple[float, bytes, bytes], tuple[bytes | None, bytes | None, bytes]] | None = None
         self._u_stamp: float | None = None  # stamp of the last accepted command
-        self._u_answered = True  # commands arrive on schedule (one per step): a tick waits for the one it needs
-        self._wall = RclClock(clock_type=ClockType.STEADY_TIME)
-        self._sync_timer = self.create_timer(0.005, self._on_sync_timer, clock=self._wall)
-        self._sync_timer.cancel()  # runs only while a tick waits
 
         self.pub_dist = self.create_publisher(WrenchStamped, "estimator/disturbance", qos.COMMAND)
         self.pub_wind = self.create_publisher(Vector3Stamped, "estimator/wind", qos.COMMAND)
@@ -228,10 +191,10 @@ class EstimatorNode(Node):
             self.get_logger().debug(f"{channel.value} stamped {t:.6f} s: {status.value}")
             return
         if not self.est.is_ahead(t):  # a stamp from the future must not move the channel's schedule
-            self._schedules[channel].note(t)
-        # release only when nothing else is missing either (the command of the step may still be on its way)
-        if self._pending_tick is not None and not self._waiting_for(self._pending_tick[0]):
-            self._release_tick()
+            on_schedule = self._schedules[channel].note(t)
+            self._sync.hit(channel.value, resume=on_schedule)  # back on its schedule: wait for it again
+        # released only when nothing else is missing either (the command of the step may still be on its way)
+        self._sync.update()
 
     def on_pose(self, msg: bytes | PoseWithCovarianceStamped) -> None:
         try:
@@ -262,10 +225,10 @@ class EstimatorNode(Node):
             return
         if self.est.set_input(u, t):
             self._u_stamp = t
-            if self._pending_tick is not None and not self._waiting_for(self._pending_tick[0]):
-                self._release_tick()
-            elif self._pending_tick is None:
+            if self._sync.held is None:
                 self._prepare_next()
+            else:
+                self._sync.update()
 
     def _prepare_next(self) -> None:
         """Look-ahead (module docstring): the next tick's propagation step and, if no measurement is due then,
@@ -277,7 +240,7 @@ class EstimatorNode(Node):
         if nxt is None:
             return
         t, x, P = nxt
-        if self._missing(t):  # the tick will fuse a measurement: it publishes another estimate
+        if self._missing_measurements(t):  # the tick will fuse a measurement: it publishes another estimate
             return
         try:
             self._ahead_msgs = (_estimate_key(t, x, P), _encode_outputs(self.est.model, t, x, P))
@@ -291,23 +254,26 @@ class EstimatorNode(Node):
         except MessageError as e:
             self.diag.problem("rejected_clock", str(e))
             return
-        if self._pending_tick is not None:  # a newer tick: the waiting one goes first
-            self._release_tick()
-        if self.params.config.sync_measurements and self._waiting_for(t):
-            self._pending_tick = (t, time.monotonic())
-            self._sync_timer.reset()
-            return
+        self._sync.trigger(t, None)  # a waiting older tick goes first
+
+    def _release(self, t: float, _: None, why: Release) -> None:
         self._tick(t)
 
-    def _missing(self, t: float) -> list[Channel]:
-        """Channels whose measurement stamped ``t`` is due (regular schedule) but has not arrived."""
-        return [c for c, s in self._schedules.items() if s.due(t)]
+    def _lacking(self, t: float, _: None) -> list[str]:
+        """The channels whose measurement stamped ``t`` is due (regular schedule) but has not arrived, and
+        ``actuators`` if the command a tick at ``t`` needs has not (:meth:`_input_missing`)."""
+        out = [c.value for c, s in self._schedules.items() if s.due(t)]
+        return out + ["actuators"] if self._input_missing(t) else out
+
+    def _missing_measurements(self, t: float) -> bool:
+        """A measurement stamped ``t`` is due and waited for."""
+        return any(name != "actuators" for name in self._sync.waiting_for(t, None))
 
     def _input_missing(self, t: float) -> bool:
         """The command of the filter time (it drives the propagation to ``t``) has not arrived, although the
         command of every earlier tick did (lockstep: the simulator only steps after it got that command)."""
         est = self.est
-        if not (self._u_answered and est.started and t > est.t + 1e-9):
+        if not (est.started and t > est.t + 1e-9):
             return False
         if self._u_stamp is None:
             return True  # the first command of the run (answering the first tick) is still on its way
@@ -315,49 +281,18 @@ class EstimatorNode(Node):
         dt = self.params.config.dt_ekf
         return est.t - dt - 1e-9 <= self._u_stamp < est.t - 1e-9
 
-    def _waiting_for(self, t: float) -> bool:
-        return bool(self._missing(t)) or self._input_missing(t)
-
-    def _release_tick(self) -> None:
-        assert self._pending_tick is not None
-        t, _ = self._pending_tick
-        self._pending_tick = None
-        self._sync_timer.cancel()
-        self._tick(t)
-
-    def _on_sync_timer(self) -> None:
-        if self._pending_tick is None:
-            self._sync_timer.cancel()
-            return
-        t, arrival = self._pending_tick
-        if time.monotonic() - arrival < self.params.config.sync_timeout:
-            return
-        for c in self._missing(t):
-            sch = self._schedules[c]
-            sch.timeouts += 1
-            self.diag.problem(f"sync_timeout_{c.value}", f"tick {t:.6f} s: the {c.value} measurement due at that "
-                              f"time did not arrive within {self.params.config.sync_timeout} s (wall)")
-            if sch.timeouts >= self.params.config.sync_give_up:
-                sch.sync = False
-                self.diag.problem(f"sync_given_up_{c.value}", f"{sch.timeouts} timeouts in a row: ticks no longer "
-                                  f"wait for {c.value} measurements until they arrive on schedule again")
-        if self._input_missing(t):
-            self.diag.problem("sync_timeout_actuators", f"tick {t:.6f} s: the command stamped {self.est.t:.6f} s did "
-                              f"not arrive within {self.params.config.sync_timeout} s (wall); using the last one")
-            self._u_answered = False  # no more waiting until a command arrives on schedule again
-        self._release_tick()
-
     def _tick(self, t: float) -> None:
         if self.est.started and t < self.est.t - self.params.config.restart_threshold:
             self.diag.problem("restarts", f"clock jumped back from {self.est.t:.3f} s to {t:.3f} s: "
                               "simulation restarted, the filter starts again")
             self.est = Estimator(self.params.config, model=self.est.model)
             self._reported = dict.fromkeys(COUNTER_KEYS, 0)
-            self._schedules = {c: _Schedule(self.params.config.dt_y) for c in self.est.channels}
-            self._u_stamp, self._u_answered = None, True
+            self._schedules = {c: PeriodicSchedule(self.params.config.dt_y) for c in self.est.channels}
+            self._u_stamp = None
+            self._sync.reset()
         if self.est.started and t > self.est.t + 1e-9 and self._u_stamp is not None \
                 and abs(self._u_stamp - self.est.t) < 1e-9:
-            self._u_answered = True  # the commands are (back) on schedule: wait for them again
+            self._sync.hit("actuators", resume=True)  # the commands are (back) on schedule: wait for them again
         attempts = self.est.counters["updates"] + self.est.counters["gate_rejections"]
         try:
             w0 = time.perf_counter()

@@ -61,6 +61,7 @@ from typing import Any
 import yaml
 
 from msv_ros.params import ROS_BUILTIN_PARAMETERS, parameter_names, resolve_parameters
+from msv_ros.sync import RENAMED
 
 SCENARIO_PATH_ENV = "MSV_SCENARIO_PATH"
 RESERVED_NODE_NAMES = ("recorder", "container")
@@ -387,8 +388,10 @@ def load_scenario(
         known_anywhere.update(known)
         for name in params.get(spec.name, {}):
             if name not in known and name not in ROS_BUILTIN_PARAMETERS:
-                errors.append(f"node {spec.name}, parameter {name}: unknown parameter (nearest known: "
-                              f"{_nearest(name, known)})")
+                new = RENAMED.get(name)
+                errors.append(f"node {spec.name}, parameter {name}: " + (
+                    f"renamed, use {new}" if new is not None and new.split()[0] in known else
+                    f"unknown parameter (nearest known: {_nearest(name, known)})"))
         res = resolve_parameters(sets, given)
         for param, rule in res.errors:
             errors.append(f"node {spec.name}, parameter {param or '?'}: {rule}")

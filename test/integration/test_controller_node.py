@@ -241,7 +241,8 @@ def test_controller_follows_guidance_and_handles_bad_input(ros_env, tmp_path, ha
             if k < 3:
                 assert waited >= 0.3
         assert waited < 0.25
-        harness.spin_until(lambda: int(harness.diag.get("sync_off_disturbance", "0")) == 1, 3.0, "sync_off")
+        harness.spin_until(lambda: int(harness.diag.get("sync_given_up_disturbance", "0")) == 1, 3.0,
+                           "sync_given_up")
         assert int(harness.diag["sync_timeout_disturbance"]) == 3
         last_tau = tau
 

@@ -212,7 +212,7 @@ def test_realtime_parameters_apply_only_in_realtime_runs(tmp_path):
     assert lock.parameters["msv_allocation"]["nlp_max_cpu_time"] == 0.5
     assert rt.parameters["msv_allocation"]["nlp_deadline"] == 0.004
     assert rt.parameters["msv_allocation"]["nlp_max_cpu_time"] == 0.004
-    assert rt.parameters["msv_allocation"]["pair_timeout"] == 0.5  # the rest of `parameters` is kept
+    assert rt.parameters["msv_allocation"]["sync_timeout"] == 0.5  # the rest of `parameters` is kept
     over = load_scenario("dp_lumped", mode=Mode.REALTIME, overrides={"msv_allocation": {"nlp_deadline": 0.002}})
     assert over.parameters["msv_allocation"]["nlp_deadline"] == 0.002
     bad = tmp_path / "bad.yaml"

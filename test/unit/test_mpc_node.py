@@ -105,7 +105,7 @@ def test_clock_answered_without_estimator(harness) -> None:
     harness.pub_clock.publish(convert.clock_msg(3.0))
     harness.spin_until(lambda: len(harness.u) > n)
     assert convert.from_stamp(harness.u[-1].header.stamp) == pytest.approx(3.0)
-    assert harness.node.diag.counters["no_odometry"] == 1
+    assert harness.node.diag.counters["sync_timeout_odometry"] == 1
 
 
 def test_invalid_parameter_rejected(rclpy_context) -> None:
@@ -117,14 +117,14 @@ def test_tick_then_odometry_answered_once(harness) -> None:
     harness.send_path([[0.0, 0.0], [5000.0, 0.0]])
     x = np.array([0.0, 0.0, 0.0, U0, 0.0, 0.0])
     harness.pub_clock.publish(convert.clock_msg(0.5))
-    harness.spin_until(lambda: harness.node._pending is not None)
+    harness.spin_until(lambda: harness.node._sync.held is not None)
     m = harness.send_odom(0.5, x)  # the estimator's odometry of the same tick
     assert convert.from_stamp(m.header.stamp) == pytest.approx(0.5)
-    end = time.monotonic() + 0.6  # longer than odometry_timeout: no second answer for t = 0.5
+    end = time.monotonic() + 0.6  # longer than sync_timeout: no second answer for t = 0.5
     while time.monotonic() < end:
         harness.ex.spin_once(timeout_sec=0.05)
     assert sum(convert.from_stamp(u.header.stamp) == pytest.approx(0.5) for u in harness.u) == 1
-    assert "no_odometry" not in harness.node.diag.counters
+    assert "sync_timeout_odometry" not in harness.node.diag.counters
 
 
 def test_obstacle_delay_uses_the_newest_report_old_enough(rclpy_context) -> None:

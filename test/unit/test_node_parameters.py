@@ -26,8 +26,8 @@ CASES: dict[str, tuple[tuple[str, Any], tuple[str, Any] | None]] = {
     "msv-estimator": (("n_iekf", 3), None),
     "msv-guidance": (("duration", 40.0), None),  # no fixed parameter: duration is accepted (republished)
     "msv-controller": (("vessel", "mariner"), ("poles_x", [-0.3, -0.3])),
-    "msv-allocation": (("diagnostics_period", 2.0), ("pair_timeout", 0.1)),
-    "msv-mpc": (("mpc.N", 10), ("odometry_timeout", 0.5)),
+    "msv-allocation": (("diagnostics_period", 2.0), ("sync_timeout", 0.1)),
+    "msv-mpc": (("mpc.N", 10), ("sync_timeout", 0.5)),
     "msv-ais-bridge": (("radar_range", 900.0), None),
 }
 DYNAMIC_ONLY = {"msv-guidance"}

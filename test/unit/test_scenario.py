@@ -171,3 +171,16 @@ def test_params_files_are_read_by_rcl(tmp_path: Path, ros_domain: int) -> None:
             ctx = Context()
             rclpy.init(args=["x", "--ros-args", "--params-file", str(path)], context=ctx, domain_id=ros_domain)
             rclpy.shutdown(context=ctx)
+
+
+def test_renamed_synchronizer_parameters_are_refused_with_the_new_name() -> None:
+    """The names the nodes used before the one synchronizer (msv_ros.sync) are refused, naming sync_timeout."""
+    (line,) = _errors("dp_lumped", "msv_allocation.pair_timeout=0.5")
+    assert line == "node msv_allocation, parameter pair_timeout: renamed, use sync_timeout"
+    (line,) = _errors("dp_lumped", "msv_estimator.sync_measurements=false")
+    assert line == "node msv_estimator, parameter sync_measurements: renamed, use sync_timeout (0: a tick never waits)"
+    (line,) = _errors("pf_kiel_short", "msv_mpc.odometry_timeout=2.0")
+    assert line == "node msv_mpc, parameter odometry_timeout: renamed, use sync_timeout"
+    # a name the node never had gets the nearest known names as before
+    (line,) = _errors("dp_lumped", "msv_controller.sync_timout=0.5")
+    assert "unknown parameter (nearest known: sync_timeout" in line
