@@ -1,9 +1,11 @@
-"""Monte-Carlo campaigns on Dask: every seed and grid cell of a campaign file as one in-process run on a Dask
-worker, one row per run in Parquet and CSV, per-cell statistics printed as a table.
+"""Monte-Carlo campaigns on Dask: every seed and grid cell of a campaign file as one run on a Dask worker (the
+in-process cores, or the node graph through the launcher with one bag per run), one row per run in Parquet and
+CSV, per-cell statistics printed as a table.
 
     msv-campaign config/campaigns/dp_seeds.yaml [--workers 2] [--out DIR] [--resume]
     msv-campaign config/campaigns/pf_forms.yaml --scheduler tcp://10.0.0.5:8786
     msv-campaign --one dp_lumped --seed 3 --duration 10 --set msv_sim.wind_speed=3   # one run, here
+    msv-campaign --one dp_lumped --seed 3 --runner graph --out /tmp/one              # the same through the graph
 
 Without ``--scheduler`` an embedded :class:`distributed.LocalCluster` of ``--workers`` processes with one
 thread each is started (CasADi / OSQP objects are not thread-safe); with it, the campaign runs on that
@@ -17,21 +19,24 @@ runs in flight; ``--resume`` runs only those whose key (scenario, runner, overri
 version) has no ``ok`` row yet. A run that raises is a ``failed`` row with its error; a run whose worker dies
 is given to another worker by the scheduler (``distributed.scheduler.allowed-failures`` times; the embedded
 cluster's count is ``--allowed-failures``) and then recorded as failed with the reason. The campaign goes on.
+While it runs, a progress bar (tqdm: runs done of all, ok / failed, ETA) on stderr when that is a terminal and
+without ``--quiet``; one summary line at the end in any case.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
-import math
 import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
+from msv_ros.domains import CAMPAIGN_RANGE, parse_range
 from msv_tools import campaign_core as core
 from msv_tools.campaign_core import Campaign, CampaignError, RunSpec
 
@@ -49,6 +54,8 @@ class CampaignResult:
     executed: int  # runs executed by this call (the others came from the journal)
     out: Path
     wall_time: float
+    #: key -> what the task returned under campaign_core.PAYLOAD (runs executed by this call only)
+    payloads: dict[str, Any] = field(default_factory=dict)
 
 
 def _version() -> tuple[str, str]:
@@ -134,19 +141,31 @@ def _failure_reason(exc: BaseException | None) -> str:
     return f"{type(exc).__name__}: {exc}" if exc is not None else "lost by the engine (no result, no error)"
 
 
+def _progress_bar(total: int, enabled: bool, stream: IO[str]) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, disable=not enabled, file=stream, unit="run", dynamic_ncols=True, smoothing=0.1,
+                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}, {rate_fmt}{postfix}]")
+
+
 def run_campaign(campaign: Campaign, out: str | Path, client: Any, resume: bool = False, version: str | None = None,
                  git_revision: str | None = None, fn: Callable[..., dict[str, Any]] | None = None,
-                 progress: bool = True) -> CampaignResult:
+                 progress: bool = True, stream: IO[str] | None = None) -> CampaignResult:
     """Run the campaign's runs on the Dask ``client`` (runs with an ``ok`` row in ``out``'s journal are skipped
     when ``resume``), journal each row as it completes and write the tables. ``fn(spec, git_revision)`` is the
-    task (default :func:`msv_tools.campaign_core.execute_run`)."""
+    task (default :func:`msv_tools.campaign_core.execute_run`); a row's :data:`~msv_tools.campaign_core.PAYLOAD`
+    is taken out of it into :attr:`CampaignResult.payloads`. ``progress``: a tqdm bar (done / total, ok and
+    failed, ETA) and a line per failed run on ``stream`` (default stderr), the bar only when ``stream`` is a
+    terminal; one summary line on ``stream`` in any case."""
     from distributed import as_completed
 
+    stream = stream or sys.stderr
     out = Path(out)
     pkg_version, rev = _version() if version is None or git_revision is None else ("", "")
     version = pkg_version if version is None else version
     git_revision = rev if git_revision is None else git_revision
-    specs = core.expand(campaign, version)
+    # bags and logs of graph runs go below the results directory, by the same absolute path on every worker
+    specs = [dataclasses.replace(s, out=str(out.resolve())) for s in core.expand(campaign, version)]
     previous = read_journal(out) if out.exists() else []
     if previous and not resume:
         raise CampaignError(f"{out}: holds results of an earlier campaign ({len(previous)} rows); give --resume "
@@ -158,10 +177,11 @@ def run_campaign(campaign: Campaign, out: str | Path, client: Any, resume: bool 
         other = {r.get("git_revision") for r in done.values()} - {git_revision}
         note = f" (finished rows from git revision(s) {sorted(map(str, other))})" if other else ""
         print(f"msv-campaign: {len(specs) - len(todo)} of {len(specs)} runs already done{note}; running "
-              f"{len(todo)}", file=sys.stderr)
+              f"{len(todo)}", file=stream)
     task = fn or core.execute_run
     t0 = time.perf_counter()
     new: dict[str, dict[str, Any]] = {}
+    payloads: dict[str, Any] = {}
     pending = list(reversed(todo))  # submitted from the end of this list
     futures: dict[Any, RunSpec] = {}
 
@@ -179,6 +199,8 @@ def run_campaign(campaign: Campaign, out: str | Path, client: Any, resume: bool 
     for _ in range(min(len(pending), _slots(client))):
         submit()
     n_ok = n_failed = 0
+    isatty = getattr(stream, "isatty", None)
+    bar = _progress_bar(len(todo), progress and bool(isatty and isatty()), stream)
     try:
         for fut in ac:
             spec = futures.pop(fut)
@@ -187,25 +209,30 @@ def run_campaign(campaign: Campaign, out: str | Path, client: Any, resume: bool 
             else:
                 row = core.failed_row(spec, _failure_reason(fut.exception()), git_revision)
             fut.release()
+            if core.PAYLOAD in row:
+                payloads[spec.key] = row.pop(core.PAYLOAD)
             new[spec.key] = row
             _append(out, row)
             n_ok += row["status"] == "ok"
             n_failed += row["status"] != "ok"
             while pending and len(futures) < _slots(client):
                 submit()
-            if progress:
-                n = n_ok + n_failed
-                eta = (time.perf_counter() - t0) / n * (len(todo) - n)
-                tail = f": {row['error']}" if row["status"] != "ok" else ""
-                print(f"[{n}/{len(todo)}] {n_ok} ok, {n_failed} failed, ETA {eta:.0f} s -- {spec.scenario} "
-                      f"[{spec.cell}] seed {spec.seed} {row['status']} in {row['wall_time']:.1f} s{tail}",
-                      file=sys.stderr, flush=True)
+            bar.set_postfix_str(f"{n_ok} ok, {n_failed} failed", refresh=False)
+            bar.update(1)
+            if progress and row["status"] != "ok":
+                bar.write(f"msv-campaign: {spec.scenario} [{spec.cell}] seed {spec.seed} failed: {row['error']}",
+                          file=stream)
     finally:
+        bar.close()
         for fut in futures:
             fut.cancel()
     rows = [new.get(s.key) or done[s.key] for s in specs if s.key in new or s.key in done]
     write_tables(rows, out, campaign.kpis)
-    return CampaignResult(rows=rows, executed=len(new), out=out, wall_time=time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    rate = f"{len(new) / wall * 60:.1f} runs/min" if wall > 0 and new else "-"
+    print(f"msv-campaign: {len(new)} runs in {wall:.1f} s ({rate}): {n_ok} ok, {n_failed} failed"
+          + (f"; {len(specs) - len(todo)} done before" if len(specs) > len(todo) else ""), file=stream, flush=True)
+    return CampaignResult(rows=rows, executed=len(new), out=out, wall_time=wall, payloads=payloads)
 
 
 def local_cluster(workers: int, allowed_failures: int = DEFAULT_ALLOWED_FAILURES, profile: bool = False) -> Any:
@@ -227,8 +254,9 @@ def default_out(campaign: Campaign) -> Path:
 
 
 def _one(a: argparse.Namespace) -> int:
-    spec = RunSpec(campaign="-", scenario=a.one, runner="inprocess", seed=a.seed, cell="-",
-                   overrides=tuple(a.set), duration=a.duration, version="")
+    spec = RunSpec(campaign="-", scenario=a.one, runner=a.runner, seed=a.seed, cell="-",
+                   overrides=tuple(a.set), duration=a.duration, version="",
+                   out=str(Path(a.out or ".").resolve()), domain_ids=a.domain_ids)
     row = core.execute_run(spec)
     for k, v in row.items():
         print(f"{k}: {v}")
@@ -252,7 +280,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1, help="with --one: the seed")
     ap.add_argument("--duration", type=float, default=None, help="with --one: simulated seconds")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="with --one")
+    ap.add_argument("--runner", choices=core.RUNNERS, default="inprocess", help="with --one: the runner")
+    ap.add_argument("--domain-ids", metavar="LO-HI", help="runner graph: the ROS_DOMAIN_IDs its runs lease "
+                    "(default: the campaign's domain_ids, else $MSV_CAMPAIGN_DOMAIN_IDS of each worker, else "
+                    f"{CAMPAIGN_RANGE[0]}-{CAMPAIGN_RANGE[1]})")
+    ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no per-run lines, only the "
+                    "summary")
     a = ap.parse_args(argv)
+    if a.domain_ids is not None:
+        try:
+            a.domain_ids = parse_range(a.domain_ids)
+        except ValueError as e:
+            ap.error(str(e))
     if a.one:
         return _one(a)
     if not a.campaign:
@@ -261,6 +300,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--workers must be >= 1")
     try:
         campaign = core.load_campaign(a.campaign)
+        if a.domain_ids is not None:
+            campaign.domain_ids = a.domain_ids
         core.expand(campaign, "")  # every override checked before a cluster starts
     except (CampaignError, OSError) as e:
         for line in str(e).splitlines():
@@ -278,9 +319,10 @@ def main(argv: list[str] | None = None) -> int:
             client = Client(cluster)
         with client:
             where = a.scheduler or f"embedded LocalCluster, {a.workers} worker process(es)"
-            print(f"msv-campaign: {campaign.name} on {where}; results in {out}", file=sys.stderr)
+            if not a.quiet:
+                print(f"msv-campaign: {campaign.name} on {where}; results in {out}", file=sys.stderr)
             _require_resource(client)
-            res = run_campaign(campaign, out, client, resume=a.resume)
+            res = run_campaign(campaign, out, client, resume=a.resume, progress=not a.quiet)
     except CampaignError as e:
         for line in str(e).splitlines():
             print(f"msv-campaign: {line}", file=sys.stderr)
@@ -299,9 +341,8 @@ def main(argv: list[str] | None = None) -> int:
         if cluster is not None:
             cluster.close()
     print("\n".join(core.summary_lines(res.rows, campaign.kpis)))
-    rate = res.executed / res.wall_time * 60 if res.wall_time > 0 and res.executed else math.nan
-    print(f"\n{res.executed} runs executed in {res.wall_time:.1f} s ({rate:.1f} runs/min); tables in {out} "
-          f"(figures and Markdown report: msv-report --campaign {out})", file=sys.stderr)
+    if not a.quiet:
+        print(f"\ntables in {out} (figures and Markdown report: msv-report --campaign {out})", file=sys.stderr)
     return 0 if all(r["status"] == "ok" for r in res.rows) else 1
 
 

@@ -8,7 +8,8 @@ A campaign file (YAML)::
 
     name: dp_seeds             # default: the file's stem
     scenario: dp_lumped        # or  scenarios: [dp_lumped, dp_wind]
-    runner: inprocess          # the ROS-free cores in lockstep order (msv_tools.inprocess / inprocess_pf)
+    runner: inprocess          # the ROS-free cores in lockstep order (msv_tools.inprocess / inprocess_pf),
+                               # or graph: the node graph through the launcher, one bag per run
     seeds: [1, 2, 3]           # or "1-16" / "1,3,5-8"
     duration: 10.0             # optional: simulated seconds (default: the scenario's final_time)
     set: [msv_sim.wind_speed=2]          # optional: overrides of every run (msv-launch --set form)
@@ -19,6 +20,7 @@ A campaign file (YAML)::
       msv_sim.wind_speed: [0.0, 2.0]
     retries: 0                 # optional: Dask retries of a run whose task raised (worker-side errors)
     kpis: [final_position_error, position_convergence_time]   # optional: the columns of the printed table
+    domain_ids: 40-79          # optional, runner graph: the ROS_DOMAIN_IDs its runs lease (msv_ros.domains)
 
 A grid cell is one combination of variant and grid values; every cell runs every seed. Seeds: the simulator
 takes ``seed``, the estimator ``seed + 1000`` (independent streams, as ``msv_tools.inprocess_pf.scenario_with``
@@ -46,9 +48,11 @@ import yaml
 
 from msv_tools import scenario as scenarios
 
-RUNNERS = ("inprocess",)
+RUNNERS = ("inprocess", "graph")
 KNOWN_KEYS = {"name", "scenario", "scenarios", "runner", "seeds", "duration", "set", "variants", "grid",
-              "retries", "kpis", "description"}
+              "retries", "kpis", "description", "domain_ids"}
+PAYLOAD = "_payload"  # a row key a task may add: data for the caller, taken out before the row is journaled
+BAGS = "bags"  # runner graph: <out>/bags/<run>, logs in <out>/logs/<run>
 ESTIMATOR_SEED_OFFSET = 1000
 CONFIDENCE = 0.95
 
@@ -62,13 +66,17 @@ DP_KPIS = ("final_position_error", "final_heading_error", "position_convergence_
            "rms_est_r", "max_bound_violation", "max_rate_ratio", "final_x", "final_y", "final_psi", "sim_time",
            "real_time_factor", *CONSISTENCY_KPIS)
 PF_KPIS = ("rms_cross_track", "rms_cross_track_estimate", "max_abs_cross_track", "min_signed_distance",
-           "collision", "closest_t", "solves", "fallbacks", "rudder_max_ratio", "rudder_rate_ratio", "final_x",
-           "final_y", "final_psi", "sim_time", "real_time_factor")
+           "collision", "closest_t", "solves", "fallbacks", "solve_time_median_ms", "solve_time_p95_ms",
+           "rudder_max_ratio", "rudder_rate_ratio", "final_x", "final_y", "final_psi", "sim_time",
+           "real_time_factor")
+#: columns that measure the machine, not the closed loop: they differ between runs of one key
+TIMING_COLUMNS = ("wall_time", "started", "real_time_factor", "solve_time_median_ms", "solve_time_p95_ms")
 DEFAULT_TABLE_KPIS = {"dp": ("final_position_error", "position_convergence_time", "heading_convergence_time",
                              "rms_est_x", "rms_est_y"),
                       "pf": ("rms_cross_track", "min_signed_distance", "collision", "fallbacks")}
 ROW_COLUMNS = ("campaign", "key", "scenario", "family", "runner", "cell", "overrides", "seed", "duration",
-               "version", "git_revision", "status", "error", "wall_time", "worker", "host")
+               "version", "git_revision", "status", "error", "wall_time", "started", "worker", "host", "domain_id",
+               "bag")
 
 
 class CampaignError(ValueError):
@@ -87,6 +95,9 @@ class RunSpec:
     overrides: tuple[str, ...]  # NODE.PARAM=VALUE, every override of the run
     duration: float | None
     version: str  # project version the run is keyed on
+    # where and how it runs, not what it computes (not in the key):
+    out: str = ""  # runner graph: the campaign's results directory (bags and logs below it)
+    domain_ids: tuple[int, int] | None = None  # runner graph: ROS_DOMAIN_ID range (default msv_ros.domains')
 
     @property
     def key(self) -> str:
@@ -99,7 +110,8 @@ class RunSpec:
         """The shell command that repeats this run alone (a one-run campaign would give the same row)."""
         dur = f" --duration {self.duration:g}" if self.duration is not None else ""
         sets = "".join(f" --set {shlex.quote(s)}" for s in self.overrides)
-        return f"python -m msv_tools.campaign --one {self.scenario} --seed {self.seed}{dur}{sets}"
+        runner = f" --runner {self.runner}" if self.runner != "inprocess" else ""
+        return f"python -m msv_tools.campaign --one {self.scenario} --seed {self.seed}{dur}{runner}{sets}"
 
 
 @dataclass
@@ -115,6 +127,7 @@ class Campaign:
     retries: int = 0
     kpis: list[str] = field(default_factory=list)
     path: Path | None = None
+    domain_ids: tuple[int, int] | None = None  # runner graph; None: msv_ros.domains.campaign_range() per worker
 
 
 def parse_seeds(value: Any) -> list[int]:
@@ -189,9 +202,16 @@ def load_campaign(source: str | Path | Mapping[str, Any]) -> Campaign:
         names = []
     runner = doc.get("runner", "inprocess")
     if runner not in RUNNERS:
-        extra = " (the node-graph runner is not available in msv-campaign; use msv-launch)" if runner == "graph" \
-            else ""
-        errors.append(f"{where}: runner {runner!r} is not one of {list(RUNNERS)}{extra}")
+        errors.append(f"{where}: runner {runner!r} is not one of {list(RUNNERS)}")
+    domain_ids: tuple[int, int] | None = None
+    if doc.get("domain_ids") is not None:
+        from msv_ros.domains import parse_range
+
+        try:
+            domain_ids = parse_range(str(doc["domain_ids"]) if not isinstance(doc["domain_ids"], list)
+                                     else doc["domain_ids"])
+        except ValueError as e:
+            errors.append(f"{where}: domain_ids: {e}")
     seeds: list[int] = []
     if "seeds" not in doc:
         errors.append(f"{where}: missing `seeds:`")
@@ -246,7 +266,7 @@ def load_campaign(source: str | Path | Mapping[str, Any]) -> Campaign:
     name = str(doc.get("name") or (path.stem if path else "campaign"))
     return Campaign(name=name, scenarios=list(names), runner=str(runner), seeds=seeds,
                     duration=float(duration) if duration is not None else None, sets=sets, variants=variants,
-                    grid=grid, retries=int(retries), kpis=list(kpis), path=path)
+                    grid=grid, retries=int(retries), kpis=list(kpis), path=path, domain_ids=domain_ids)
 
 
 def cells(c: Campaign) -> list[tuple[str, list[str]]]:
@@ -275,7 +295,8 @@ def expand(c: Campaign, version: str) -> list[RunSpec]:
                 continue
             for seed in c.seeds:
                 runs.append(RunSpec(campaign=c.name, scenario=sc_name, runner=c.runner, seed=seed, cell=label,
-                                    overrides=tuple(sets), duration=c.duration, version=version))
+                                    overrides=tuple(sets), duration=c.duration, version=version,
+                                    domain_ids=c.domain_ids))
     if errors:
         raise CampaignError("\n".join(errors))
     keys = [r.key for r in runs]
@@ -308,17 +329,34 @@ class _NoBag:
         self.path = Path(f"<in-process run {name}>")
 
 
-def dp_kpis(sc: scenarios.Scenario) -> dict[str, Any]:
+def _dp_columns(k: Any, x: np.ndarray, real_time_factor: float) -> dict[str, Any]:
+    """The DP columns of a :class:`msv_tools.dp_analysis.DPKpis` and the true states ``x`` (K, 6)."""
+    out: dict[str, Any] = {
+        "final_position_error": k.final_position_error, "final_heading_error": k.final_heading_error,
+        "position_convergence_time": k.position_convergence_time,
+        "heading_convergence_time": k.heading_convergence_time,
+        "max_bound_violation": k.max_bound_violation, "max_rate_ratio": k.max_rate_ratio,
+        "sim_time": k.sim_time, "real_time_factor": float(real_time_factor),
+    }
+    for name, v in zip(("x", "y", "psi", "u", "v", "r"), k.rms_estimation_error, strict=True):
+        out[f"rms_est_{name}"] = float(v)
+    out.update(final_x=float(x[-1, 0]), final_y=float(x[-1, 1]), final_psi=float(x[-1, 2]))
+    return out
+
+
+def dp_kpis(sc: scenarios.Scenario, keep: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run a DP scenario in process (:func:`msv_tools.inprocess.run_inprocess`) and compute the KPIs of
     :func:`msv_tools.dp_analysis.compute_kpis` (against the set-point at the final time, with the vessel's
     actuator bounds and rate limits, as the report does), and the estimator's NEES / NIS of
-    :func:`msv_tools.consistency.run_consistency` from the same run (its observer samples the estimator)."""
+    :func:`msv_tools.consistency.run_consistency` from the same run (its observer samples the estimator).
+    ``keep``: gets ``consistency``, the run's :class:`~msv_tools.consistency.ConsistencyRun` (its NEES / NIS
+    series only)."""
     from typing import cast
 
     from msv_guidance.config import build_reference
     from msv_model import CyberShip2
     from msv_tools.bag import Bag
-    from msv_tools.consistency import consistency_of, sampler
+    from msv_tools.consistency import ConsistencyRun, consistency_of, sampler
     from msv_tools.dp_analysis import DPRun, Series, compute_kpis
     from msv_tools.inprocess import run_inprocess
 
@@ -333,24 +371,45 @@ def dp_kpis(sc: scenarios.Scenario) -> dict[str, Any]:
                 tau_realized=Series.empty(3), u_cmd=Series(r.t, r.u), u_applied=Series(r.t, r.u),
                 wind_true=Series.empty(2), wind_est=Series.empty(2))
     k = compute_kpis(run, target=target, u_min=vessel.u_min, u_max=vessel.u_max, u_rate_max=vessel.u_rate_max)
-    out: dict[str, Any] = {
-        "final_position_error": k.final_position_error, "final_heading_error": k.final_heading_error,
-        "position_convergence_time": k.position_convergence_time,
-        "heading_convergence_time": k.heading_convergence_time,
-        "max_bound_violation": k.max_bound_violation, "max_rate_ratio": k.max_rate_ratio,
-        "sim_time": k.sim_time, "real_time_factor": r.real_time_factor,
-    }
-    for name, v in zip(("x", "y", "psi", "u", "v", "r"), k.rms_estimation_error, strict=True):
-        out[f"rms_est_{name}"] = float(v)
-    out.update(final_x=float(r.x[-1, 0]), final_y=float(r.x[-1, 1]), final_psi=float(r.x[-1, 2]))
-    out.update(consistency_of(sampled).row())
+    out = _dp_columns(k, r.x, r.real_time_factor)
+    cons = consistency_of(sampled)
+    out.update(cons.row())
+    if keep is not None:
+        keep["consistency"] = ConsistencyRun(cons.quantities)
     return out
+
+
+def solve_time_columns(solve_times_ms: Sequence[float] | np.ndarray) -> dict[str, float]:
+    """``solve_time_median_ms`` and ``solve_time_p95_ms`` (numpy's linear-interpolation percentile) of the MPC's
+    NLP solve times of a run (nan without a solve)."""
+    st = np.asarray(solve_times_ms, dtype=float)
+    st = st[np.isfinite(st)]
+    if st.size == 0:
+        return {"solve_time_median_ms": math.nan, "solve_time_p95_ms": math.nan}
+    return {"solve_time_median_ms": float(np.median(st)), "solve_time_p95_ms": float(np.percentile(st, 95.0))}
+
+
+def _pf_columns(k: Any, x: np.ndarray, closest: tuple[float, float, str], solve_times_ms: Any,
+                real_time_factor: float) -> dict[str, Any]:
+    """The PF columns of a :class:`msv_tools.pf_analysis.PFKpis`, the true states ``x`` (K, 6), the closest pass
+    (distance, t, target) and the MPC's solve times."""
+    _, t_closest, who = closest
+    return {
+        "rms_cross_track": k.rms_cross_track, "rms_cross_track_estimate": k.rms_cross_track_estimate,
+        "max_abs_cross_track": k.max_abs_cross_track, "min_signed_distance": k.min_signed_distance,
+        "collision": k.collision, "closest_t": t_closest, "closest_target": who, "solves": k.solves,
+        "fallbacks": sum(n for s, n in k.statuses.items() if s.startswith("fallback")),
+        **solve_time_columns(solve_times_ms),
+        "rudder_max_ratio": k.rudder_max_ratio, "rudder_rate_ratio": k.rudder_rate_ratio,
+        "final_x": float(x[-1, 0]), "final_y": float(x[-1, 1]), "final_psi": float(x[-1, 2]),
+        "sim_time": k.sim_time, "real_time_factor": float(real_time_factor),
+    }
 
 
 def pf_kpis(sc: scenarios.Scenario) -> dict[str, Any]:
     """Run a PF scenario in process (:func:`msv_tools.inprocess_pf.run_pf_inprocess`) and compute the KPIs of
-    :func:`msv_tools.pf_analysis.compute_kpis` from its series (path, true hulls of the traffic, MPC statuses).
-    The in-process runner keeps no solve times or theta: those KPIs are not in the row."""
+    :func:`msv_tools.pf_analysis.compute_kpis` from its series (path, true hulls of the traffic, MPC statuses),
+    and the median / 95th percentile of the MPC's NLP solve times."""
     from typing import cast
 
     from msv_ais_bridge.traffic import truth_tracks
@@ -372,16 +431,117 @@ def pf_kpis(sc: scenarios.Scenario) -> dict[str, Any]:
                 rudder_cmd=Series(r.t, r.u), rudder_applied=Series(r.t, r.u), path=path, targets=tracks,
                 diagnostics=diag)
     k = compute_kpis(run)
-    _, t_closest, who = r.closest
-    return {
-        "rms_cross_track": k.rms_cross_track, "rms_cross_track_estimate": k.rms_cross_track_estimate,
-        "max_abs_cross_track": k.max_abs_cross_track, "min_signed_distance": k.min_signed_distance,
-        "collision": k.collision, "closest_t": t_closest, "closest_target": who, "solves": k.solves,
-        "fallbacks": sum(n for s, n in k.statuses.items() if s.startswith("fallback")),
-        "rudder_max_ratio": k.rudder_max_ratio, "rudder_rate_ratio": k.rudder_rate_ratio,
-        "final_x": float(r.x[-1, 0]), "final_y": float(r.x[-1, 1]), "final_psi": float(r.x[-1, 2]),
-        "sim_time": k.sim_time, "real_time_factor": float(r.t[-1] / r.wall_time) if r.wall_time > 0 else math.nan,
-    }
+    rtf = float(r.t[-1] / r.wall_time) if r.wall_time > 0 else math.nan
+    return _pf_columns(k, r.x, r.closest, 1e3 * np.asarray(r.solve_times, dtype=float), rtf)
+
+
+# ------------------------------------------------------------------------------------------------ graph runner
+
+
+def _bag_path(spec: RunSpec) -> Path:
+    """``<out>/bags/<scenario>-seed<S>-<key>`` (``-2``, ``-3``, ... when a failed attempt left one there)."""
+    base = Path(spec.out or ".").resolve() / BAGS
+    stem = f"{Path(spec.scenario).stem}-seed{spec.seed}-{spec.key}"
+    path, n = base / stem, 1
+    while path.exists():
+        n += 1
+        path = base / f"{stem}-{n}"
+    return path
+
+
+def launch_graph(spec: RunSpec, domain_wait: float = 600.0) -> tuple[Any, int]:
+    """Run the scenario's node graph through :func:`msv_tools.launch.launch_scenario` (lockstep or as the scenario
+    says, recorded to :func:`_bag_path`, node logs in ``<out>/logs/<bag name>``) on a ROS_DOMAIN_ID leased from
+    :mod:`msv_ros.domains` for the run (the spec's range, else this host's campaign range). A domain another
+    graph without a lease turns out to use (the launcher's check before it starts anything) is left out and the
+    next free one taken. Returns (:class:`~msv_tools.launch.LaunchResult`, domain id); raises if the launch did
+    not end normally."""
+    import io
+
+    from msv_ros import dds, domains
+    from msv_tools.launch import DomainInUseError, launch_scenario
+
+    if os.environ.get(dds.NETWORK_ENV) == "1":
+        raise CampaignError(f"{dds.NETWORK_ENV}=1 on this worker: DDS is open to the network, so a domain id "
+                            "leased on this host may be in use on another; graph runs need the loopback profile")
+    lo, hi = spec.domain_ids or domains.campaign_range()
+    bag = _bag_path(spec)
+    logs = bag.parent.parent / "logs" / bag.name
+    bag.parent.mkdir(parents=True, exist_ok=True)
+    console = io.StringIO()
+    busy: set[int] = set()
+    while True:
+        lease = domains.acquire(lo, hi, domain_wait, exclude=busy)
+        try:
+            res = launch_scenario(spec.scenario, run_overrides(spec.overrides, spec.seed), duration=spec.duration,
+                                  seed=spec.seed, domain_id=lease.domain, bag_path=bag, log_dir=logs, quiet=True,
+                                  console=console, summarize=False)
+        except DomainInUseError:
+            busy.add(lease.domain)
+            if len(busy) > hi - lo:
+                raise
+            continue
+        finally:
+            lease.release()
+            (logs.parent / f"{bag.name}.launch.log").parent.mkdir(parents=True, exist_ok=True)
+            (logs.parent / f"{bag.name}.launch.log").write_text(console.getvalue())
+        break
+    if res.returncode != 0:
+        died = f", died {res.died}" if res.died else ""
+        raise RuntimeError(f"graph run ended with exit code {res.returncode} ({res.reason.value}{died}; "
+                           f"ROS_DOMAIN_ID {lease.domain}; logs in {res.log_dir})")
+    return res, lease.domain
+
+
+def graph_dp_columns(bag: Path, sc: scenarios.Scenario, real_time_factor: float) -> dict[str, Any]:
+    """The DP columns of a recorded run: :func:`msv_tools.report.dp_run_kpis` (the report's KPIs against the
+    recorded set-point) and the NEES / NIS of :func:`msv_tools.dp_analysis.bag_consistency` (published pose and
+    twist covariance blocks: the 6-D NEES is the block-diagonal P's, no ``nees_ext``)."""
+    from msv_model import CyberShip2
+    from msv_tools.consistency import T_MIN, in_band_fraction
+    from msv_tools.dp_analysis import bag_consistency, load_dp_run
+    from msv_tools.report import dp_run_kpis
+
+    run = load_dp_run(bag)
+    k, _ = dp_run_kpis(run, CyberShip2(sc.config("msv_controller").vessel))
+    out = _dp_columns(k, run.truth.v, real_time_factor)
+    cons = {q: math.nan for q in CONSISTENCY_KPIS}
+    bc = bag_consistency(run)
+    if bc is not None:
+        keep, keep_nis = bc.t > T_MIN, bc.nis_t > T_MIN
+        for name, values, dof, sel in (("nees_pose", bc.nees_pose, 3, keep),
+                                       ("nees_velocity", bc.nees_velocity, 3, keep),
+                                       ("nees_state", bc.nees_state, 6, keep), ("nis", bc.nis, bc.nis_dof, keep_nis)):
+            v = values[sel]
+            fin = v[np.isfinite(v)]
+            cons[f"{name}_mean"] = float(np.mean(fin)) if fin.size else math.nan
+            cons[f"{name}_in_band"] = in_band_fraction(v, dof)
+    out.update(cons)
+    return out
+
+
+def graph_pf_columns(bag: Path, real_time_factor: float) -> dict[str, Any]:
+    """The PF columns of a recorded run: :func:`msv_tools.pf_analysis.compute_kpis` of the bag and the MPC's
+    ``solve_time_ms`` diagnostics."""
+    from msv_tools.pf_analysis import compute_kpis, load_pf_run
+
+    run = load_pf_run(bag)
+    k = compute_kpis(run)
+    closest: tuple[float, float, str] = (math.inf, math.nan, "")
+    if k.min_signed_distance_by_target:
+        who, (d, t) = min(k.min_signed_distance_by_target.items(), key=lambda kv: kv[1][0])
+        closest = (d, t, who)
+    return _pf_columns(k, run.truth.v, closest, run.mpc_values("solve_time_ms").v, real_time_factor)
+
+
+def graph_kpis(spec: RunSpec, sc: scenarios.Scenario, family: str) -> dict[str, Any]:
+    """Runner ``graph``: the run's node graph through the launcher (:func:`launch_graph`), its KPIs from the
+    bag, and where it ran (``domain_id``, ``bag``)."""
+    res, domain = launch_graph(spec)
+    rtf = float(res.real_time_factor) if res.real_time_factor else math.nan
+    bag = Path(res.bag_path)
+    cols = graph_dp_columns(bag, sc, rtf) if family == "dp" else graph_pf_columns(bag, rtf)
+    return {**cols, "domain_id": domain, "bag": str(bag)}
 
 
 def scenario_family(sc: scenarios.Scenario) -> str:
@@ -397,40 +557,53 @@ def base_row(spec: RunSpec) -> dict[str, Any]:
     return {"campaign": spec.campaign, "key": spec.key, "scenario": spec.scenario, "family": "",
             "runner": spec.runner, "cell": spec.cell, "overrides": json.dumps(list(spec.overrides)), "seed": spec.seed,
             "duration": spec.duration if spec.duration is not None else math.nan, "version": spec.version,
-            "git_revision": "", "status": "failed", "error": "", "wall_time": math.nan, "worker": os.getpid(),
-            "host": socket.gethostname()}
+            "git_revision": "", "status": "failed", "error": "", "wall_time": math.nan, "started": math.nan,
+            "worker": os.getpid(), "host": socket.gethostname(), "domain_id": -1, "bag": ""}
 
 
-def import_runners() -> None:
-    """Import the in-process runners and analyses (what a worker needs before its first run)."""
+def import_runners(runner: str = "inprocess") -> None:
+    """Import the runners and analyses (what a worker needs before its first run)."""
     import msv_tools.dp_analysis  # noqa: F401
     import msv_tools.inprocess  # noqa: F401
     import msv_tools.inprocess_pf  # noqa: F401
     import msv_tools.pf_analysis  # noqa: F401
 
+    if runner == "graph":
+        import msv_tools.launch  # noqa: F401
+        import msv_tools.report  # noqa: F401
 
-def execute_run(spec: RunSpec, git_revision: str = "") -> dict[str, Any]:
+
+def execute_run(spec: RunSpec, git_revision: str = "", payload: bool = False) -> dict[str, Any]:
     """One run, as a worker executes it: the row of its KPIs (status ``ok``), or of its error (status
-    ``failed``, ``error`` = the exception's type and message; the traceback's last frame). Never raises."""
+    ``failed``, ``error`` = the exception's type and message; the traceback's last frame). Never raises.
+    ``payload`` (in-process DP runs): the row also has :data:`PAYLOAD`, ``{"consistency": ConsistencyRun}``,
+    the NEES / NIS series of the run (what the seed statistics of :mod:`msv_tools.consistency` need)."""
     row = base_row(spec)
     row["git_revision"] = git_revision
     try:
-        import_runners()  # a fresh worker's imports are not the run's time
+        import_runners(spec.runner)  # a fresh worker's imports are not the run's time
     except Exception as e:  # noqa: BLE001
         row["error"] = f"{type(e).__name__}: {e}"
         return row
     t0 = time.perf_counter()
+    row["started"] = time.time()
+    keep: dict[str, Any] = {}
     try:
         sc = load_run_scenario(spec)
         fam = scenario_family(sc)
         row["family"] = fam
-        row.update(dp_kpis(sc) if fam == "dp" else pf_kpis(sc))
+        if spec.runner == "graph":
+            row.update(graph_kpis(spec, sc, fam))
+        else:
+            row.update(dp_kpis(sc, keep if payload else None) if fam == "dp" else pf_kpis(sc))
         row["status"] = "ok"
     except Exception as e:  # noqa: BLE001 - a run's failure is a row, the campaign goes on
         tb = traceback.extract_tb(e.__traceback__)
         where = f" (at {Path(tb[-1].filename).name}:{tb[-1].lineno})" if tb else ""
         row["error"] = f"{type(e).__name__}: {e}{where}".replace("\n", "; ")
     row["wall_time"] = time.perf_counter() - t0
+    if payload:
+        row[PAYLOAD] = keep
     return row
 
 

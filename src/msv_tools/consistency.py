@@ -22,9 +22,12 @@ Checks per quantity (chi-square quantiles from ``scipy.stats.chi2``, t quantiles
   fraction of time steps inside [chi2.ppf(0.025, M n), chi2.ppf(0.975, M n)] / M is reported beside it.
 
 :func:`run_consistency` runs a DP scenario in process (:func:`msv_tools.inprocess.run_inprocess`) and samples the
-estimator at every tick (100 Hz) and every measurement update; :func:`campaign` repeats it over seeds.
+estimator at every tick (100 Hz) and every measurement update; :func:`campaign` repeats it over seeds as the runs
+of a campaign (:mod:`msv_tools.campaign_core`, the rows' NEES / NIS columns come from the same runs), here or on
+Dask workers (:mod:`msv_tools.campaign`: the command line's embedded cluster, or ``--scheduler``).
 
     python -m msv_tools.consistency dp_lumped --seeds 1-8 [--consistent] [--riccati] [--set NODE.PARAM=VALUE]
+                                              [--workers N | --scheduler tcp://HOST:8786]
 
 :func:`steady_state_check` compares the filter's covariance at the end of a run with the Riccati steady state
 P_inf of the model linearized at the set-point (Sec. 9.2.1: P -> P_inf), from ``scipy.linalg.solve_discrete_are``.
@@ -34,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -409,10 +413,51 @@ def seed_statistics(runs: Sequence[ConsistencyRun], t_min: float = T_MIN) -> lis
     return out
 
 
+def seed_campaign(scenario: Any, seeds: Sequence[int], overrides: Mapping[str, Mapping[str, Any]] | None = None,
+                  duration: float | None = None) -> Any:
+    """The campaign (:class:`msv_tools.campaign_core.Campaign`, runner ``inprocess``) of these seeds: run seed
+    ``s`` gives the simulator ``s`` and the estimator ``s + 1000``, as :func:`run_consistency` does."""
+    import json
+
+    from msv_tools import campaign_core as core
+
+    sets = [f"{node}.{name}={json.dumps(value)}" for node, values in (overrides or {}).items()
+            for name, value in values.items()]
+    doc: dict[str, Any] = {"name": f"consistency-{Path(str(scenario)).stem}", "scenario": str(scenario),
+                           "runner": "inprocess", "seeds": list(seeds), "set": sets}
+    if duration is not None:
+        doc["duration"] = float(duration)
+    return core.load_campaign(doc)
+
+
 def campaign(scenario: Any, seeds: Sequence[int], overrides: Mapping[str, Mapping[str, Any]] | None = None,
-             duration: float | None = None) -> tuple[list[ConsistencyRun], list[SeedStatistics]]:
-    """:func:`run_consistency` for each seed (one after the other, in this process) and the statistics."""
-    runs = [run_consistency(scenario, overrides, s, duration) for s in seeds]
+             duration: float | None = None, client: Any = None, out: str | Path | None = None,
+             progress: bool = False) -> tuple[list[ConsistencyRun], list[SeedStatistics]]:
+    """:func:`run_consistency`'s figures for each seed and their statistics, the seeds run as a campaign
+    (:func:`seed_campaign`): one after the other in this process without ``client``, else on the Dask ``client``'s
+    workers (:func:`msv_tools.campaign.run_campaign`; rows and tables in ``out``, default a temporary directory).
+    Every run executes :func:`msv_tools.campaign_core.execute_run`, which hands the run's NEES / NIS series back.
+    A failed run raises :class:`RuntimeError` with its error."""
+    import functools
+    import tempfile
+
+    from msv_tools import campaign_core as core
+
+    c = seed_campaign(scenario, seeds, overrides, duration)
+    task = functools.partial(core.execute_run, payload=True)
+    if client is None:
+        rows = [task(spec, "") for spec in core.expand(c, "")]
+        payloads = {r["key"]: r.pop(core.PAYLOAD) for r in rows}
+    else:
+        from msv_tools.campaign import run_campaign
+
+        with tempfile.TemporaryDirectory(prefix="consistency-") as tmp:
+            res = run_campaign(c, out or tmp, client, fn=task, progress=progress)
+        rows, payloads = res.rows, res.payloads
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        raise RuntimeError("; ".join(f"seed {r['seed']}: {r['error']}" for r in failed))
+    runs = [payloads[r["key"]]["consistency"] for r in rows]
     return runs, seed_statistics(runs)
 
 
@@ -440,7 +485,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="also compare the filter's final P with the Riccati steady state (one run, file seeds)")
     ap.add_argument("--consistent", action="store_true",
                     help="apply the scenario's CONSISTENT_TUNING (before the --set values)")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                    help="worker processes of the embedded Dask cluster the seeds run on (default: the cores)")
+    ap.add_argument("--scheduler", metavar="ADDRESS",
+                    help="a running Dask scheduler (tcp://HOST:8786) instead; see msv-campaign")
+    ap.add_argument("--out", metavar="DIR", help="keep the campaign's rows and tables here (default: not kept)")
     a = ap.parse_args(argv)
+    if a.workers < 1:
+        ap.error("--workers must be >= 1")
     try:
         ov = scenarios.parse_set(a.set)
     except scenarios.ScenarioError as exc:
@@ -455,8 +507,23 @@ def main(argv: list[str] | None = None) -> int:
             merged.setdefault(n, {}).update(v)
         ov = merged
         a.set = [f"{n}.{k}={v}" for n, kv in merged.items() for k, v in kv.items()]
-    _, st = campaign(Path(a.scenario) if a.scenario.endswith(".yaml") else a.scenario, _seeds(a.seeds), ov,
-                     a.duration)
+    from distributed import Client
+
+    from msv_tools import campaign as campaigns
+    from msv_tools.campaign_core import CampaignError
+
+    cluster = None if a.scheduler else campaigns.local_cluster(a.workers)
+    try:
+        with Client(a.scheduler or cluster, timeout="20s") as client:
+            campaigns._require_resource(client)
+            _, st = campaign(a.scenario, _seeds(a.seeds), ov, a.duration, client=client, out=a.out,
+                             progress=True)
+    except (CampaignError, RuntimeError) as exc:
+        print(f"consistency: {exc}")
+        return 2 if isinstance(exc, CampaignError) else 1
+    finally:
+        if cluster is not None:
+            cluster.close()
     print(f"{a.scenario} {' '.join(a.set)} seeds {a.seeds}, t > {T_MIN:g} s")
     for line in TABLE_HEADER:
         print(line)

@@ -55,6 +55,7 @@ class PFInprocessResult:
     min_signed_distance: dict[int, tuple[float, float]]  # per MMSI (m, t) of the true hulls
     names: dict[int, str]
     wall_time: float
+    solve_times: list[float] = dataclasses.field(default_factory=list)  # s, MPCResult.solve_time per solve
 
     @property
     def closest(self) -> tuple[float, float, str]:
@@ -114,6 +115,7 @@ def run_pf_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
     n = int(round(final / sim_cfg.dt)) + 1
     t_arr, xs, xh, us = np.empty(n), np.empty((n, 6)), np.empty((n, 6)), np.empty((n, model.n_u))
     statuses: list[str] = []
+    solve_times: list[float] = []
     next_solve, k_ais = 0.0, 0
     changes = sorted(path_changes, key=lambda c: c[0])
     wall0 = time.perf_counter()
@@ -136,6 +138,7 @@ def run_pf_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
             memory.expire(t, ncfg.obstacle_timeout)
             res = mpc.step(t, x_hat, memory.select(t, ncfg.obstacle_delay))
             statuses.append(res.status.value)
+            solve_times.append(res.solve_time)
             next_solve = next_mpc_time(t, mpc.cfg.dt)
         u = mpc.current_command(t)
         est.set_input(u, t)
@@ -151,7 +154,8 @@ def run_pf_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
     sd = min_signed_distances(Series(t_arr, xs), tracks, model.geometry.footprint) if tracks else {}
     return PFInprocessResult(t=t_arr, x=xs, x_hat=xh, u=us, statuses=statuses,
                              rms_cross_track=path.rms_cross_track_error(xs[:, :2]), min_signed_distance=sd,
-                             names={m: tr.name for m, tr in tracks.items()}, wall_time=wall)
+                             names={m: tr.name for m, tr in tracks.items()}, wall_time=wall,
+                             solve_times=solve_times)
 
 
 def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:

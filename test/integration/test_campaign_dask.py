@@ -6,6 +6,7 @@ a separate `dask scheduler` + two `dask worker` processes on 127.0.0.1 run the s
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -29,7 +30,7 @@ cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the crash task be
 
 DOC = {"name": "t", "scenario": "dp_lumped", "runner": "inprocess", "seeds": [1, 2], "duration": 1.5,
        "grid": {"msv_sim.wind_speed": [2.0]}}
-VOLATILE = {"wall_time", "worker", "host", "real_time_factor"}
+VOLATILE = {*core.TIMING_COLUMNS, "worker", "host"}  # when, how fast and where it ran
 
 
 def same(a: dict[str, Any], b: dict[str, Any]) -> bool:
@@ -115,6 +116,41 @@ def test_killed_worker_is_retried_or_recorded_and_the_campaign_goes_on(client: C
     while len(client.scheduler_info()["workers"]) < 2 and time.monotonic() < deadline:
         time.sleep(0.5)
     assert len(client.scheduler_info()["workers"]) == 2
+
+
+def quick_run(spec: core.RunSpec, git_revision: str) -> dict[str, Any]:
+    """A row without a simulation (the engine and its progress only): seed 2 fails."""
+    row = core.base_row(spec)
+    ok = spec.seed != 2
+    row.update(git_revision=git_revision, family="dp", status="ok" if ok else "failed",
+               error="" if ok else "ValueError: seed 2", wall_time=0.0, final_position_error=0.1 * spec.seed)
+    time.sleep(0.2)
+    return row
+
+
+class Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bar_counts_failures_and_one_summary_line(client: Client, tmp_path: Path) -> None:
+    """On a terminal: tqdm's bar with done / total, ok / failed and the time left, a line per failed run, the
+    summary line; not on a terminal: no bar; progress off (--quiet): the summary line alone."""
+    c = core.load_campaign({**DOC, "seeds": [1, 2, 3]})
+    outputs = {}
+    for name, stream, progress in (("tty", Terminal(), True), ("pipe", io.StringIO(), True),
+                                   ("quiet", Terminal(), False)):
+        camp.run_campaign(c, tmp_path / name, client, version="test", git_revision="r", fn=quick_run,
+                          progress=progress, stream=stream)
+        outputs[name] = stream.getvalue()
+    tty = outputs["tty"].replace("\r", "\n")
+    assert "3/3" in tty and "2 ok, 1 failed" in tty and "<00:00" in tty, tty  # the remaining time (ETA)
+    summary = "msv-campaign: 3 runs in "
+    failed = "msv-campaign: dp_lumped [msv_sim.wind_speed=2.0] seed 2 failed: ValueError: seed 2"
+    for name in ("tty", "pipe"):
+        assert outputs[name].count(failed) == 1 and summary in outputs[name] and ": 2 ok, 1 failed" in outputs[name]
+    assert "3/3" not in outputs["pipe"] and outputs["pipe"].count("\n") == 2
+    assert outputs["quiet"].startswith(summary) and outputs["quiet"].count("\n") == 1
 
 
 def listening_addresses(pids: list[int]) -> set[str]:

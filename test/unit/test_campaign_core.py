@@ -33,11 +33,11 @@ def test_smallest_file_and_examples_load() -> None:
 
 def test_bad_files_say_what_is_wrong_one_line_each() -> None:
     with pytest.raises(core.CampaignError) as e:
-        core.load_campaign({"scenario": "dp_lumped", "runner": "graph", "seeds": "3-x", "grid": {"wind": [1]},
+        core.load_campaign({"scenario": "dp_lumped", "runner": "ros", "seeds": "3-x", "grid": {"wind": [1]},
                             "colour": 1, "duration": -1})
     lines = str(e.value).splitlines()
     assert len(lines) == 5, lines
-    for needle in ("unknown keys ['colour']", "runner 'graph'", "seeds", "duration", "grid.wind"):
+    for needle in ("unknown keys ['colour']", "runner 'ros'", "seeds", "duration", "grid.wind"):
         assert any(needle in ln for ln in lines), needle
     with pytest.raises(core.CampaignError, match="repeats a seed"):
         core.parse_seeds([1, 1])
@@ -154,6 +154,12 @@ def test_pf_row_equals_the_runner_s_own_figures() -> None:
     assert row["collision"] is (d <= 0.0)
     assert row["solves"] == len(direct.statuses)
     assert row["fallbacks"] == sum(s.startswith("fallback") for s in direct.statuses)
+    # the NLP solve times of the run (timings: not equal between runs, but of as many solves and in order)
+    assert len(direct.solve_times) == len(direct.statuses)
+    assert 0.0 < row["solve_time_median_ms"] <= row["solve_time_p95_ms"] < math.inf
+    # median and 95th percentile (linear between order statistics: 3 + 0.85 (10 - 3)), nan left out, ms in ms out
+    st = core.solve_time_columns([3.0, 1.0, 2.0, 10.0, float("nan")])
+    assert st == {"solve_time_median_ms": 2.5, "solve_time_p95_ms": pytest.approx(8.95, rel=1e-12)}
     assert (row["final_x"], row["final_y"]) == (float(direct.x[-1, 0]), float(direct.x[-1, 1]))
 
 
@@ -189,3 +195,17 @@ def test_dp_row_carries_the_consistency_figures_of_the_same_run() -> None:
     direct = run_inprocess(scenarios.load_scenario(
         "dp_lumped", {"msv_sim": {"wind_speed": 2.5}, "msv_estimator": {"seed": 1003}}, duration=6.0, seed=3))
     assert row["final_x"] == float(direct.x[-1, 0])  # sampling does not disturb the run
+
+
+def test_graph_runner_refuses_a_network_wide_dds_and_a_bad_domain_range(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A domain id leased on one host is unique only while DDS stays on that host."""
+    monkeypatch.setenv("MSV_DDS_NETWORK", "1")
+    spec = core.RunSpec(campaign="t", scenario="dp_lumped", runner="graph", seed=1, cell="-", overrides=(),
+                        duration=1.0, version="t")
+    row = core.execute_run(spec)
+    assert row["status"] == "failed" and "MSV_DDS_NETWORK=1" in row["error"] and row["domain_id"] == -1
+    with pytest.raises(core.CampaignError, match="domain_ids: domain id range '90-80'"):
+        core.load_campaign({"scenario": "dp_lumped", "runner": "graph", "seeds": [1], "domain_ids": "90-80"})
+    c = core.load_campaign({"scenario": "dp_lumped", "runner": "graph", "seeds": [1], "domain_ids": "60-69"})
+    (run,) = core.expand(c, "v")
+    assert run.domain_ids == (60, 69) and run.runner == "graph" and "--runner graph" in run.command()
