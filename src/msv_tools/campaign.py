@@ -273,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--allowed-failures", type=int, default=DEFAULT_ALLOWED_FAILURES,
                     help="embedded cluster: how many times a run whose worker died is given to another worker "
                          "before it is recorded as failed (default %(default)s)")
-    ap.add_argument("--out", metavar="DIR", help="results directory (default: campaigns/<name>)")
+    ap.add_argument("--out", metavar="DIR", help="results directory (default: campaigns/<name>); with --one "
+                    "--runner graph: where its bag and logs go (default: .)")
     ap.add_argument("--resume", action="store_true", help="complete the campaign in --out: run only the "
                     "runs without an ok row")
     ap.add_argument("--one", metavar="SCENARIO", help="run one scenario here, without Dask, and print its row")
@@ -281,9 +282,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="with --one: simulated seconds")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="with --one")
     ap.add_argument("--runner", choices=core.RUNNERS, default="inprocess", help="with --one: the runner")
-    ap.add_argument("--domain-ids", metavar="LO-HI", help="runner graph: the ROS_DOMAIN_IDs its runs lease "
-                    "(default: the campaign's domain_ids, else $MSV_CAMPAIGN_DOMAIN_IDS of each worker, else "
-                    f"{CAMPAIGN_RANGE[0]}-{CAMPAIGN_RANGE[1]})")
+    ap.add_argument("--domain-ids", metavar="LO-HI", help="runner graph: the ROS_DOMAIN_IDs its runs lease, over "
+                    "the campaign's domain_ids (default: those, else $MSV_CAMPAIGN_DOMAIN_IDS of each worker's "
+                    f"host, else {CAMPAIGN_RANGE[0]}-{CAMPAIGN_RANGE[1]})")
     ap.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no per-run lines, only the "
                     "summary")
     a = ap.parse_args(argv)

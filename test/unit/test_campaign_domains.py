@@ -6,6 +6,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -61,3 +62,34 @@ def test_ranges_parse_and_are_checked(monkeypatch: pytest.MonkeyPatch) -> None:
     from conftest import TEST_DOMAIN_MAX, TEST_DOMAIN_MIN
 
     assert not set(range(TEST_DOMAIN_MIN, TEST_DOMAIN_MAX + 1)) & set(range(40, 80))
+
+
+def test_graph_run_holds_its_lease_while_it_runs_and_skips_a_domain_found_in_use(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """launch_graph (the campaign's graph runner): the launcher gets the leased id, which nobody else can take
+    during the launch; a domain the launcher finds in use by a graph without a lease is left out."""
+    from types import SimpleNamespace
+
+    import msv_tools.launch as launch
+    from msv_tools import campaign_core as core
+
+    locks = tmp_path / "locks"
+    monkeypatch.setenv(domains.LOCK_DIR_ENV, str(locks))
+    monkeypatch.delenv("MSV_DDS_NETWORK", raising=False)
+    calls: list[tuple[int, Any]] = []
+
+    def fake_launch(name: str, overrides: Any, **kw: Any) -> Any:
+        d = kw["domain_id"]
+        calls.append((d, domains.try_acquire(d, locks)))  # None: the runner holds it
+        if len(calls) == 1:
+            raise launch.DomainInUseError(f"ROS_DOMAIN_ID={d} is in use by another graph")
+        return SimpleNamespace(returncode=0, bag_path=kw["bag_path"], log_dir=kw["log_dir"], real_time_factor=1.0)
+
+    monkeypatch.setattr(launch, "launch_scenario", fake_launch)
+    spec = core.RunSpec(campaign="t", scenario="dp_lumped", runner="graph", seed=3, cell="-", overrides=(),
+                        duration=1.0, version="t", out=str(tmp_path / "out"), domain_ids=(60, 62))
+    res, domain = core.launch_graph(spec)
+    assert [d for d, _ in calls] == [60, 61] and all(held is None for _, held in calls)
+    assert domain == 61 and res.bag_path == tmp_path / "out" / "bags" / f"dp_lumped-seed3-{spec.key}"
+    with domains.acquire(60, 62, timeout=0) as after:
+        assert after.domain == 60  # released after the run
