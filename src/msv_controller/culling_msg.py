@@ -16,7 +16,6 @@ import math
 from typing import Any
 
 import numpy as np
-from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -27,7 +26,7 @@ from msv_controller.culling_view import (
     VESSEL_OUTCOMES,
     CullingView,
 )
-from msv_ros.convert import MAP_FRAME, MessageError, from_stamp, marker, to_stamp
+from msv_ros.convert import MAP_FRAME, MessageError, from_stamp, marker, points_from_msg, points_msg, to_stamp
 
 OBSTACLE_NS = "obstacle_faces/"
 VESSEL_NS = "vessel_faces/"
@@ -52,11 +51,6 @@ def _marker(ns: str, kind: int, view: CullingView, frame_id: str) -> Marker:
     return m
 
 
-def _points(ned: np.ndarray) -> list[Point]:
-    """NED [north, east] rows -> ENU points."""
-    return [Point(x=float(e), y=float(n), z=0.0) for n, e in np.asarray(ned, dtype=float).reshape(-1, 2)]
-
-
 def culling_markers(view: CullingView, frame_id: str = MAP_FRAME) -> MarkerArray:
     """The ``controller/culling`` message of ``view`` (module doc). Raises MessageError on non-finite geometry."""
     parts = [*view.obstacle_faces.values(), *view.vessel_faces.values(), view.reference_points,
@@ -68,25 +62,21 @@ def culling_markers(view: CullingView, frame_id: str = MAP_FRAME) -> MarkerArray
                                     (VESSEL_NS, view.vessel_faces, VESSEL_OUTCOMES)):
         for name in outcomes:
             m = _marker(prefix + name, Marker.LINE_LIST, view, frame_id)
-            m.points = _points(faces.get(name, np.zeros((0, 2, 2))))
+            m.points = points_msg(faces.get(name, np.zeros((0, 2, 2))))
             markers.append(m)
     ref = _marker(REFERENCE_NS, Marker.POINTS, view, frame_id)
     ref.scale.x = ref.scale.y = 4.0
-    ref.points = _points(view.reference_points)
+    ref.points = points_msg(view.reference_points)
     markers.append(ref)
     if view.radar_range > 0.0:
         radar = _marker(RADAR_NS, Marker.LINE_STRIP, view, frame_id)
         a = np.linspace(0.0, 2.0 * math.pi, RADAR_POINTS, endpoint=False)
         circle = view.radar_center + view.radar_range * np.column_stack([np.cos(a), np.sin(a)])
-        radar.points = _points(np.vstack([circle, circle[:1]]))
+        radar.points = points_msg(np.vstack([circle, circle[:1]]))
         markers.append(radar)
     msg = MarkerArray()
     msg.markers = markers
     return msg
-
-
-def _ned(points: Any) -> np.ndarray:
-    return np.array([[p.y, p.x] for p in points], dtype=float).reshape(-1, 2)
 
 
 def culling_view_from_markers(msg: Any) -> CullingView:
@@ -98,7 +88,7 @@ def culling_view_from_markers(msg: Any) -> CullingView:
         if m.action != Marker.ADD:
             continue
         view.t = from_stamp(m.header.stamp)
-        pts = _ned(m.points)
+        pts = points_from_msg(m.points)
         if m.ns.startswith(OBSTACLE_NS) or m.ns.startswith(VESSEL_NS):
             if pts.shape[0] % 2:
                 raise MessageError(f"{m.ns}: odd number of LINE_LIST points ({pts.shape[0]})")

@@ -13,7 +13,7 @@ Thin: converts each message once (msv_ros.convert; ENU/FLU -> NED/FRD), calls
   answered directly with the current plan (or rudder hold), so that a dead or decimating estimator never blocks
   the simulator (reported ``sync_timeout_odometry``).
 - sub ``guidance/path`` (nav_msgs/Path, latched): the waypoints (NED after conversion).
-- sub ``ais/obstacles`` (MarkerArray): AIS targets (``msv_ais_bridge.obstacles``); DELETE markers drop a
+- sub ``ais/obstacles`` (MarkerArray): AIS targets (``msv_ros.convert.from_obstacles``); DELETE markers drop a
   target, targets not refreshed for ``obstacle_timeout`` s are dropped. With ``obstacle_delay`` > 0 a solve at t
   uses, per target, its newest report stamped <= t - obstacle_delay (a short history per target is kept): the
   bridge's snapshots arrive asynchronously to the lockstep loop, so without the delay a solve may or may not
@@ -53,7 +53,6 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from msv_ais_bridge.obstacles import obstacles_from_marker_array
 from msv_controller.culling import FACE_RULES
 from msv_controller.culling_msg import culling_markers
 from msv_controller.culling_view import CullingView
@@ -193,7 +192,7 @@ class MPCNode(Node):
 
     def on_obstacles(self, msg: MarkerArray) -> None:
         try:
-            obs, deleted = obstacles_from_marker_array(msg)
+            obs, deleted = convert.from_obstacles(msg)
         except Exception as e:  # noqa: BLE001 - malformed markers must never stop the node
             self.diag.problem("rejected_obstacles", f"{type(e).__name__}: {e}")
             return

@@ -62,6 +62,22 @@ def body_flu_to_frd(vec: np.ndarray) -> np.ndarray:
     return np.asarray(vec, dtype=float) * _BODY_SIGN
 
 
+def points_ned_to_enu(points: np.ndarray) -> np.ndarray:
+    """World points, rows [north, east] -> rows [east, north], shape (N, 2) (the horizontal part of T_WORLD)."""
+    return np.ascontiguousarray(np.asarray(points, dtype=float).reshape(-1, 2)[:, ::-1])
+
+
+points_enu_to_ned = points_ned_to_enu  # an involution
+
+
+def points_frd_to_flu(points: np.ndarray) -> np.ndarray:
+    """Body points, rows [forward, starboard] -> rows [forward, port], shape (N, 2) (the horizontal T_BODY)."""
+    return np.asarray(points, dtype=float).reshape(-1, 2) * _BODY_SIGN[:2]
+
+
+points_flu_to_frd = points_frd_to_flu  # an involution
+
+
 def cov_world_ned_to_enu(P: np.ndarray) -> np.ndarray:
     """Covariance of [n, e, psi] -> covariance of [e, n, yaw] (the yaw offset pi/2 does not matter)."""
     return T_WORLD @ np.asarray(P, dtype=float) @ T_WORLD.T

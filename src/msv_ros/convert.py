@@ -21,14 +21,16 @@ from __future__ import annotations
 import enum
 import functools
 import math
-from collections.abc import Mapping, Sequence
+import re
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import NoReturn
+from typing import Any, NoReturn
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import (
+    Point,
     PoseStamped,
     PoseWithCovarianceStamped,
     Transform,
@@ -39,10 +41,12 @@ from geometry_msgs.msg import (
 from nav_msgs.msg import Odometry, Path
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
-from visualization_msgs.msg import Marker
+from visualization_msgs.msg import Marker, MarkerArray
 
 from msv_model import frames
+from msv_model.obstacles import Obstacle
 from msv_numeric.fastcall import all_finite
 
 MAP_FRAME = "map"
@@ -725,6 +729,175 @@ def marker(ns: str, marker_id: int, kind: int, stamp: Time, frame_id: str = MAP_
     m.pose.orientation.w = 1.0
     m.frame_locked = False
     return m
+
+
+def points_msg(ned: np.ndarray) -> list[Point]:
+    """geometry_msgs/Points in ``map`` (ENU, z = 0) of world points given as rows [north, east]."""
+    return [Point(x=float(x), y=float(y), z=0.0) for x, y in frames.points_ned_to_enu(ned)]
+
+
+def body_points_msg(frd: np.ndarray) -> list[Point]:
+    """geometry_msgs/Points in a body frame (FLU, z = 0) of body points given as rows [forward, starboard]."""
+    return [Point(x=float(x), y=float(y), z=0.0) for x, y in frames.points_frd_to_flu(frd)]
+
+
+def points_from_msg(points: Iterable[Any]) -> np.ndarray:
+    """Inverse of :func:`points_msg`: rows [north, east], shape (N, 2) (read duck-typed: ``.x``, ``.y``)."""
+    return frames.points_enu_to_ned(np.array([[p.x, p.y] for p in points], dtype=float))
+
+
+def body_points_from_msg(points: Iterable[Any]) -> np.ndarray:
+    """Inverse of :func:`body_points_msg`: rows [forward, starboard], shape (N, 2) (read duck-typed)."""
+    return frames.points_flu_to_frd(np.array([[p.x, p.y] for p in points], dtype=float))
+
+
+# -------------------------------------------------------------------------------------- ais/obstacles
+# ``ais/obstacles`` (visualization_msgs/MarkerArray, docs/AIS.md), per target with marker id = MMSI and
+# ``header.stamp`` = report time, all in ``map`` (ENU):
+# - ns ``footprint``, LINE_STRIP: ``pose`` = target pose (ENU position of the reference point, yaw = ENU heading),
+#   ``points`` = closed polygon in the marker's own frame, i.e. body FLU (x forward, y left);
+# - ns ``velocity``, ARROW, identity pose, ``points`` = [p, p + v·1 s] in ``map``, v = averaged speed along the
+#   course over ground;
+# - ns ``name``, TEXT_VIEW_FACING: ``text`` = lines: the vessel name (empty when unknown), then
+#   ``type <n> <description>`` when the ship type is known, then ``heading unknown`` for an orientation-free
+#   footprint (:func:`obstacle_label_lines` / :func:`parse_obstacle_label`).
+# A dropped target gets one DELETE marker per namespace. The reader is duck-typed (rclpy's messages and those
+# of a bag reader alike).
+
+FOOTPRINT_NS = "footprint"
+VELOCITY_NS = "velocity"
+NAME_NS = "name"
+HEADING_UNKNOWN_LINE = "heading unknown"
+FOOTPRINT_COLOR = (0.6, 0.05, 0.05)  # dark red, as the obstacles of Fig. 10.2
+VELOCITY_COLOR = (0.3, 0.6, 1.0)
+NAME_COLOR = (1.0, 1.0, 1.0)
+OBSTACLE_LINE_WIDTH = 1.0  # m
+OBSTACLE_TEXT_HEIGHT = 8.0  # m
+_TYPE_LINE = re.compile(r"type (\d{1,2})\b")
+
+
+def obstacle_label_lines(ob: Obstacle, type_text: str = "") -> list[str]:
+    """Lines of the ``name`` marker's text: the name, then ``type <n> <type_text>`` if the type is known,
+    then ``heading unknown`` for an orientation-free footprint.
+
+    AIS names are 6-bit text (no line breaks), so the first line is always the whole name."""
+    lines = [ob.name]
+    if ob.ship_type:
+        lines.append(f"type {ob.ship_type} {type_text}".rstrip())
+    if not ob.heading_known:
+        lines.append(HEADING_UNKNOWN_LINE)
+    return lines
+
+
+def parse_obstacle_label(text: str) -> tuple[str, int, bool]:
+    """(name, ship type, heading known) from the ``name`` marker's text (inverse of :func:`obstacle_label_lines`)."""
+    lines = text.split("\n")
+    ship_type = 0
+    for line in lines[1:]:
+        m = _TYPE_LINE.match(line)
+        if m:
+            ship_type = int(m.group(1))
+    return lines[0], ship_type, HEADING_UNKNOWN_LINE not in lines[1:]
+
+
+def _rgba(rgb: tuple[float, float, float]) -> ColorRGBA:
+    return ColorRGBA(r=rgb[0], g=rgb[1], b=rgb[2], a=1.0)
+
+
+def obstacle_markers(ob: Obstacle, type_text: str = "", frame_id: str = MAP_FRAME) -> list[Marker]:
+    """The three markers of one obstacle (footprint, velocity, name); ``type_text`` describes its ship type."""
+    stamp = to_stamp(ob.t_report)
+    x_e, y_n, yaw = frames.pose_ned_to_enu(np.array([ob.position[0], ob.position[1], ob.heading]))
+    qx, qy, qz, qw = frames.yaw_to_quaternion(float(yaw))
+
+    fp = marker(FOOTPRINT_NS, ob.mmsi, Marker.LINE_STRIP, stamp, frame_id)
+    fp.pose.position.x, fp.pose.position.y = float(x_e), float(y_n)
+    fp.pose.orientation.x, fp.pose.orientation.y = qx, qy
+    fp.pose.orientation.z, fp.pose.orientation.w = qz, qw
+    pts = body_points_msg(ob.polygon)
+    fp.points = pts + [pts[0]]
+    fp.scale.x = OBSTACLE_LINE_WIDTH
+    fp.color = _rgba(FOOTPRINT_COLOR)
+
+    p = np.array([ob.position[0], ob.position[1]], dtype=float)
+    arrow = marker(VELOCITY_NS, ob.mmsi, Marker.ARROW, stamp, frame_id)
+    arrow.points = points_msg(np.array([p, p + ob.velocity]))  # velocity (NED, m/s) · 1 s
+    arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.5, 1.5, 1.5  # shaft / head diameter, head length
+    arrow.color = _rgba(VELOCITY_COLOR)
+
+    text = marker(NAME_NS, ob.mmsi, Marker.TEXT_VIEW_FACING, stamp, frame_id)
+    text.pose.position.x, text.pose.position.y, text.pose.position.z = float(x_e), float(y_n), 10.0
+    text.text = "\n".join(obstacle_label_lines(ob, type_text))
+    text.scale.z = OBSTACLE_TEXT_HEIGHT
+    text.color = _rgba(NAME_COLOR)
+    return [fp, arrow, text]
+
+
+def obstacle_delete_markers(mmsis: Iterable[int], t: float, frame_id: str = MAP_FRAME) -> list[Marker]:
+    """DELETE markers (one per namespace) for dropped targets, stamped ``t``."""
+    stamp = to_stamp(t)
+    return [marker(ns, mmsi, Marker.LINE_STRIP, stamp, frame_id, action=Marker.DELETE)
+            for mmsi in mmsis for ns in (FOOTPRINT_NS, VELOCITY_NS, NAME_NS)]
+
+
+def obstacles_msg(obstacles: Iterable[Obstacle], deleted: Iterable[int], t: float,
+                  type_text: Callable[[int], str] = lambda _: "", frame_id: str = MAP_FRAME) -> MarkerArray:
+    """The ``ais/obstacles`` message: DELETE markers first (stamped ``t``), then three markers per obstacle;
+    ``type_text(ship_type)`` describes a ship type. An obstacle with a non-finite pose is left out."""
+    msg = MarkerArray()
+    markers = obstacle_delete_markers(deleted, t, frame_id)
+    for ob in obstacles:
+        if not (math.isfinite(ob.position[0]) and math.isfinite(ob.position[1]) and math.isfinite(ob.heading)):
+            continue  # never publish a non-finite pose (cannot happen for decoded reports; guard anyway)
+        markers.extend(obstacle_markers(ob, type_text(ob.ship_type), frame_id))
+    msg.markers = markers
+    return msg
+
+
+def from_obstacles(msg: Any) -> tuple[list[Obstacle], list[int]]:
+    """Inverse of :func:`obstacles_msg`: ``(obstacles, deleted)``.
+
+    ``obstacles`` has one :class:`~msv_model.obstacles.Obstacle` per ``footprint`` marker with action ADD, in
+    message order; ``deleted`` the MMSIs of the targets dropped (DELETE markers of ns ``footprint``). Velocity
+    and name markers are matched to footprints by id (MMSI); a footprint without a velocity marker gets speed 0
+    and course = heading. Read duck-typed (attribute access only).
+    """
+    footprints: dict[int, Any] = {}
+    arrows: dict[int, Any] = {}
+    labels: dict[int, tuple[str, int, bool]] = {}
+    deleted: list[int] = []
+    for m in msg.markers:
+        if m.action == Marker.DELETE:
+            if m.ns == FOOTPRINT_NS:
+                deleted.append(int(m.id))
+            continue
+        if m.ns == FOOTPRINT_NS:
+            footprints[int(m.id)] = m
+        elif m.ns == VELOCITY_NS and len(m.points) >= 2:
+            arrows[int(m.id)] = m
+        elif m.ns == NAME_NS:
+            labels[int(m.id)] = parse_obstacle_label(str(m.text))
+    out: list[Obstacle] = []
+    for mmsi, m in footprints.items():
+        q = m.pose.orientation
+        yaw_enu = frames.quaternion_to_yaw(q.x, q.y, q.z, q.w)
+        ned = frames.pose_enu_to_ned(np.array([m.pose.position.x, m.pose.position.y, yaw_enu]))
+        polygon_frd = body_points_from_msg(m.points)
+        if len(polygon_frd) > 1 and np.allclose(polygon_frd[0], polygon_frd[-1]):
+            polygon_frd = polygon_frd[:-1]  # the closing point
+        sog, course = 0.0, float(ned[2])
+        a = arrows.get(mmsi)
+        if a is not None:
+            ends = points_from_msg(a.points[:2])
+            v_n, v_e = ends[1] - ends[0]  # velocity·1 s, NED
+            sog = math.hypot(v_e, v_n)
+            if sog > 0.0:
+                course = math.atan2(v_e, v_n) % (2.0 * math.pi)
+        name, ship_type, heading_known = labels.get(mmsi, ("", 0, True))
+        out.append(Obstacle(mmsi=mmsi, t_report=from_stamp(m.header.stamp), position=ned[:2].copy(),
+                            heading=float(ned[2]) % (2.0 * math.pi), sog=sog, course=course,
+                            polygon=polygon_frd, name=name, ship_type=ship_type, heading_known=heading_known))
+    return out, deleted
 
 
 # ----------------------------------------------------------------------------------------------- path

@@ -368,27 +368,31 @@ def decode_clock(data: object) -> float:
 
 
 class _LastDecoded:
-    """The last serialized message one decoder read and its values. In a container several nodes receive the
-    same message (odometry: controller, allocation, AIS bridge; actuators: simulator, estimator); each after
-    the first gets copies of the values instead of decoding it again (a bytes comparison; the arrays returned
-    are always the caller's own). A decode that fails is never kept."""
+    """The last serialized message one decoder read and its values, kept as one value.
 
-    __slots__ = ("data", "extra", "values")
+    The nodes of one process (a container) receive the same message (odometry: controller, allocation, AIS
+    bridge; actuators: simulator, estimator); each after the first gets copies of the values instead of decoding
+    it again (a bytes comparison, ~2.5 us against ~35 us for decoding an odometry; the arrays returned are
+    always the caller's own). So this is shared by the nodes of a process on purpose: per node it would never
+    hit. The bytes, what they were decoded with (``extra``, e.g. a layout) and the values are one tuple,
+    read once and replaced whole, so a node of another thread never gets the values of one message for the
+    bytes of another. A decode that fails is never kept."""
+
+    __slots__ = ("kept",)
 
     def __init__(self) -> None:
-        self.data: bytes | None = None
-        self.extra: object = None
-        self.values: tuple[Any, ...] = ()
+        self.kept: tuple[bytes, object, tuple[Any, ...]] | None = None
 
     def get(self, data: object, extra: object = None) -> tuple[Any, ...] | None:
         """Copies of the values of ``data`` (decoded with ``extra``, e.g. a layout) if they are the last kept."""
-        if self.data is not None and extra is self.extra and isinstance(data, bytes) and data == self.data:
-            return _copies(self.values)
+        kept = self.kept  # one read: the bytes, extra and values below belong together
+        if kept is not None and kept[1] is extra and isinstance(data, bytes) and data == kept[0]:
+            return _copies(kept[2])
         return None
 
     def keep(self, data: object, values: tuple[Any, ...], extra: object = None) -> None:
         if isinstance(data, bytes):
-            self.data, self.extra, self.values = data, extra, _copies(values)
+            self.kept = (data, extra, _copies(values))
 
 
 def _copies(values: tuple[Any, ...]) -> tuple[Any, ...]:

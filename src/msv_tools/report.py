@@ -716,8 +716,8 @@ class AisTrack:
 
 def ais_tracks(bag: Bag) -> dict[int, AisTrack]:
     """Every target's reports on ``ais/obstacles`` (one per report time), decoded by
-    :func:`msv_ais_bridge.obstacles.obstacles_from_marker_array`."""
-    from msv_ais_bridge.obstacles import obstacles_from_marker_array
+    :func:`msv_ros.convert.from_obstacles`."""
+    from msv_ros.convert import from_obstacles
 
     reports: dict[int, dict[float, Any]] = {}
     try:
@@ -725,7 +725,7 @@ def ais_tracks(bag: Bag) -> dict[int, AisTrack]:
     except KeyError:
         msgs = []
     for m in msgs:
-        obs, _ = obstacles_from_marker_array(m)
+        obs, _ = from_obstacles(m)
         for ob in obs:
             reports.setdefault(ob.mmsi, {})[ob.t_report] = ob
     out = {}

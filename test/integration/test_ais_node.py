@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from msv_ais_bridge.obstacles import obstacles_from_marker_array
 from msv_ais_bridge.traffic import pf_kiel_targets
+from msv_ros.convert import from_obstacles as obstacles_from_marker_array
 
 pytestmark = pytest.mark.integration
 

@@ -20,10 +20,11 @@ from pyais.util import checksum as xor_checksum
 
 from msv_ais_bridge.core import AisBridge, SourceConfig
 from msv_ais_bridge.decode import KNOT, DropReason, NmeaDecoder, PositionReport, StaticReport
-from msv_ais_bridge.obstacles import obstacles_from_marker_array, predict
 from msv_ais_bridge.sources import CsvSource, NmeaLogSource, UdpSource
 from msv_ais_bridge.tracks import Tracker, TrackerConfig
 from msv_model.frames import ned_to_geodetic
+from msv_model.obstacles import predict
+from msv_ros.convert import from_obstacles as obstacles_from_marker_array
 
 ORIGIN = (54.36658, 10.13914)
 EPOCH = 1560938400

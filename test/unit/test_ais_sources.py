@@ -15,9 +15,10 @@ from pyais.util import checksum as xor_checksum
 
 from msv_ais_bridge.core import AisBridge, SourceConfig
 from msv_ais_bridge.decode import KNOT, DropReason, NmeaDecoder, PositionReport, StaticReport
-from msv_ais_bridge.obstacles import Obstacle, obstacles_from_marker_array
 from msv_ais_bridge.sources import CsvSource, NmeaLogSource, SourceType, TimeBase, UdpSource
 from msv_ais_bridge.tracks import TrackerConfig, footprint
+from msv_model.obstacles import Obstacle
+from msv_ros.convert import from_obstacles as obstacles_from_marker_array
 
 POS = {"type": 1, "mmsi": 211000001, "lat": 54.367, "lon": 10.131, "speed": 10.0, "course": 270.0,
        "heading": 271}

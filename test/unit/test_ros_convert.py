@@ -346,3 +346,68 @@ def test_covariance_maps_equal_the_frame_matrices():
         np.testing.assert_array_equal(cv._cov_from_ros(flat, cmap), P)
     with pytest.raises(ValueError, match="signed permutation"):
         cv._cov_map(np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), cv._POSE_IDX)
+
+
+# ------------------------------------------------------------------------------- points, ais/obstacles
+
+
+def test_points_are_swapped_world_and_mirrored_body_points() -> None:
+    """World [north, east] -> ENU (x east, y north); body [forward, starboard] -> FLU (y port), both ways."""
+    pts = cv.points_msg(np.array([[1.0, 2.0], [-3.0, 0.5]]))
+    assert [(p.x, p.y, p.z) for p in pts] == [(2.0, 1.0, 0.0), (0.5, -3.0, 0.0)]
+    body = cv.body_points_msg(np.array([[1.0, 2.0], [-3.0, -0.5]]))
+    assert [(p.x, p.y, p.z) for p in body] == [(1.0, -2.0, 0.0), (-3.0, 0.5, 0.0)]
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(7, 2))
+    np.testing.assert_array_equal(cv.points_from_msg(cv.points_msg(a)), a)  # exact: a permutation / sign
+    np.testing.assert_array_equal(cv.body_points_from_msg(cv.body_points_msg(a)), a)
+    assert cv.points_from_msg([]).shape == (0, 2)
+
+
+def _obstacle(**kw):
+    from msv_model.obstacles import Obstacle
+
+    base = dict(mmsi=211000001, t_report=12.5, position=np.array([100.0, -50.0]), heading=0.0, sog=2.0,
+                course=math.pi / 2, polygon=np.array([[10.0, 0.0], [-5.0, 3.0], [-5.0, -3.0]]), name="TEST",
+                ship_type=70, heading_known=True)
+    base.update(kw)
+    return Obstacle(**base)
+
+
+def test_obstacle_markers_layout_in_enu_and_flu() -> None:
+    """A target heading north (yaw pi/2 in ENU) at NED (100, -50), sailing east at 2 m/s: its footprint pose,
+    the polygon in FLU (closed), the velocity arrow over 1 s in map, the label; DELETEs first."""
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    msg = _wire(cv.obstacles_msg([_obstacle()], [5], 3.0, type_text=lambda n: f"T{n}"), MarkerArray)
+    dels, (fp, arrow, text) = msg.markers[:3], msg.markers[3:]
+    assert [(m.ns, m.id, m.action) for m in dels] == [(ns, 5, Marker.DELETE) for ns in ("footprint", "velocity",
+                                                                                          "name")]
+    assert cv.from_stamp(dels[0].header.stamp) == 3.0
+    assert (fp.ns, fp.type, fp.header.frame_id, cv.from_stamp(fp.header.stamp)) == ("footprint", Marker.LINE_STRIP,
+                                                                                     "map", 12.5)
+    assert (fp.pose.position.x, fp.pose.position.y) == (-50.0, 100.0)
+    assert math.isclose(2 * math.atan2(fp.pose.orientation.z, fp.pose.orientation.w), math.pi / 2)
+    assert [(p.x, p.y) for p in fp.points] == [(10.0, 0.0), (-5.0, -3.0), (-5.0, 3.0), (10.0, 0.0)]
+    (p0, p1) = arrow.points
+    assert (p0.x, p0.y) == (-50.0, 100.0)
+    assert p1.x == pytest.approx(-48.0, abs=1e-12) and p1.y == pytest.approx(100.0, abs=1e-12)  # east at 2 m/s
+    assert text.text == "TEST\ntype 70 T70"
+    assert cv.parse_obstacle_label("X\ntype 70 T70\nheading unknown") == ("X", 70, False)
+
+
+def test_obstacles_round_trip_through_cdr_and_skip_non_finite() -> None:
+    from visualization_msgs.msg import MarkerArray
+
+    obs = [_obstacle(), _obstacle(mmsi=7, heading=4.0, sog=0.0, course=4.0, name="", ship_type=0,
+                                  heading_known=False), _obstacle(mmsi=8, position=np.array([math.nan, 0.0]))]
+    back, deleted = cv.from_obstacles(_wire(cv.obstacles_msg(obs, [9], 1.0), MarkerArray))
+    assert deleted == [9] and [o.mmsi for o in back] == [211000001, 7]  # the non-finite one is not sent
+    for a, b in zip(obs, back, strict=False):
+        assert (b.t_report, b.name, b.ship_type, b.heading_known) == (a.t_report, a.name, a.ship_type,
+                                                                       a.heading_known)
+        np.testing.assert_allclose(b.position, a.position, atol=1e-9)
+        np.testing.assert_array_equal(b.polygon, a.polygon)
+        assert b.heading == pytest.approx(a.heading, abs=1e-12) and b.sog == pytest.approx(a.sog, abs=1e-12)
+    assert back[0].course == pytest.approx(math.pi / 2, abs=1e-12)
+    assert math.remainder(back[1].course - 4.0, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)  # no speed: heading

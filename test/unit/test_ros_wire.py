@@ -328,3 +328,23 @@ def test_pose_measurement_in_another_frame_is_refused_on_both_paths():
         assert t == 1.0 and np.allclose(eta, 1.0)
     t, eta, R2 = wire.decode_pose_measurement(wire.encode_pose_measurement(1.0, np.ones(3), R))
     assert np.allclose(R2, R)
+
+
+def test_the_kept_message_is_one_value_bytes_and_values_never_mix():
+    """The kept message is read once per decode and replaced whole: a keep of another message in the middle of
+    a lookup (another node's thread) never hands out that message's values for these bytes. The interleaving
+    is forced deterministically: the compared bytes' __eq__ keeps another message, as a second thread could."""
+    kept = wire._LastDecoded()
+    a, b = b"a" * 64, b"b" * 64
+    kept.keep(a, (1.0, np.full(3, 1.0)))
+
+    class Racing(bytes):
+        def __eq__(self, other: object) -> bool:
+            kept.keep(b, (2.0, np.full(3, 2.0)))  # replaced while this lookup runs
+            return bytes.__eq__(self, other)
+
+        __hash__ = bytes.__hash__
+
+    got = kept.get(Racing(a))
+    assert got is not None and got[0] == 1.0 and (got[1] == 1.0).all()
+    assert kept.get(a) is None and kept.get(b)[0] == 2.0  # b is the last kept now
