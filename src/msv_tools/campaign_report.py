@@ -33,7 +33,8 @@ WORST = 3  # worst seeds listed per cell and KPI
 #: KPIs drawn per family (those present in the rows)
 REPORT_KPIS = {"dp": ("final_position_error", "position_convergence_time", "heading_convergence_time",
                       "rms_est_x", "rms_est_y", "nees_pose_mean", "nis_mean"),
-               "pf": ("rms_cross_track", "min_signed_distance", "max_abs_cross_track", "fallbacks")}
+               "pf": ("rms_cross_track", "min_signed_distance", "max_abs_cross_track", "fallbacks",
+                      "solve_time_p95_ms")}
 
 
 class CampaignReportError(ValueError):
