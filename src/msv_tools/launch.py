@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import dataclasses
 import enum
 import importlib
 import json
@@ -381,6 +382,153 @@ def child_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str
     return env
 
 
+@dataclass(frozen=True)
+class Waits:
+    """How long the launcher waits for what (seconds of wall time); see :func:`launch_scenario`."""
+
+    timeout: float | None = None  # the whole run (None: no limit)
+    stall: float = 30.0  # /clock not advancing (after it started)
+    ready: float = 20.0  # the recorder's ready file
+    settle: float = 30.0  # every node discovered and matched by the recorder
+    settle_hold: float = 1.0  # ... and staying so before the start signal
+    final_grace: float = 2.0  # the sim's exit after /clock reached the final time
+    foreign: float = 3.0  # looking for another graph on the domain before anything starts (0: skip)
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One child process of a launch: its name (log file ``<name>.log``), command and the nodes it runs."""
+
+    name: str
+    cmd: tuple[str, ...]
+    members: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class LaunchPlan:
+    """What a launch will do, decided before anything runs (:func:`plan_launch`), then run by :func:`execute`.
+
+    Building it checks the scenario and its parameters, finds every executable and each node's component (for
+    ``compose``) and names every path; it starts nothing, writes nothing and does not touch DDS.
+    ``msv-launch --dry-run`` prints it (:meth:`describe`).
+    """
+
+    scenario: Scenario
+    domain_id: int
+    log_dir: Path
+    bag: Path | None
+    composed: bool
+    processes: tuple[ProcessSpec, ...]  # the nodes (or their container) and the Foxglove bridge, in start order
+    recorder: ProcessSpec | None
+    waits: Waits = Waits()
+    summarize: bool = True
+    foxglove_port: int | None = None  # the Foxglove bridge's WebSocket port (one of the processes)
+
+    @property
+    def params_file(self) -> Path:
+        return self.log_dir / "params.yaml"  # what each node is given
+
+    @property
+    def run_params_file(self) -> Path:
+        return self.log_dir / "run_params.yaml"  # every value each node will hold (into the bag's metadata)
+
+    @property
+    def scenario_file(self) -> Path:
+        return self.scenario.path if self.scenario.path is not None else self.log_dir / "scenario.yaml"
+
+    @property
+    def status_file(self) -> Path:
+        return self.log_dir / "recorder.status.json"
+
+    @property
+    def ready_file(self) -> Path:
+        return self.log_dir / "recorder.ready"
+
+    @property
+    def sim_process(self) -> str:
+        """The process that runs the sim node (its normal exit ends the run)."""
+        sim = self.scenario.sim_node
+        return next((p.name for p in self.processes if sim in (p.members or (p.name,))), sim)
+
+    def describe(self) -> str:
+        """The plan as text: domain, paths and each process's command line."""
+        sc = self.scenario
+        lines = [f"scenario {sc.name}: mode {sc.mode.value}, final time {sc.final_time:g} s, "
+                 f"ROS_DOMAIN_ID={self.domain_id}",
+                 f"logs: {self.log_dir}", f"bag: {self.bag if self.bag is not None else '(not recorded)'}"]
+        for spec in ([self.recorder] if self.recorder is not None else []) + list(self.processes):
+            members = f" (nodes {', '.join(spec.members)})" if len(spec.members) > 1 else ""
+            lines.append(f"{spec.name}{members}: {' '.join(spec.cmd)}")
+        return "\n".join(lines)
+
+
+def plan_launch(
+    name: str | Path,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    *,
+    duration: float | None = None,
+    mode: Mode | None = None,
+    seed: int | None = None,
+    domain_id: int | None = None,
+    bag_dir: str | Path = REPO / "bags",
+    bag_path: str | Path | None = None,
+    record: bool | None = None,
+    log_dir: str | Path | None = None,
+    compose: bool | None = None,
+    busy_poll: bool = False,
+    foxglove: int | None = None,
+    waits: Waits = Waits(),
+    summarize: bool = True,
+) -> LaunchPlan:
+    """The :class:`LaunchPlan` of a scenario (arguments as :func:`launch_scenario`'s). Raises
+    :class:`ScenarioError` for a bad scenario, parameters or option combination."""
+    sc = load_scenario(name, overrides, duration=duration, mode=mode, seed=seed)
+    commands = {spec.name: spec.command for spec in sc.nodes}  # every executable found before anything starts
+    composed = sc.compose if compose is None else compose
+    if busy_poll and not composed:
+        raise ScenarioError("busy polling needs the nodes composed (--compose): one polling process per node "
+                            "would keep every core busy")
+    do_record = sc.record if record is None else record
+    domain = default_domain_id() if domain_id is None else int(domain_id)
+    stem = f"{sc.name}-{utc_stamp()}"
+    bag: Path | None = None
+    if do_record:
+        bag = Path(bag_path) if bag_path is not None else default_bag_path(bag_dir, sc.name)
+        stem = bag.stem
+    logs = Path(log_dir) if log_dir is not None else REPO / "build" / "logs" / stem
+    params_file = logs / "params.yaml"
+    ros_args = ["--ros-args", "-r", f"__ns:={sc.namespace}", "--params-file", str(params_file)]
+    procs: list[ProcessSpec] = []
+    if composed:
+        procs.append(ProcessSpec(CONTAINER, tuple(container_command(sc, ros_args, busy_poll=busy_poll)),
+                                 tuple(s.name for s in sc.nodes)))
+    else:
+        for spec in sc.nodes:
+            cmd = [*commands[spec.name], *ros_args, "-r", f"__node:={spec.name}"]
+            if spec.use_sim_time:
+                cmd += ["-p", "use_sim_time:=true"]
+            procs.append(ProcessSpec(spec.name, tuple(cmd)))
+    if foxglove is not None:
+        vessel = str(sc.resolved.get(sc.sim_node, {}).get("vessel", "cybership2"))
+        procs.append(ProcessSpec("msv_foxglove", (
+            sys.executable, "-m", "msv_tools.foxglove", "--ros-args", "-r", f"__ns:={sc.namespace}",
+            "-p", f"port:={int(foxglove)}", "-p", f"vessel:={vessel}")))
+    plan = LaunchPlan(scenario=sc, domain_id=domain, log_dir=logs, bag=bag, composed=composed,
+                      processes=tuple(procs), recorder=None, waits=waits, summarize=summarize,
+                      foxglove_port=None if foxglove is None else int(foxglove))
+    if bag is None:
+        return plan
+    recorder = ProcessSpec(RECORDER, (
+        sys.executable, "-m", "msv_tools.record", "--known", "--all", "--namespace", sc.namespace,
+        "-o", str(bag), "--ready-file", str(plan.ready_file), "--status-file", str(plan.status_file),
+        "--metadata", f"scenario={sc.name}", "--metadata", f"mode={sc.mode.value}",
+        "--metadata", f"seed={'' if seed is None else seed}",
+        "--metadata", f"final_time={sc.final_time}", "--metadata", f"domain_id={domain}",
+        "--run-params", str(plan.run_params_file), "--scenario-file", str(plan.scenario_file),
+        "--scenario-name", sc.name))
+    return dataclasses.replace(plan, recorder=recorder)
+
+
 def launch_scenario(
     name: str | Path,
     overrides: Mapping[str, Mapping[str, Any]] | None = None,
@@ -409,7 +557,8 @@ def launch_scenario(
     foreign_wait: float = 3.0,
     foxglove: int | None = None,
 ) -> LaunchResult:
-    """Run a scenario to its end and return what happened (the Python API of ``msv-launch``).
+    """Run a scenario to its end and return what happened (the Python API of ``msv-launch``):
+    :func:`plan_launch`, then :func:`execute`.
 
     Parameters
     ----------
@@ -452,40 +601,41 @@ def launch_scenario(
         With ``compose``: the container polls instead of sleeping between messages (``msv-container
         --busy-poll``): lower latency in real time, one core kept busy. Not for one process per node.
     """
+    waits = Waits(timeout=timeout, stall=stall_timeout, ready=ready_timeout, settle=settle_timeout,
+                  settle_hold=settle_hold, final_grace=final_grace, foreign=foreign_wait)
+    plan = plan_launch(name, overrides, duration=duration, mode=mode, seed=seed, domain_id=domain_id,
+                       bag_dir=bag_dir, bag_path=bag_path, record=record, log_dir=log_dir, compose=compose,
+                       busy_poll=busy_poll, foxglove=foxglove, waits=waits, summarize=summarize)
+    return execute(plan, quiet=quiet, console=console, stop_event=stop_event, hurry_event=hurry_event)
+
+
+_RETURN_CODES = {StopReason.FINAL_TIME: 0, StopReason.SIM_EXITED: 0, StopReason.NODE_DIED: 1,
+                 StopReason.STALLED: 3, StopReason.TIMEOUT: 3, StopReason.INTERRUPTED: 130,
+                 StopReason.FOREIGN_CLOCK: 2}
+
+
+def execute(plan: LaunchPlan, *, quiet: bool = True, console: IO[str] | None = None,
+            stop_event: threading.Event | None = None, hurry_event: threading.Event | None = None) -> LaunchResult:
+    """Run a :class:`LaunchPlan`: look for another graph on its domain, write the parameter files, start the
+    recorder and wait until it is ready, start the processes, wait for the graph to settle, release the start
+    gate, watch the run until it ends (see the module docstring), stop everything in order and summarize."""
     console = console or sys.stdout
-    sc = load_scenario(name, overrides, duration=duration, mode=mode, seed=seed)
-    commands = {spec.name: spec.command for spec in sc.nodes}  # every executable found before anything starts
-    composed = sc.compose if compose is None else compose
-    if busy_poll and not composed:
-        raise ScenarioError("busy polling needs the nodes composed (--compose): one polling process per node "
-                            "would keep every core busy")
-    if composed:
-        container_command(sc, [], busy_poll=busy_poll)  # every node has a component: checked before anything starts
-    do_record = sc.record if record is None else record
-    domain = default_domain_id() if domain_id is None else int(domain_id)
-    stem = f"{sc.name}-{utc_stamp()}"
-    bag: Path | None = None
-    if do_record:
-        bag = Path(bag_path) if bag_path is not None else default_bag_path(bag_dir, sc.name)
-        stem = bag.stem
-    logs = Path(log_dir) if log_dir is not None else REPO / "build" / "logs" / stem
+    sc, domain, logs, bag, w = plan.scenario, plan.domain_id, plan.log_dir, plan.bag, plan.waits
     dds.apply()  # the launcher's own participant (/clock, start gate) as the nodes
     watch = _ClockWatch(domain, sc.namespace)
-    foreign = watch.foreign_graph(foreign_wait) if foreign_wait > 0 else ""
+    foreign = watch.foreign_graph(w.foreign) if w.foreign > 0 else ""
     if foreign:  # nothing started yet: a second graph on one domain mixes both (duplicate /clock, tau, ...)
         watch.close()
         raise DomainInUseError(f"ROS_DOMAIN_ID={domain} is in use by another graph ({foreign}); stop it or "
                                f"choose another --domain-id")
     logs.mkdir(parents=True, exist_ok=True)
-    params_file = logs / "params.yaml"
-    write_params_file(sc, params_file)  # what each node is given
-    run_params = sc.write_params_file(logs / "run_params.yaml", resolved=True)  # every value each node will hold
-    scenario_file = sc.path if sc.path is not None else logs / "scenario.yaml"
+    write_params_file(sc, plan.params_file)
+    sc.write_params_file(plan.run_params_file, resolved=True)
     if sc.path is None:
-        scenario_file.write_text(sc.text)
+        plan.scenario_file.write_text(sc.text)
     env = child_env(domain)
     stop = stop_event or threading.Event()
-    status_file = logs / "recorder.status.json"
+    status_file = plan.status_file
 
     def say(text: str) -> None:
         console.write(f"[msv-launch] {text}\n")
@@ -502,47 +652,29 @@ def launch_scenario(
     reason = StopReason.INTERRUPTED
     died: dict[str, int] = {}
     try:
-        if bag is not None:
-            ready = logs / "recorder.ready"
+        if plan.recorder is not None:
+            ready = plan.ready_file
             ready.unlink(missing_ok=True)
             status_file.unlink(missing_ok=True)
-            cmd = [sys.executable, "-m", "msv_tools.record", "--known", "--all", "--namespace", sc.namespace,
-                   "-o", str(bag), "--ready-file", str(ready), "--status-file", str(status_file),
-                   "--metadata", f"scenario={sc.name}", "--metadata", f"mode={sc.mode.value}",
-                   "--metadata", f"seed={'' if seed is None else seed}",
-                   "--metadata", f"final_time={sc.final_time}", "--metadata", f"domain_id={domain}",
-                   "--run-params", str(run_params), "--scenario-file", str(scenario_file),
-                   "--scenario-name", sc.name]
-            recorder = _Proc(RECORDER, cmd, env, logs, quiet, console)
-            deadline = time.monotonic() + ready_timeout
+            recorder = _Proc(RECORDER, plan.recorder.cmd, env, logs, quiet, console)
+            deadline = time.monotonic() + w.ready
             while not ready.exists():
                 if recorder.poll() is not None:
                     raise RuntimeError(f"recorder exited with code {recorder.poll()} (see {recorder.log_path})")
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"recorder not ready after {ready_timeout} s (see {recorder.log_path})")
+                    raise RuntimeError(f"recorder not ready after {w.ready} s (see {recorder.log_path})")
                 time.sleep(0.02)
             say(f"recording to {bag}")
-        ros_args = ["--ros-args", "-r", f"__ns:={sc.namespace}", "--params-file", str(params_file)]
-        if composed:
-            cmd = container_command(sc, ros_args, busy_poll=busy_poll)
-            procs.append(_Proc(CONTAINER, cmd, env, logs, quiet, console, members=[s.name for s in sc.nodes]))
-            say(f"nodes composed in one process ({CONTAINER}): {', '.join(s.name for s in sc.nodes)}")
-        else:
-            for spec in sc.nodes:
-                cmd = [*commands[spec.name], *ros_args, "-r", f"__node:={spec.name}"]
-                if spec.use_sim_time:
-                    cmd += ["-p", "use_sim_time:=true"]
-                procs.append(_Proc(spec.name, cmd, env, logs, quiet, console))
-        if foxglove is not None:
-            vessel = str(sc.resolved.get(sc.sim_node, {}).get("vessel", "cybership2"))
-            cmd = [sys.executable, "-m", "msv_tools.foxglove", "--ros-args", "-r", f"__ns:={sc.namespace}",
-                   "-p", f"port:={int(foxglove)}", "-p", f"vessel:={vessel}"]
-            procs.append(_Proc("msv_foxglove", cmd, env, logs, quiet, console))
-            say(f"Foxglove: ws://127.0.0.1:{int(foxglove)} (msv_foxglove; docs/FOXGLOVE.md)")
-        sim_proc = next((p.name for p in procs if sc.sim_node in p.members), sc.sim_node)
+        for spec in plan.processes:
+            procs.append(_Proc(spec.name, spec.cmd, env, logs, quiet, console, members=spec.members))
+            if spec.name == CONTAINER:
+                say(f"nodes composed in one process ({CONTAINER}): {', '.join(spec.members)}")
+            elif spec.name == "msv_foxglove":
+                say(f"Foxglove: ws://127.0.0.1:{plan.foxglove_port} (msv_foxglove; docs/FOXGLOVE.md)")
+        sim_proc = plan.sim_process
         final_seen: float | None = None
         # ---- settle: every node up and heard by the recorder, then release the sim (wait_for_start)
-        deadline = time.monotonic() + settle_timeout
+        deadline = time.monotonic() + w.settle
         settled_since: float | None = None
         waiting = "nodes starting"
         while not stop.is_set() and all(p.poll() is None for p in procs):
@@ -554,10 +686,10 @@ def launch_scenario(
                 settled_since = None
             elif settled_since is None:
                 settled_since = now
-            elif now - settled_since >= settle_hold:
+            elif now - settled_since >= w.settle_hold:
                 break
             if now > deadline:
-                say(f"graph not settled after {settle_timeout:g} s ({waiting}); starting anyway")
+                say(f"graph not settled after {w.settle:g} s ({waiting}); starting anyway")
                 break
         watch.release_start()
         next_clock_check = time.monotonic() + 1.0
@@ -585,16 +717,16 @@ def launch_scenario(
                 # the sim answers its last step (and sends that step's evaluation topics) and exits by itself:
                 # give it final_grace s to do so before stopping it
                 final_seen = now if final_seen is None else final_seen
-                if now - final_seen >= final_grace:
+                if now - final_seen >= w.final_grace:
                     reason = StopReason.FINAL_TIME
                     break
-            if watch.sim_time is not None and now - watch.last_advance > stall_timeout:
+            if watch.sim_time is not None and now - watch.last_advance > w.stall:
                 reason = StopReason.STALLED
                 break
-            if watch.sim_time is None and now - t_start > max(stall_timeout, 60.0):
+            if watch.sim_time is None and now - t_start > max(w.stall, 60.0):
                 reason = StopReason.STALLED
                 break
-            if timeout is not None and now - t_start > timeout:
+            if w.timeout is not None and now - t_start > w.timeout:
                 reason = StopReason.TIMEOUT
                 break
             if now >= next_clock_check:  # simulated time is ours only while our sim node is its one source
@@ -631,15 +763,13 @@ def launch_scenario(
     exit_codes: dict[str, int | None] = {p.name: p.poll() for p in procs}
     if recorder is not None:
         exit_codes[RECORDER] = recorder.poll()
-    returncode = {StopReason.FINAL_TIME: 0, StopReason.SIM_EXITED: 0, StopReason.NODE_DIED: 1,
-                  StopReason.STALLED: 3, StopReason.TIMEOUT: 3, StopReason.INTERRUPTED: 130,
-                  StopReason.FOREIGN_CLOCK: 2}[reason]
+    returncode = _RETURN_CODES[reason]
     result = LaunchResult(scenario=sc.name, returncode=returncode, reason=reason, bag_path=bag, log_dir=logs,
                           wall_time=wall, sim_time=sim_time, domain_id=domain, exit_codes=exit_codes, died=died,
                           real_time_factor=rtf)
     if bag is not None:
         say(f"bag: {bag}")
-        if summarize and bag.exists():
+        if plan.summarize and bag.exists():
             try:
                 result.summary = _summary_function(sc.summary)(bag, {**sc.raw, "name": sc.name})
                 console.write(result.summary + "\n")
@@ -720,6 +850,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default 8765), goals and paths from Foxglove's publish panel")
     p.add_argument("--busy-poll", action="store_true",
                    help="with --compose: the container polls instead of sleeping (lower latency, one core busy)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="check the scenario and its parameters and print the plan (domain, paths, every "
+                        "process's command line) without starting anything")
     return p
 
 
@@ -738,16 +871,19 @@ def main(args: list[str] | None = None) -> int:
                          "(again to hurry) ...\n")
         stop.set()
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     try:
-        result = launch_scenario(
+        plan = plan_launch(
             opts.scenario, parse_set(opts.set), duration=opts.duration, mode=opts.mode, seed=opts.seed,
             domain_id=opts.domain_id, bag_dir=opts.bag_dir, bag_path=opts.output,
-            record=False if opts.no_record else None, log_dir=opts.log_dir, quiet=opts.quiet,
-            timeout=opts.timeout, stall_timeout=opts.stall_timeout, stop_event=stop, hurry_event=hurry,
-            compose=opts.compose, busy_poll=opts.busy_poll, foxglove=opts.foxglove,
-        )
+            record=False if opts.no_record else None, log_dir=opts.log_dir, compose=opts.compose,
+            busy_poll=opts.busy_poll, foxglove=opts.foxglove,
+            waits=Waits(timeout=opts.timeout, stall=opts.stall_timeout))
+        if opts.dry_run:
+            print(plan.describe())
+            return 0
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+        result = execute(plan, quiet=opts.quiet, stop_event=stop, hurry_event=hurry)
     except ScenarioError as e:
         for line in str(e).splitlines():
             print(f"msv-launch: {line}", file=sys.stderr)
