@@ -2,11 +2,10 @@
 """Benchmark of the DP node graph: real-time factor of the lockstep graph for ``dp_lumped``
 against the same loop in one process without ROS (ratio = middleware cost), and the closed-loop latency in
 real-time mode; each in three layouts: one process per node spinning rclpy's SingleThreadedExecutor
-(``executor``, ``MSV_SPIN=executor``), one process per node spinning ``msv_ros.node_utils.spin_lean`` (``lean``,
+(``executor``, ``MSV_SPIN=executor``), one process per node spinning ``msv_ros.spin.spin_lean`` (``lean``,
 the launcher's default), and all nodes composed in one ``msv-container`` process (``composed``,
 ``msv-launch --compose``); in real time also ``composed+poll``: composed, the container busy-polling instead of
-sleeping between messages (``msv-launch --compose --busy-poll``); in lockstep without recording also composed
-without the container's sweeps (``MSV_SWEEP=0``), the gain of serving a step's chain in one wake-up.
+sleeping between messages (``msv-launch --compose --busy-poll``).
 
 Real-time factor of the *stepping phase* only (node start-up and the wait for the first command excluded):
 ``(t_last - t_first) / (wall_last - wall_first)`` over the ``/clock`` ticks with t >= dt (a tick with t > 0
@@ -44,15 +43,13 @@ from typing import Any
 import numpy as np
 
 from msv_ros import convert
-from msv_ros.node_utils import SWEEP_ENV
 from msv_tools.benchmarks import BENCHMARKS_MD, machine_line, write_section
 
 SCENARIO = "dp_lumped"
 DT = 0.01  # s, the scenario's sim step (checked against the bag)
 LATE_S = 2.0  # s of simulated time after which the real-time latency is also shown separately
-NOSWEEP = "composed, no sweeps"  # MSV_SWEEP=0: one wait-set round per hop, as before 2026-12-17 (lockstep only)
-LAYOUTS = ("executor", "lean", "composed", "composed+poll", NOSWEEP)
-LOCKSTEP_LAYOUTS = ("executor", "lean", "composed", NOSWEEP)  # busy polling changes nothing when the chain never sleeps
+LAYOUTS = ("executor", "lean", "composed", "composed+poll")
+LOCKSTEP_LAYOUTS = ("executor", "lean", "composed")  # busy polling changes nothing when the chain never sleeps
 MARKER = "MSV_BENCH_DP_OWNER"  # env marker inherited by every process this script starts (stray check)
 
 
@@ -111,7 +108,7 @@ class GraphListener:
             self.sim_diag.update({kv.key: kv.value for kv in st.values})
 
     def _spin(self) -> None:
-        from msv_ros.node_utils import spin_lean
+        from msv_ros.spin import spin_lean
 
         spin_lean(self.node)  # returns when close() shuts the context down
 
@@ -300,8 +297,6 @@ def run_graph(spin: str, mode_name: str, record: bool, duration: float, domain: 
     # runs every node in one msv-container process (which always spins spin_lean)
     msv_spin = "executor" if spin == "executor" else "lean"
     os.environ["MSV_SPIN"] = msv_spin
-    if spin == NOSWEEP:
-        os.environ[SWEEP_ENV] = "0"
     composed = spin.startswith("composed")
     mode = Mode.LOCKSTEP if mode_name == "lockstep" else Mode.REALTIME
     listener = GraphListener(domain)
@@ -313,7 +308,6 @@ def run_graph(spin: str, mode_name: str, record: bool, duration: float, domain: 
         time.sleep(0.2)
         listener.close()
         os.environ.pop("MSV_SPIN", None)
-        os.environ.pop(SWEEP_ENV, None)
     if listener.cpu.spin_seen - {msv_spin}:
         raise RuntimeError(f"asked for MSV_SPIN={spin}, the launched processes had {listener.cpu.spin_seen}")
     if res.reason is StopReason.INTERRUPTED:
@@ -440,8 +434,6 @@ def main(argv: list[str] | None = None) -> int:
                         continue
                     if mode_name == "realtime" and not record and spin == "executor":
                         continue  # the slowest layout, recorded above
-                    if spin == NOSWEEP and (record or mode_name == "realtime"):
-                        continue  # the sweeps' gain: lockstep without recording is enough
                     f = run_graph(spin, mode_name, record, dur, a.domain_id, bag_dir)
                     runs.append(f)
                     print(f"{f.label:<26} {spin:<8}: exit {f.returncode}, wall {f.wall:5.1f} s, "
@@ -481,13 +473,10 @@ def main(argv: list[str] | None = None) -> int:
         f"`{SCENARIO}` (5 nodes, Fast DDS on loopback) for {a.duration:g} s simulated time in lockstep "
         f"and {a.rt_duration:g} s in real time, in three layouts: `executor` = one process per node, each "
         "spinning rclpy's SingleThreadedExecutor (`MSV_SPIN=executor`); `lean` = one process per node, each "
-        "spinning `msv_ros.node_utils.spin_lean` (the launcher's default); `composed` = the same five nodes as "
+        "spinning `msv_ros.spin.spin_lean` (the launcher's default); `composed` = the same five nodes as "
         "components of one `msv-container` process, spun by one `spin_lean` thread (`msv-launch --compose`; "
         "the recorder stays a process of its own); in real time also `composed+poll` = composed with "
-        "`--busy-poll` (the container's thread polls instead of sleeping: one core kept busy); in lockstep "
-        f"without recording also `{NOSWEEP}` = composed with `MSV_SWEEP=0` (after each wake-up the container "
-        "serves only the subscriptions the wait set reported, one wait-set round per hop of the step's chain; "
-        "the default sweeps until no subscription has a message). Runs interleaved. "
+        "`--busy-poll` (the container's thread polls instead of sleeping: one core kept busy). Runs interleaved. "
         "RTF = real-time factor "
         "of the stepping phase (ticks with t ≥ dt: start-up and the first answer excluded); source `bag` = "
         "`/clock` stamps vs their `log_time`, `listener` = the same on the receive times of a `/clock` "
@@ -587,7 +576,7 @@ def main(argv: list[str] | None = None) -> int:
                        f"{sum(r >= 5 for r in lock_rtfs(lay))} of {len(lock_rtfs(lay))} runs ≥ 5×)"
                        for lay in spins if lay in LOCKSTEP_LAYOUTS)
            + ". Latency median ≤ 2 ms and p99 ≤ 10 ms in real-time mode (the sim's measurement): "
-           + "; ".join(lat_line(lay) for lay in spins if lay != NOSWEEP) + ".",
+           + "; ".join(lat_line(lay) for lay in spins) + ".",
            "", "Per part (their own scripts and sections):", "", *quoted_figures()]
     if strays:
         md += ["", f"Stray processes after the runs (killed): {len(strays)}."]

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Benchmark of the node spin: round trips per second between two rclpy processes (ping-pong of an Odometry),
-with rclpy's SingleThreadedExecutor, with ``msv_ros.node_utils.spin_lean`` (``run_node(..., lean=True)``) and
+with rclpy's SingleThreadedExecutor, with ``msv_ros.spin.spin_lean`` (``run_node(..., lean=True)``) and
 with rclpy's experimental C++ ``EventsExecutor`` (Jazzy 7.1; spun by ``spin_once`` in a loop: its ``spin()``
 kept an idle process at ~80 % CPU here and outlived SIGTERM).
 
@@ -47,7 +47,7 @@ def node_main(role: str, mode: str, duration: float) -> None:
 
     from msv_ros import convert as cv
     from msv_ros import qos
-    from msv_ros.node_utils import run_node
+    from msv_ros.spin import run_node
 
     class Pong(Node):
         def __init__(self) -> None:
@@ -138,7 +138,7 @@ def main() -> None:
         "| spin | round trips/s (best) | CPU µs of one process per round trip (lowest) |",
         "|---|---|---|",
         f"| rclpy SingleThreadedExecutor | {best['executor']:.0f} | {cpu_best['executor']:.0f} |",
-        f"| `msv_ros.node_utils.spin_lean` (`run_node(..., lean=True)`) | {best['lean']:.0f} | "
+        f"| `msv_ros.spin.spin_lean` (`run_node(..., lean=True)`) | {best['lean']:.0f} | "
         f"{cpu_best['lean']:.0f} |",
         f"| rclpy.experimental.EventsExecutor (C++, `spin_once` loop) | {best['events']:.0f} | "
         f"{cpu_best['events']:.0f} |",

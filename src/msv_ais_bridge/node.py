@@ -34,7 +34,9 @@ from msv_ais_bridge.sources import SourceType, TimeBase
 from msv_ais_bridge.tracks import TrackerConfig
 from msv_ros import qos, wire
 from msv_ros.convert import Level, MessageError, diagnostics_msg, from_clock
-from msv_ros.node_utils import declare_dataclass_parameters, now_s, run_node
+from msv_ros.diagnostics import now_s
+from msv_ros.params import declare_dataclass_parameters
+from msv_ros.spin import run_node
 
 PACKAGE_DATA = Path(__file__).resolve().parent / "data"
 DEFAULT_LOG = PACKAGE_DATA / "pf_kiel_traffic.nmea"

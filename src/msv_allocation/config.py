@@ -1,7 +1,7 @@
 """Parameters of the control allocation (6.24): thesis Tab. 9.2 ("Control Allocation" block) and solver settings.
 
 Every field is a ROS parameter of the ``msv_allocation`` node (declared from this dataclass by
-:func:`msv_ros.node_utils.declare_dataclass_parameters`); :func:`validate` is the one check of a new set.
+:func:`msv_ros.params.declare_dataclass_parameters`); :func:`validate` is the one check of a new set.
 """
 
 from __future__ import annotations

@@ -43,7 +43,9 @@ from msv_guidance.goal import GoalRefused, check_goal, check_path_frame
 from msv_guidance.path import WaypointPath
 from msv_guidance.reference import ReferenceGenerator
 from msv_ros import convert, qos
-from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
+from msv_ros.diagnostics import Diagnostics
+from msv_ros.params import declare_dataclass_parameters
+from msv_ros.spin import run_node
 
 
 class GuidanceNode(Node):

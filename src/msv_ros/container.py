@@ -3,7 +3,7 @@
 
 Each node keeps its own name, parameters, topics and diagnostics; the nodes still talk over DDS topics (one
 participant, so Fast DDS delivers between them in-process, without the transport and without waking another
-process), and they are spun by one thread (:func:`msv_ros.node_utils.spin_lean`), in the order given. For a
+process), and they are spun by one thread (:func:`msv_ros.spin.spin_lean`), in the order given. For a
 serial loop such as the lockstep step sim -> estimator -> controller -> allocation -> sim this removes the
 process-to-process hops that dominate its wall time (docs/BENCHMARKS.md, DP node graph); the sim-time nodes
 also share one ``/clock`` subscription (:func:`share_clock_subscription`). The price is the
@@ -16,7 +16,7 @@ Usage (``msv-launch SCENARIO --compose`` builds this command)::
         --ros-args -r __ns:=/msv --params-file params.yaml
 
 ``--busy-poll`` makes the spin thread poll instead of sleeping between messages (lower real-time latency for
-one core kept busy; :func:`msv_ros.node_utils.spin_lean`).
+one core kept busy; :func:`msv_ros.spin.spin_lean`).
 
 ``--node NAME=COMPONENT[:sim_time]``: ``COMPONENT`` is an executable name registered in the entry-point group
 ``msv_gnc.components`` (pyproject.toml) or ``package.module:Class``; ``sim_time`` sets ``use_sim_time`` for
@@ -44,7 +44,8 @@ from rclpy.node import Node
 from rclpy.time_source import TimeSource
 
 from msv_ros import dds
-from msv_ros.node_utils import MatchReporter, RCLError, spin_lean
+from msv_ros.graph import MatchReporter
+from msv_ros.spin import RCLError, spin_lean
 
 GROUP = "msv_gnc.components"
 
@@ -133,7 +134,7 @@ def share_clock_subscription(nodes: Sequence[Node]) -> int:
 def run_container(specs: Sequence[ComponentSpec], ros_args: Sequence[str] | None = None,
                   busy_poll: bool = False) -> int:
     """Build the nodes and spin them until shutdown or until the run's owner is done; the exit code.
-    ``busy_poll``: see :func:`msv_ros.node_utils.spin_lean` (one core kept busy for lower latency)."""
+    ``busy_poll``: see :func:`msv_ros.spin.spin_lean` (one core kept busy for lower latency)."""
     dds.apply()  # loopback + SHM only unless MSV_DDS_NETWORK=1 (msv_ros.dds), before the participant exists
     rclpy.init(args=["msv-container", *(ros_args or [])])
     nodes: list[Node] = []

@@ -1,6 +1,6 @@
 """Opt-in timing trace of a node graph: where a lockstep step's wall time goes.
 
-With ``MSV_TRACE=<dir>`` in its environment, every node spun by :func:`msv_ros.node_utils.spin_lean` records,
+With ``MSV_TRACE=<dir>`` in its environment, every node spun by :func:`msv_ros.spin.spin_lean` records,
 for each callback it runs and each message it publishes, ``(woke, start, end, what)`` in
 ``time.perf_counter()`` seconds (CLOCK_MONOTONIC, comparable between the processes of one machine): ``woke`` is
 when the wait returned, ``start``/``end`` bracket the callback (or the ``publish`` call), ``what`` is the topic

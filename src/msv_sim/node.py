@@ -31,7 +31,10 @@ from std_msgs.msg import Empty
 from msv_model.wind import apparent_wind_vector_body, true_wind_velocity
 from msv_ros import convert, qos, wire
 from msv_ros.convert import ActuatorLayout, Frame, JointKind, MessageError
-from msv_ros.node_utils import Diagnostics, MatchReporter, Subscribed, declare_dataclass_parameters, spin_lean
+from msv_ros.diagnostics import Diagnostics
+from msv_ros.graph import MatchReporter, Subscribed
+from msv_ros.params import declare_dataclass_parameters
+from msv_ros.spin import spin_lean
 from msv_sim.config import Mode, SimNodeConfig, build_plant, validate_sim_config
 from msv_sim.core import StepOutput
 

@@ -215,7 +215,7 @@ class _ClockWatch:
 
     Light, because every reader of ``/clock`` costs the graph a delivery per step and this process shares the
     cores with it: the subscription is raw (only the newest tick of a wake-up is deserialized) and it is spun
-    by :class:`msv_ros.node_utils.LeanSpinner`, which drains all queued ticks per wake-up."""
+    by :class:`msv_ros.spin.LeanSpinner`, which drains all queued ticks per wake-up."""
 
     def __init__(self, domain_id: int, namespace: str = "/msv"):
         import rclpy
@@ -244,14 +244,14 @@ class _ClockWatch:
         self._empty = Empty
         from diagnostic_msgs.msg import DiagnosticStatus
 
-        from msv_ros.node_utils import MATCH_TOPIC
+        from msv_ros.graph import MATCH_TOPIC
 
         #: node name -> {topic: matched publisher count}, from the nodes' MatchReporter
         self.matched: dict[str, dict[str, int]] = {}
         # one latched writer per node: qos.LATCHED_MANY keeps every node's report when they arrive together
         self.node.create_subscription(DiagnosticStatus, f"{namespace.rstrip('/')}/{MATCH_TOPIC}", self._on_matched,
                                       qos.LATCHED_MANY)
-        from msv_ros.node_utils import LeanSpinner
+        from msv_ros.spin import LeanSpinner
 
         self._spinner = LeanSpinner(self.node)
 
@@ -311,11 +311,11 @@ class _ClockWatch:
             pass  # not one of ours
 
     def _unmatched(self, node_names: Sequence[str]) -> str:
-        """'' when every launched node has reported (msv_ros.node_utils.MatchReporter) that each of its
+        """'' when every launched node has reported (msv_ros.graph.MatchReporter) that each of its
         subscriptions has matched every publisher of its topic that the launcher sees; else the first gap."""
         for name in node_names:
             counts = self.matched.get(name)
-            if counts is None:  # a node not built on msv_ros.node_utils never reports: settle_timeout starts anyway
+            if counts is None:  # a node not started by msv_ros.spin.run_node never reports: settle_timeout starts anyway
                 return f"no match report from {name} yet"
             for topic, n in counts.items():
                 if topic in ("/rosout", "/parameter_events"):
@@ -372,7 +372,7 @@ def child_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env["PYTHONUNBUFFERED"] = "1"
-    # launched nodes spin with msv_ros.node_utils.spin_lean (about half the CPU per callback of rclpy's
+    # launched nodes spin with msv_ros.spin.spin_lean (about half the CPU per callback of rclpy's
     # executor, which matters for the lockstep graph on 2 cores); MSV_SPIN=executor in the caller's env opts out
     env.setdefault("MSV_SPIN", "lean")
     # one BLAS / OpenMP thread per node: the nodes' linear algebra is small, five processes share 2 cores, and a

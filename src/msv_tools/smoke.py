@@ -25,7 +25,9 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Empty
 
 from msv_ros import convert, qos
-from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
+from msv_ros.diagnostics import Diagnostics
+from msv_ros.params import declare_dataclass_parameters
+from msv_ros.spin import run_node
 
 
 @dataclass(frozen=True)

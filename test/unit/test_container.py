@@ -123,7 +123,7 @@ def test_sim_time_nodes_share_one_clock_subscription(rclpy_context):
 
 def test_spin_lean_serves_several_nodes_in_one_thread(rclpy_context):
     """A relay chain talker -> first -> second inside one spin: every message passes both nodes, in order."""
-    from msv_ros.node_utils import spin_lean
+    from msv_ros.spin import spin_lean
 
     first, second = Node("first", context=rclpy_context), Node("second", context=rclpy_context)
     talker = Node("talker", context=rclpy_context)
@@ -155,7 +155,7 @@ def test_spin_lean_serves_several_nodes_in_one_thread(rclpy_context):
 
 
 def test_a_raising_callback_is_named_in_the_traceback(rclpy_context):
-    from msv_ros.node_utils import spin_lean
+    from msv_ros.spin import spin_lean
 
     quiet, faulty = Node("quiet", context=rclpy_context), Node("faulty", context=rclpy_context)
 

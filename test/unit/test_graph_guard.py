@@ -1,5 +1,5 @@
 """Two graphs on one domain: the launcher refuses a domain in use before anything starts, and a node reports
-another node publishing on its own topics (msv_ros.node_utils.PublisherGuard)."""
+another node publishing on its own topics (msv_ros.graph.PublisherGuard)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Empty
 
 from msv_ros import qos
-from msv_ros.node_utils import Diagnostics, MatchReporter, PublisherGuard
+from msv_ros.diagnostics import Diagnostics
+from msv_ros.graph import MatchReporter, PublisherGuard
 from msv_tools.launch import DomainInUseError, launch_scenario
 from msv_tools.launch import main as launch_main
 

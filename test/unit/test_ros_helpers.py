@@ -1,4 +1,5 @@
-"""msv_ros.node_utils: parameters from dataclasses, diagnostics rate limit, finite checks."""
+"""The node helpers of msv_ros: parameters from dataclasses (params), diagnostics rate limit (diagnostics),
+finite checks (checks), the lean spinner (spin), matched-publisher reports and Subscribed (graph)."""
 
 from __future__ import annotations
 
@@ -15,8 +16,10 @@ from rclpy.parameter import Parameter
 
 from msv_ros import convert as cv
 from msv_ros import qos
+from msv_ros.checks import require_finite
 from msv_ros.convert import MessageError
-from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, require_finite
+from msv_ros.diagnostics import Diagnostics
+from msv_ros.params import declare_dataclass_parameters
 
 
 class Model(enum.Enum):
@@ -137,7 +140,7 @@ def test_spin_lean_serves_subscriptions_timers_and_sim_time(rclpy_context):
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock as ClockMsg
 
-    from msv_ros.node_utils import spin_lean
+    from msv_ros.spin import spin_lean
 
     lean = Node("lean", context=rclpy_context, parameter_overrides=[Parameter("use_sim_time", value=True)])
     talker = Node("talker", context=rclpy_context)
@@ -178,14 +181,13 @@ def test_spin_lean_serves_subscriptions_timers_and_sim_time(rclpy_context):
     talker.destroy_node()
 
 
-@pytest.mark.parametrize("sweep", [True, False])
-def test_spinner_of_several_nodes_serves_a_chain_among_them_in_one_wake_up(rclpy_context, sweep):
-    """A container's lockstep step is a chain of messages among its own nodes: with sweeps (the default for
-    several nodes) one wake-up serves it to the end; without, every hop waits for the next wake-up."""
+def test_spinner_of_several_nodes_serves_a_chain_among_them_in_one_wake_up(rclpy_context):
+    """A container's lockstep step is a chain of messages among its own nodes: the spinner of several nodes
+    sweeps, so one wake-up serves it to the end (what :func:`defer` relies on)."""
 
     from std_msgs.msg import Int32
 
-    from msv_ros.node_utils import LeanSpinner
+    from msv_ros.spin import LeanSpinner
 
     first, second, talker = (Node(n, context=rclpy_context) for n in ("first", "second", "talker"))
     to_b = first.create_publisher(Int32, "b", qos.COMMAND)
@@ -201,17 +203,14 @@ def test_spinner_of_several_nodes_serves_a_chain_among_them_in_one_wake_up(rclpy
     first.create_subscription(Int32, "c", lambda m: ends.append(m.data), qos.COMMAND)  # before "b" in the order
     second.create_subscription(Int32, "b", lambda m: to_c.publish(Int32(data=m.data + 1)), qos.COMMAND)
     start = talker.create_publisher(Int32, "a", qos.COMMAND)
-    spinner = LeanSpinner([first, second], sweep=sweep)
+    spinner = LeanSpinner([first, second])
     try:
         pubs = (start, to_b, to_c)
         _spin_until(spinner, lambda: min(p.get_subscription_count() for p in pubs) >= 1, "no match", 0.01)
         spinner.spin_once(0.0)  # anything pending from the start-up
         start.publish(Int32(data=1))
         _spin_until(spinner, lambda: bool(got_a), "first hop not served")
-        # the wake-up that served the first hop: with sweeps it served the whole chain
-        assert ends == ([3] if sweep else [])
-        _spin_until(spinner, lambda: bool(ends), "chain not served")
-        assert ends == [3]
+        assert ends == [3]  # the wake-up that served the first hop served the whole chain
     finally:
         spinner.close()
 
@@ -222,7 +221,7 @@ def test_deferred_calls_run_after_the_chain_they_were_queued_in(rclpy_context):
 
     from std_msgs.msg import Int32
 
-    from msv_ros.node_utils import LeanSpinner, defer
+    from msv_ros.spin import LeanSpinner, defer
 
     first, second, talker = (Node(n, context=rclpy_context) for n in ("first_d", "second_d", "talker_d"))
     events: list[str] = []
@@ -264,7 +263,7 @@ def test_the_spinners_other_executor_never_takes_a_message(rclpy_context):
 
     from std_msgs.msg import Int32
 
-    from msv_ros.node_utils import LeanSpinner
+    from msv_ros.spin import LeanSpinner
 
     node, talker = Node("served", context=rclpy_context), Node("talker_o", context=rclpy_context)
     got: list[int] = []
@@ -293,7 +292,7 @@ def test_match_reporter_reports_matched_publishers(rclpy_context):
     from diagnostic_msgs.msg import DiagnosticStatus
     from nav_msgs.msg import Odometry
 
-    from msv_ros.node_utils import MATCH_TOPIC, MatchReporter
+    from msv_ros.graph import MATCH_TOPIC, MatchReporter
 
     node = Node("reporting", context=rclpy_context)
     node.create_subscription(Odometry, "odom", lambda m: None, qos.COMMAND)
@@ -325,7 +324,7 @@ def test_subscribed_asks_the_middleware_at_most_once_per_period(monkeypatch):
     """Subscribed.wanted() queries get_subscription_count only when its period has passed: a subscriber that
     appears is seen at the next query, one that leaves likewise; the publishers are asked in order, any one
     with a subscriber is enough."""
-    from msv_ros import node_utils
+    from msv_ros import graph
 
     class Pub:
         def __init__(self) -> None:
@@ -336,9 +335,9 @@ def test_subscribed_asks_the_middleware_at_most_once_per_period(monkeypatch):
             return self.count
 
     now = [100.0]
-    monkeypatch.setattr(node_utils.time, "monotonic", lambda: now[0])
+    monkeypatch.setattr(graph.time, "monotonic", lambda: now[0])
     a, b = Pub(), Pub()
-    s = node_utils.Subscribed(a, b, period=0.25)
+    s = graph.Subscribed(a, b, period=0.25)
     assert not s.wanted() and (a.asked, b.asked) == (1, 1)
     b.count = 1
     now[0] += 0.125
