@@ -128,14 +128,7 @@ def hull_markers(stamp: Any, eta: np.ndarray, outline: list[tuple[float, float]]
         m.color.r, m.color.g, m.color.b, m.color.a = 0.1, 0.6, 1.0, 1.0
         if kind == Marker.LINE_STRIP:
             m.scale.x = 0.02 * L_oa
-            from geometry_msgs.msg import Point
-
-            pts = []
-            for px, py in outline:  # body FRD -> FLU (y to port)
-                pt = Point()
-                pt.x, pt.y = float(px), float(-py)
-                pts.append(pt)
-            m.points = pts
+            m.points = convert.body_points_msg(np.asarray(outline, dtype=float))  # body FRD -> the marker's FLU
         else:
             m.scale.x, m.scale.y, m.scale.z = L_oa, 0.06 * L_oa, 0.06 * L_oa
             m.color.r, m.color.g, m.color.b = 1.0, 0.5, 0.0
