@@ -33,6 +33,8 @@ LOCK_DIR_ENV = "MSV_DOMAIN_LOCK_DIR"
 #: says otherwise; the tests use 80..99
 CAMPAIGN_RANGE = (40, 79)
 CAMPAIGN_RANGE_ENV = "MSV_CAMPAIGN_DOMAIN_IDS"
+#: ids ``msv-launch`` leases when it is given none (``--domain-id``)
+LAUNCH_RANGE = (1, 39)
 #: the largest ROS_DOMAIN_ID Fast DDS maps to valid UDP ports (7400 + 250 id + offsets < 65536)
 MAX_DOMAIN_ID = 232
 

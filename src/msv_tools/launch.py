@@ -8,7 +8,8 @@ parameter (with the nearest known names), a wrong type, a value out of range or 
 validation, or shared values that disagree end the launch with one line per error and exit code 2.
 
 Each node runs as ``<exe> [args] --ros-args -r __ns:=/msv -r __node:=NAME --params-file F
--p use_sim_time:=true`` with ``ROS_DOMAIN_ID`` (``--domain-id``, default derived from the pid) and DDS on
+-p use_sim_time:=true`` with ``ROS_DOMAIN_ID`` (``--domain-id``; default: the lowest id of 1..39 no other
+launcher or campaign run of this host holds, leased for the run, :mod:`msv_ros.domains`) and DDS on
 loopback and shared memory only (:mod:`msv_ros.dds`; ``--network`` / ``MSV_DDS_NETWORK=1`` opens the graph to
 the network for a multi-host run); each node's output goes to ``<log-dir>/<NAME>.log`` and,
 prefixed with ``[NAME]``, to the console (unless ``--quiet``).
@@ -43,7 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from msv_ros import dds
+from msv_ros import dds, domains
 from msv_tools.record import default_bag_path, utc_stamp
 from msv_tools.scenario import (
     Mode,
@@ -113,11 +114,6 @@ def _summary_function(spec: str) -> Callable[[Path, Mapping[str, Any]], str]:
 
 
 # --------------------------------------------------------------------------------------- processes
-
-
-def default_domain_id() -> int:
-    """A domain id in 1..100 derived from the pid (override with --domain-id)."""
-    return 1 + os.getpid() % 100
 
 
 try:
@@ -315,7 +311,7 @@ class _ClockWatch:
         subscriptions has matched every publisher of its topic that the launcher sees; else the first gap."""
         for name in node_names:
             counts = self.matched.get(name)
-            if counts is None:  # a node not started by msv_ros.spin.run_node never reports: settle_timeout starts anyway
+            if counts is None:  # a node not started by msv_ros.spin.run_node never reports: settle_timeout starts
                 return f"no match report from {name} yet"
             for topic, n in counts.items():
                 if topic in ("/rosout", "/parameter_events"):
@@ -414,7 +410,7 @@ class LaunchPlan:
     """
 
     scenario: Scenario
-    domain_id: int
+    domain_id: int | None  # None: execute() leases the lowest free id of msv_ros.domains.LAUNCH_RANGE
     log_dir: Path
     bag: Path | None
     composed: bool
@@ -454,7 +450,8 @@ class LaunchPlan:
         """The plan as text: domain, paths and each process's command line."""
         sc = self.scenario
         lines = [f"scenario {sc.name}: mode {sc.mode.value}, final time {sc.final_time:g} s, "
-                 f"ROS_DOMAIN_ID={self.domain_id}",
+                 "ROS_DOMAIN_ID=" + (str(self.domain_id) if self.domain_id is not None else
+                                     "the lowest free id of {}..{} at the start".format(*domains.LAUNCH_RANGE)),
                  f"logs: {self.log_dir}", f"bag: {self.bag if self.bag is not None else '(not recorded)'}"]
         for spec in ([self.recorder] if self.recorder is not None else []) + list(self.processes):
             members = f" (nodes {', '.join(spec.members)})" if len(spec.members) > 1 else ""
@@ -489,7 +486,7 @@ def plan_launch(
         raise ScenarioError("busy polling needs the nodes composed (--compose): one polling process per node "
                             "would keep every core busy")
     do_record = sc.record if record is None else record
-    domain = default_domain_id() if domain_id is None else int(domain_id)
+    domain = None if domain_id is None else int(domain_id)
     stem = f"{sc.name}-{utc_stamp()}"
     bag: Path | None = None
     if do_record:
@@ -523,7 +520,7 @@ def plan_launch(
         "-o", str(bag), "--ready-file", str(plan.ready_file), "--status-file", str(plan.status_file),
         "--metadata", f"scenario={sc.name}", "--metadata", f"mode={sc.mode.value}",
         "--metadata", f"seed={'' if seed is None else seed}",
-        "--metadata", f"final_time={sc.final_time}", "--metadata", f"domain_id={domain}",
+        "--metadata", f"final_time={sc.final_time}",  # execute() adds domain_id
         "--run-params", str(plan.run_params_file), "--scenario-file", str(plan.scenario_file),
         "--scenario-name", sc.name))
     return dataclasses.replace(plan, recorder=recorder)
@@ -569,7 +566,8 @@ def launch_scenario(
     duration, mode, seed
         Override the final time [s], the sim mode and the sim's ``seed`` parameter.
     domain_id : int, optional
-        ROS_DOMAIN_ID of the run (default: derived from the pid).
+        ROS_DOMAIN_ID of the run (default: the lowest id of ``msv_ros.domains.LAUNCH_RANGE`` that no other
+        process of this host holds, leased for the run; another graph found on it is skipped).
     timeout : float, optional
         Wall-time limit [s] (default: none).
     stall_timeout : float
@@ -620,14 +618,47 @@ def execute(plan: LaunchPlan, *, quiet: bool = True, console: IO[str] | None = N
     recorder and wait until it is ready, start the processes, wait for the graph to settle, release the start
     gate, watch the run until it ends (see the module docstring), stop everything in order and summarize."""
     console = console or sys.stdout
-    sc, domain, logs, bag, w = plan.scenario, plan.domain_id, plan.log_dir, plan.bag, plan.waits
-    dds.apply()  # the launcher's own participant (/clock, start gate) as the nodes
-    watch = _ClockWatch(domain, sc.namespace)
-    foreign = watch.foreign_graph(w.foreign) if w.foreign > 0 else ""
-    if foreign:  # nothing started yet: a second graph on one domain mixes both (duplicate /clock, tau, ...)
+    lease: domains.DomainLease | None = None
+    if plan.domain_id is None:
+        watch, lease = _leased_domain(plan)
+        domain = lease.domain
+    else:
+        domain = plan.domain_id
+        dds.apply()  # the launcher's own participant (/clock, start gate) as the nodes
+        watch = _ClockWatch(domain, plan.scenario.namespace)
+        foreign = watch.foreign_graph(plan.waits.foreign) if plan.waits.foreign > 0 else ""
+        if foreign:  # nothing started yet: a second graph on one domain mixes both (duplicate /clock, tau, ...)
+            watch.close()
+            raise DomainInUseError(f"ROS_DOMAIN_ID={domain} is in use by another graph ({foreign}); stop it or "
+                                   f"choose another --domain-id")
+    try:
+        return _execute(plan, domain, watch, quiet, console, stop_event, hurry_event)
+    finally:
+        if lease is not None:
+            lease.release()
+
+
+def _leased_domain(plan: LaunchPlan) -> tuple[_ClockWatch, domains.DomainLease]:
+    """The lowest free id of LAUNCH_RANGE, leased, with the watch on it; an id another graph uses without a
+    lease (a run started with an explicit id, a foreign tool) is skipped."""
+    dds.apply()
+    skipped: list[int] = []
+    while True:
+        try:
+            lease = domains.acquire(*domains.LAUNCH_RANGE, timeout=0.0, exclude=skipped)
+        except TimeoutError as e:
+            raise DomainInUseError(f"no free ROS_DOMAIN_ID: {e}; give one with --domain-id") from None
+        watch = _ClockWatch(lease.domain, plan.scenario.namespace)
+        if plan.waits.foreign <= 0 or not watch.foreign_graph(plan.waits.foreign):
+            return watch, lease
         watch.close()
-        raise DomainInUseError(f"ROS_DOMAIN_ID={domain} is in use by another graph ({foreign}); stop it or "
-                               f"choose another --domain-id")
+        lease.release()
+        skipped.append(lease.domain)
+
+
+def _execute(plan: LaunchPlan, domain: int, watch: _ClockWatch, quiet: bool, console: IO[str],
+             stop_event: threading.Event | None, hurry_event: threading.Event | None) -> LaunchResult:
+    sc, logs, bag, w = plan.scenario, plan.log_dir, plan.bag, plan.waits
     logs.mkdir(parents=True, exist_ok=True)
     write_params_file(sc, plan.params_file)
     sc.write_params_file(plan.run_params_file, resolved=True)
@@ -656,7 +687,8 @@ def execute(plan: LaunchPlan, *, quiet: bool = True, console: IO[str] | None = N
             ready = plan.ready_file
             ready.unlink(missing_ok=True)
             status_file.unlink(missing_ok=True)
-            recorder = _Proc(RECORDER, plan.recorder.cmd, env, logs, quiet, console)
+            recorder = _Proc(RECORDER, (*plan.recorder.cmd, "--metadata", f"domain_id={domain}"), env, logs,
+                             quiet, console)
             deadline = time.monotonic() + w.ready
             while not ready.exists():
                 if recorder.poll() is not None:
@@ -824,7 +856,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--lockstep", dest="mode", action="store_const", const=Mode.LOCKSTEP)
     p.add_argument("--seed", type=int, help="random seed of the simulator (parameter `seed`)")
     p.add_argument("--duration", type=float, help="final simulated time [s] (overrides final_time)")
-    p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: derived from the pid, 1..100)")
+    p.add_argument("--domain-id", type=int,
+                   help="ROS_DOMAIN_ID (default: the lowest id of 1..39 that no other launcher or campaign run on "
+                        "this host holds, leased for the run)")
     p.add_argument("--bag-dir", default=str(REPO / "bags"))
     p.add_argument("-o", "--output", help="bag directory (rosbag2 layout; default <bag-dir>/<scenario>-<UTC>), or a "
                                           "path ending in .mcap for a single MCAP file")
