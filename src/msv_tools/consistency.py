@@ -58,6 +58,12 @@ from msv_model.frames import wrap_angle
 #:   force of Tab. 9.2's 2 m/s wind, [-0.17, 0.38, 0.07] (N, N, N m), 75 sigma of Tab. 9.2's P_0,d.
 CONSISTENT_TUNING: dict[str, dict[str, dict[str, Any]]] = {
     "dp_lumped": {"msv_estimator": {"window": 5.0, "p0_disturbance_std": [0.5, 0.5, 0.1]}},
+    # dp_wind: Tab. 9.3's Q_c (nu, d, wind) times 2.5e-3, the size of the plant's real model mismatch (constant
+    # wind, d = 0: the Euler step's residual, 3e-6 ... 7e-5 N/sqrt(s)); window 30 s (N = 600) with R_0 at the
+    # sensor's true pose std, so the EWMA's inverse bias stays inside the 5-D NIS band (docs/DP_RESULTS.md)
+    "dp_wind": {"msv_estimator": {"window": 30.0, "r_pose_std": [0.05, 0.05, 0.05],
+                                  "q_nu_std": [2.5e-5, 2.5e-5, 6.25e-5], "q_d_std": [1.25e-4, 1.25e-4, 1.25e-5],
+                                  "q_w_std": [1.25e-4, 1.25e-4]}},
 }
 
 #: two-sided probability of the bands
