@@ -169,7 +169,7 @@ def _set_items(where: str, value: Any) -> list[str]:
 
 def _format_value(v: Any) -> str:
     """A grid value in ``--set`` form: text that :func:`msv_tools.scenario.parse_set` reads back to ``v``."""
-    if isinstance(v, str) and yaml.safe_load(v) == v:
+    if isinstance(v, str) and scenarios.load_yaml(v) == v:
         return v
     return json.dumps(v)
 
@@ -182,7 +182,7 @@ def load_campaign(source: str | Path | Mapping[str, Any]) -> Campaign:
     else:
         path = Path(source)
         try:
-            doc = yaml.safe_load(path.read_text())
+            doc = scenarios.load_yaml(path.read_text())
         except OSError as e:
             raise CampaignError(f"{path}: cannot read: {e.strerror}") from None
         except yaml.YAMLError as e:

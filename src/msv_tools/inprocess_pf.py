@@ -167,7 +167,7 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
             raise ValueError(f"override {item!r} is not NAME=VALUE")
         name, value = item.split("=", 1)
         node, _, param = name.rpartition(":")
-        out.setdefault(node or "msv_mpc", {})[param] = yaml.safe_load(value)
+        out.setdefault(node or "msv_mpc", {})[param] = scenarios.load_yaml(value)
     return out
 
 

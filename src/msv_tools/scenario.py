@@ -51,6 +51,7 @@ import enum
 import importlib.resources
 import math
 import os
+import re
 import shutil
 import sys
 from collections.abc import Mapping, Sequence
@@ -223,6 +224,26 @@ class _NoAliasDumper(yaml.SafeDumper):
         return True
 
 
+# ------------------------------------------------------------------------------------------ YAML
+
+
+class YamlLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2's floats: ``3e-5`` and ``1E6`` are numbers, as in rcl's params-file
+    parser (which the nodes read their parameters with), not the strings YAML 1.1 makes of an exponent without
+    a decimal point."""
+
+
+YamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
+
+
+def load_yaml(text: str) -> Any:
+    """``yaml.safe_load`` with :class:`YamlLoader` (scenario and campaign files, ``--set`` values)."""
+    return yaml.load(text, Loader=YamlLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 # ------------------------------------------------------------------------------------------ overrides
 
 
@@ -236,7 +257,7 @@ def parse_set(items: Sequence[str]) -> dict[str, dict[str, Any]]:
         if not sep or not dot or not node or not param:
             raise ScenarioError(f"--set {item!r}: expected NODE.PARAM=VALUE")
         try:
-            out.setdefault(node, {})[param] = yaml.safe_load(value)
+            out.setdefault(node, {})[param] = load_yaml(value)
         except yaml.YAMLError as e:
             raise ScenarioError(f"--set {item!r}: value is not YAML: {e}") from None
     return out
@@ -258,7 +279,7 @@ def read_document(source: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any
     path = find_scenario(source)
     text = path.read_text()
     try:
-        doc = yaml.safe_load(text) or {}
+        doc = load_yaml(text) or {}
     except yaml.YAMLError as e:
         raise ScenarioError(f"{path}: invalid YAML: {e}") from None
     if not isinstance(doc, dict):
