@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_dp  # noqa: E402  (the graph runs and their figures)
+import bench_dp
 
-from msv_tools.benchmarks import emit_section, machine_line  # noqa: E402
+from msv_tools.benchmarks import emit_section, machine_line
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_mpc  # noqa: E402  (the reference closed loop and its situations)
+import bench_mpc
 
-from msv_ais_bridge.obstacles import Obstacle  # noqa: E402
-from msv_controller.nmpc import USABLE, NMPCConfig, PathFollowingNMPC  # noqa: E402
-from msv_tools.benchmarks import emit_section, machine_line  # noqa: E402
+from msv_ais_bridge.obstacles import Obstacle
+from msv_controller.nmpc import USABLE, NMPCConfig, PathFollowingNMPC
+from msv_tools.benchmarks import emit_section, machine_line
 
 HULL = np.array([[40.0, 0.0], [30.0, 7.0], [-40.0, 7.0], [-40.0, -7.0], [30.0, -7.0]])  # an 80 m x 14 m ship, FRD
 

@@ -27,17 +27,17 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import osqp  # noqa: E402
-import scipy.sparse as sp  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import osqp
+import scipy.sparse as sp
 
-from msv_nlp import IpoptReference, IPSQPSolver, SolverOptions  # noqa: E402
-from msv_tools.benchmarks import machine_line, write_section  # noqa: E402
+from msv_nlp import IpoptReference, IPSQPSolver, SolverOptions
+from msv_tools.benchmarks import machine_line, write_section
 
 # the benchmark problems are test support (they build on the allocation's config, which the solver must not know)
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
-import nlp_problems as P  # noqa: E402
+import nlp_problems as P
 
 FIGURE = Path(__file__).resolve().parents[1] / "docs" / "figures" / "nlp_pendulum_multipliers.png"
 FIGURE_SOLUTION = FIGURE.with_name("nlp_pendulum_solution.png")
@@ -69,7 +69,7 @@ class Row:
         return self.iters <= 2 * self.iters_ref
 
 
-def best_time(fn, repeat: int):  # noqa: ANN001, ANN201
+def best_time(fn, repeat: int):
     """Run ``fn`` ``repeat`` times; return (last result, smallest wall time from the result)."""
     out, best = None, np.inf
     for _ in range(repeat):
@@ -90,7 +90,7 @@ def compare(pr: P.Problem, repeat: int) -> tuple[Row, object, object]:
     return row, res, ip
 
 
-def kkt_label(res) -> str:  # noqa: ANN001
+def kkt_label(res) -> str:
     return res.linear_solver + (f" ({res.dense_fallbacks} dense)" if res.dense_fallbacks else "")
 
 
@@ -206,7 +206,7 @@ def plot_multipliers(results: list[tuple[P.Problem, object, object]]) -> None:
     _save_figure(fig, FIGURE)
 
 
-def cross_check(pr: P.Problem, res, ip) -> str:  # noqa: ANN001
+def cross_check(pr: P.Problem, res, ip) -> str:
     """Where the optima differ: is each solver's point a local optimum for the other solver?"""
     ip_from = IpoptReference(pr.nlp).solve(res.w, pr.p)
     res_from = IPSQPSolver(pr.nlp).solve(ip.w, pr.p)

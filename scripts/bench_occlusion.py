@@ -31,13 +31,13 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_mpc  # noqa: E402  (the reference closed loop and its situations)
+import bench_mpc
 
-from msv_ais_bridge.traffic import DATA_DIR, truth_tracks  # noqa: E402
-from msv_controller import culling  # noqa: E402
-from msv_controller.geometry import ConvexPolygon  # noqa: E402
-from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC  # noqa: E402
-from msv_tools.benchmarks import emit_section, machine_line  # noqa: E402
+from msv_ais_bridge.traffic import DATA_DIR, truth_tracks
+from msv_controller import culling
+from msv_controller.geometry import ConvexPolygon
+from msv_controller.nmpc import NMPCConfig, PathFollowingNMPC
+from msv_tools.benchmarks import emit_section, machine_line
 
 THRESHOLDS = (15.0, 4.0, 2.0, 1.0, 0.5, 0.25)
 CLEARANCE = 0.5  # m, apexes this far outside a hull for the reachable maximum of (7.60)

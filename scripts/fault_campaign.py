@@ -593,7 +593,7 @@ _BOX = np.array([[50.0, 10.0], [50.0, -10.0], [-50.0, -10.0], [-50.0, 10.0]])  #
 def _obstacles(n: int, seed: int, spread: float = 20000.0, clear: float = 1000.0) -> list[Any]:
     """``n`` moored targets in a square of +-``spread`` m, none within ``clear`` m of the path x in [0, 5000] m, y =
     0 (so that a plan exists: the row is about the number of targets, not an unavoidable one)."""
-    from msv_ais_bridge.obstacles import Obstacle  # noqa: PLC0415
+    from msv_ais_bridge.obstacles import Obstacle
 
     rng = np.random.default_rng(seed)
     out: list[Any] = []
@@ -611,10 +611,10 @@ def _obstacles(n: int, seed: int, spread: float = 20000.0, clear: float = 1000.0
      "garbage refused and counted by the obstacle memory (the node's rejected_targets); with 10 000 targets the "
      "solve returns a finite plan with at most k_max obstacle slots (culling, the stated cap); step time measured")
 def row_mpc_obstacles(r: Row) -> None:
-    from msv_ais_bridge.obstacles import Obstacle  # noqa: PLC0415
-    from msv_controller.nmpc import MPCStatus, NMPCConfig, PathFollowingNMPC  # noqa: PLC0415
-    from msv_controller.obstacle_memory import ObstacleMemory  # noqa: PLC0415
-    from msv_guidance.path import WaypointPath  # noqa: PLC0415
+    from msv_ais_bridge.obstacles import Obstacle
+    from msv_controller.nmpc import MPCStatus, NMPCConfig, PathFollowingNMPC
+    from msv_controller.obstacle_memory import ObstacleMemory
+    from msv_guidance.path import WaypointPath
 
     def ob(**kw: Any) -> Any:
         base = dict(mmsi=1, t_report=0.0, position=np.array([300.0, 0.0]), heading=0.0, sog=0.0, course=0.0,
@@ -652,13 +652,13 @@ def row_mpc_obstacles(r: Row) -> None:
      "every garbage line dropped with a reason or decoded, nothing raises; 10 000 targets tracked (max_targets "
      "10 000, one more evicts the oldest); snapshot time measured")
 def row_ais(r: Row) -> None:
-    import random  # noqa: PLC0415
+    import random
 
-    from pyais import encode_dict  # noqa: PLC0415
+    from pyais import encode_dict
 
-    from msv_ais_bridge.decode import NmeaDecoder  # noqa: PLC0415
-    from msv_ais_bridge.fuzz import Mutator, seed_sentences  # noqa: PLC0415
-    from msv_ais_bridge.tracks import Tracker, TrackerConfig  # noqa: PLC0415
+    from msv_ais_bridge.decode import NmeaDecoder
+    from msv_ais_bridge.fuzz import Mutator, seed_sentences
+    from msv_ais_bridge.tracks import Tracker, TrackerConfig
 
     rng = random.Random(5)
     mut = Mutator(rng, seed_sentences(rng, n_targets=10, n_crowd=50))
@@ -868,7 +868,7 @@ def wait_running(launch: Launch, seconds: float) -> None:
 
 
 def rosbags_count(path: Path) -> int:
-    from rosbags.highlevel import AnyReader  # noqa: PLC0415 (an independent reader, only for these rows)
+    from rosbags.highlevel import AnyReader
 
     with AnyReader([path]) as reader:
         return sum(1 for _ in reader.messages())
@@ -978,7 +978,7 @@ def _addr(hexaddr: str, v6: bool) -> str:
         return ".".join(str(int(ip[i : i + 2], 16)) for i in (6, 4, 2, 0))
     words = [ip[i : i + 8] for i in range(0, 32, 8)]
     raw = b"".join(bytes.fromhex(w)[::-1] for w in words)
-    import ipaddress  # noqa: PLC0415
+    import ipaddress
 
     return str(ipaddress.IPv6Address(raw))
 
@@ -1041,7 +1041,7 @@ def row_graph_1e9(r: Row) -> None:
         logs = "".join(p.read_text(errors="replace") for p in launch.log_dir.rglob("*.log"))
         m = re.search(r"final pose error: position ([0-9.]+) m", launch.text)
         err = float(m.group(1)) if m else float("nan")
-        from msv_tools.bag import read_bag  # noqa: PLC0415
+        from msv_tools.bag import read_bag
 
         bag_path = launch.bag()
         bag = read_bag(bag_path) if bag_path else None
@@ -1066,8 +1066,8 @@ def row_graph_1e9(r: Row) -> None:
 
 
 def _last_diag(bag: Any, topic: str) -> dict[str, str]:
-    from diagnostic_msgs.msg import DiagnosticArray  # noqa: PLC0415
-    from rclpy.serialization import deserialize_message  # noqa: PLC0415
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
 
     raws = bag.raw.get(topic) or []
     if not raws:
@@ -1080,11 +1080,11 @@ def inject_1e9(domain: int, t_inject: float) -> int:
     """Publish one +-1e9 JointState on /msv/allocation/actuators when /clock reaches ``t_inject`` (stamped with it)."""
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    import rclpy  # noqa: PLC0415
-    from rosgraph_msgs.msg import Clock  # noqa: PLC0415
-    from sensor_msgs.msg import JointState  # noqa: PLC0415
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
 
-    from msv_ros import qos  # noqa: PLC0415
+    from msv_ros import qos
 
     rclpy.init()
     node = rclpy.create_node("fault_injector")  # not in the graph's namespace

@@ -261,7 +261,7 @@ def mariner_model(cfg: EstimatorConfig, vessel: object | None = None) -> Observe
 
     ``x_dot = f(x, delta)`` is the shared Mariner model (10.1) (``msv_model.mariner``) without external force.
     """
-    from msv_model.mariner import Mariner  # noqa: PLC0415 (only this model needs it)
+    from msv_model.mariner import Mariner
 
     mv = vessel or Mariner()
     fm = mv.casadi_dynamics()  # type: ignore[attr-defined]

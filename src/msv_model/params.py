@@ -132,7 +132,7 @@ def _build(cls: type[T], data: dict[str, Any], where: str) -> T:
         value = data[name]
         ftype = f.type if isinstance(f.type, type) else globals().get(str(f.type), None)
         if ftype is not None and dataclasses.is_dataclass(ftype):
-            kwargs[name] = _build(ftype, value, f"{where}.{name}")  # type: ignore[arg-type]
+            kwargs[name] = _build(ftype, value, f"{where}.{name}")
         elif str(f.type) == "float":
             kwargs[name] = float(value)
         else:

@@ -24,5 +24,5 @@ def make_vessel(name: str) -> VesselModel:
     if kind.startswith("mariner"):
         from msv_model.mariner import Mariner, load_mariner_params
 
-        return Mariner(load_mariner_params(name) if is_file else None)  # type: ignore[return-value]
+        return Mariner(load_mariner_params(name) if is_file else None)
     raise ValueError(f"unknown vessel {name!r}: expected 'cybership2' or 'mariner' (or a YAML file of either)")

@@ -912,7 +912,7 @@ class IPSQPSolver:
         # Algorithm 3 line 36: the last trial step is taken even though (6.44) failed
         return nu, alpha / o.rho, o.max_backtracks, False, last, False
 
-    def _second_order_correction(self, it, w_t, s_t, val_t, phi_t, trial_at):  # noqa: ANN001, ANN202
+    def _second_order_correction(self, it, w_t, s_t, val_t, phi_t, trial_at):
         """(6.50): least-norm d_soc with Ã(z_t) d_soc = −g̃(z_t) at the trial point z_t; the corrected step
         z_t − z_k + d_soc is re-cut by (6.42) and kept only if it lowers the merit below that of z_t."""
         o, nlp = self.options, self.nlp

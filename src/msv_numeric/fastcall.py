@@ -131,4 +131,4 @@ class BufferedSolver:
 
     def stats(self) -> dict[str, Any]:
         """Statistics of the last call (``return_status``, ``iter_count``, timings, ...)."""
-        return self._buf.stats()  # type: ignore[no-any-return]
+        return self._buf.stats()

@@ -47,7 +47,7 @@ _SCALARS = (bool, int, float, str)
 ROS_BUILTIN_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 
-def meta(description: str | None = None, *, range: tuple[float, float] | None = None,  # noqa: A002
+def meta(description: str | None = None, *, range: tuple[float, float] | None = None,
          fixed: str | None = None) -> dict[str, Any]:
     """Field metadata for a parameter: ``field(default=..., metadata=meta("what [unit]", range=(0, inf)))``."""
     out: dict[str, Any] = {}
@@ -397,7 +397,7 @@ def config_from_parameters(defaults: T, params: dict[str, Any], validate: Callab
     config = _rebuild(defaults, values)
     if validate is not None:
         validate(config)
-    return config  # type: ignore[no-any-return]
+    return config
 
 
 # -------------------------------------------------------------------------------------------- declare

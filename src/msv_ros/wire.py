@@ -409,7 +409,7 @@ def decode_odometry(data: object) -> tuple[float, np.ndarray, np.ndarray, np.nda
     """
     kept = _last_odometry.get(data)
     if kept is not None:
-        return kept  # type: ignore[return-value]
+        return kept
     r = _reader(data, "odometry")
     if r is None:
         return convert.from_odometry(_message(data, Odometry, "odometry"))
@@ -473,7 +473,7 @@ def decode_actuators(data: object, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS
     decoded with ``layout`` and their values are kept (:class:`_LastDecoded`)."""
     kept = _last_actuators.get(data, layout)
     if kept is not None:
-        return kept  # type: ignore[return-value]
+        return kept
     r = _reader(data, "actuators")
     if r is None:
         return convert.from_actuators(_message(data, JointState, "actuators"), layout)

@@ -384,7 +384,7 @@ class BagWriter:
             self.path.mkdir(parents=True, exist_ok=True)
             self.directory = self.path
             self.mcap_path = self.path / f"{self.path.name}_0.mcap"
-        self._stream = _FlushingStream(open(self.mcap_path, "wb"))  # noqa: SIM115 (closed in finish)
+        self._stream = _FlushingStream(open(self.mcap_path, "wb"))
         self._writer = McapWriter(
             self._stream,  # type: ignore[arg-type]
             chunk_size=chunk_size,
@@ -822,7 +822,7 @@ def mcap_reader(path: str | Path) -> McapReader:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    return make_reader(open(bag_file(path), "rb"), decoder_factories=[DecoderFactory()])  # noqa: SIM115
+    return make_reader(open(bag_file(path), "rb"), decoder_factories=[DecoderFactory()])
 
 
 __all__ = [

@@ -563,13 +563,13 @@ def base_row(spec: RunSpec) -> dict[str, Any]:
 
 def import_runners(runner: str = "inprocess") -> None:
     """Import the runners and analyses (what a worker needs before its first run)."""
-    import msv_tools.dp_analysis  # noqa: F401
-    import msv_tools.inprocess  # noqa: F401
-    import msv_tools.inprocess_pf  # noqa: F401
-    import msv_tools.pf_analysis  # noqa: F401
+    import msv_tools.dp_analysis
+    import msv_tools.inprocess
+    import msv_tools.inprocess_pf
+    import msv_tools.pf_analysis
 
     if runner == "graph":
-        import msv_tools.launch  # noqa: F401
+        import msv_tools.launch
         import msv_tools.report  # noqa: F401
 
 

@@ -20,11 +20,11 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only, never a display
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-from msv_tools import campaign_core as core  # noqa: E402
+from msv_tools import campaign_core as core
 
 SUMMARY = "campaign_report.md"
 BOOTSTRAP_RESAMPLES = 9999

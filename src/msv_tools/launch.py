@@ -137,7 +137,7 @@ class _Proc:
         self.name = name
         self.members = tuple(members) or (name,)  # the nodes it runs (several for a container)
         self.log_path = log_dir / f"{name}.log"
-        self._log = open(self.log_path, "w")  # noqa: SIM115 (closed by the pump thread)
+        self._log = open(self.log_path, "w")
         self._log.write(" ".join(cmd) + "\n")
         self._log.flush()
         self.popen = subprocess.Popen(
@@ -805,7 +805,7 @@ def _execute(plan: LaunchPlan, domain: int, watch: _ClockWatch, quiet: bool, con
             try:
                 result.summary = _summary_function(sc.summary)(bag, {**sc.raw, "name": sc.name})
                 console.write(result.summary + "\n")
-            except Exception as e:  # a broken summary must not hide the run's outcome
+            except Exception as e:  # noqa: BLE001 - a broken summary must not hide the run's outcome
                 say(f"summary failed: {type(e).__name__}: {e}")
     say(f"{reason.value}; sim time {_fmt(sim_time)} s in {wall:.1f} s wall"
         + (f" (real-time factor {rtf:.2f})" if rtf else "") + f"; exit code {returncode}")

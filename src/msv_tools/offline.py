@@ -71,7 +71,7 @@ def recorded_inputs(bag: Bag, model: ModelKind = ModelKind.LUMPED) -> RecordedIn
     if model is ModelKind.COMBINED:
 
         def wind(m: object) -> tuple[float, np.ndarray]:
-            t, v, _ = convert.from_vector3_stamped(m, Frame.BODY)  # type: ignore[arg-type]
+            t, v, _ = convert.from_vector3_stamped(m, Frame.BODY)
             return t, np.array(apparent_wind_from_vector(v[:2]))
 
         t_w, y_w = bag.extract("sim/wind_measurement", wind)

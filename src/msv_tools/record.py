@@ -179,7 +179,7 @@ class Recorder(Node):
                     for h, _, _ in entries:
                         stack.enter_context(h)
                     assert ctx.handle is not None
-                    stack.enter_context(ctx.handle)  # type: ignore[arg-type]
+                    stack.enter_context(ctx.handle)
                     wait_set = _rclpy.WaitSet(len(entries), 0, 0, 0, 0, 0, ctx.handle) if entries else None
                     version = self._version
                 ready: set[int] = set()

@@ -27,22 +27,22 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only, never a display
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
-from msv_model.base import rotation  # noqa: E402
-from msv_model.cybership2 import CyberShip2  # noqa: E402
-from msv_model.frames import wrap_angle  # noqa: E402
-from msv_model.wind import true_wind_velocity  # noqa: E402
-from msv_ros import convert  # noqa: E402
-from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame  # noqa: E402
-from msv_tools.bag import Bag, BagError, read_bag  # noqa: E402
-from msv_tools.consistency import chi2_band  # noqa: E402
-from msv_tools.dp_analysis import DPKpis, DPRun, Series, bag_consistency, compute_kpis, load_dp_run  # noqa: E402
-from msv_tools.pf_analysis import TRUTH_CSV, PFKpis, PFRun, load_pf_run  # noqa: E402
-from msv_tools.pf_analysis import compute_kpis as compute_pf_kpis  # noqa: E402
+from msv_model.base import rotation
+from msv_model.cybership2 import CyberShip2
+from msv_model.frames import wrap_angle
+from msv_model.wind import true_wind_velocity
+from msv_ros import convert
+from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame
+from msv_tools.bag import Bag, BagError, read_bag
+from msv_tools.consistency import chi2_band
+from msv_tools.dp_analysis import DPKpis, DPRun, Series, bag_consistency, compute_kpis, load_dp_run
+from msv_tools.pf_analysis import TRUTH_CSV, PFKpis, PFRun, load_pf_run
+from msv_tools.pf_analysis import compute_kpis as compute_pf_kpis
 
 EXIT_OK, EXIT_BAD_BAG = 0, 2
 

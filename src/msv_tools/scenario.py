@@ -241,7 +241,7 @@ YamlLoader.add_implicit_resolver(
 
 def load_yaml(text: str) -> Any:
     """``yaml.safe_load`` with :class:`YamlLoader` (scenario and campaign files, ``--set`` values)."""
-    return yaml.load(text, Loader=YamlLoader)  # noqa: S506 - a SafeLoader subclass
+    return yaml.load(text, Loader=YamlLoader)
 
 
 # ------------------------------------------------------------------------------------------ overrides

@@ -24,7 +24,7 @@ from msv_tools import campaign as camp
 from msv_tools import campaign_core as core
 
 pytest.importorskip("distributed")
-from distributed import Client  # noqa: E402
+from distributed import Client
 
 cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the crash task below runs on the workers
 

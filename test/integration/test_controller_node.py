@@ -28,7 +28,7 @@ SETPOINTS = "[0.0, 0.0, 0.0, 0.0, 1.0, 1.0, -0.5, 20.0]"  # NED: hold the origin
 
 def _start(name: str, args: list[str], env: dict[str, str], log_dir: Path) -> subprocess.Popen:
     exe = shutil.which(name, path=str(BIN)) or name
-    log = open(log_dir / f"{name}.log", "w")  # noqa: SIM115 (closed with the process)
+    log = open(log_dir / f"{name}.log", "w")
     return subprocess.Popen([exe, "--ros-args", *args], env=env, stdout=log, stderr=subprocess.STDOUT)
 
 

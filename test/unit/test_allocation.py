@@ -190,7 +190,7 @@ def test_nonfinite_jacobian_entries_are_replaced_by_their_limit_zero():
     import casadi as ca
 
     class RootAtZero(CyberShip2):
-        def propulsion_ca(self, x, u):  # noqa: ANN001, ANN201
+        def propulsion_ca(self, x, u):
             return super().propulsion_ca(x, u) + ca.sqrt(ca.fabs(u[4])) * ca.DM([0.0, 1e-3, 1e-3])
 
     model = RootAtZero()

@@ -25,7 +25,7 @@ def test_hs71_optimum_and_solution() -> None:
 
 
 @pytest.mark.parametrize("builder", [P.hs006, P.hs007, P.hs035, P.hs039, P.hs040, P.hs043, P.hs100])
-def test_hock_schittkowski_optima(builder) -> None:  # noqa: ANN001
+def test_hock_schittkowski_optima(builder) -> None:
     pr = builder()
     res = IPSQPSolver(pr.nlp).solve(pr.w0)
     assert res.status is Status.SUCCESS, res.message
@@ -43,7 +43,7 @@ def _hs71_numpy(x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     return f, g, h
 
 
-def _fd_jacobian(fun, x: np.ndarray, step: float = 1e-7) -> np.ndarray:  # noqa: ANN001
+def _fd_jacobian(fun, x: np.ndarray, step: float = 1e-7) -> np.ndarray:
     """Central finite differences, independent of CasADi's derivatives."""
     cols = []
     for i in range(x.size):
@@ -73,7 +73,7 @@ def test_kkt_conditions_hold_at_returned_point_hs71() -> None:
 
 # ------------------------------------------------------------------------------------------- vs IPOPT
 @pytest.mark.parametrize("builder", [P.hs043, P.hs100, lambda: P.hanging_chain(5, with_floor=False)])
-def test_agrees_with_ipopt(builder) -> None:  # noqa: ANN001
+def test_agrees_with_ipopt(builder) -> None:
     pr = builder()
     res = IPSQPSolver(pr.nlp).solve(pr.w0, pr.p)
     ref = IpoptReference(pr.nlp).solve(pr.w0, pr.p)
@@ -194,7 +194,7 @@ def test_iteration_limit_returns_complete_result() -> None:
 
 
 @pytest.mark.parametrize("builder", [P.hs071, P.hs043, P.hs035])
-def test_damped_bfgs_converges(builder) -> None:  # noqa: ANN001
+def test_damped_bfgs_converges(builder) -> None:
     pr = builder()
     res = IPSQPSolver(pr.nlp, SolverOptions(hessian=HessianMode.BFGS, max_iter=200)).solve(pr.w0)
     assert res.success, res.message

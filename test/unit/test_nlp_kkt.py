@@ -32,7 +32,7 @@ def _random_kkt(rng: np.random.Generator, n_w: int, n_g: int, n_h: int, linear: 
     return H, jg, jh, z
 
 
-def _dense(H, jg, jh, z, delta, gamma):  # noqa: ANN001, ANN202
+def _dense(H, jg, jh, z, delta, gamma):
     n_w, n_g = H.shape[0], jg.shape[0]
     K = np.zeros((n_w + n_g, n_w + n_g))
     K[:n_w, :n_w] = H + jh.T @ (z[:, None] * jh) + delta * np.eye(n_w)
@@ -146,7 +146,7 @@ def test_sparse_path_falls_back_to_dense_on_rank_deficient_constraints() -> None
 
 
 @pytest.mark.parametrize("builder", [P.hs071, P.hs100, P.hs043])
-def test_sparse_path_reaches_the_literature_optima(builder) -> None:  # noqa: ANN001
+def test_sparse_path_reaches_the_literature_optima(builder) -> None:
     pr = builder()
     res = IPSQPSolver(pr.nlp, SolverOptions(linear_solver="sparse")).solve(pr.w0)
     assert res.success, res.message
@@ -160,7 +160,7 @@ def test_a_refused_sparse_factorization_falls_back_to_dense() -> None:
     assert solver._kkt is not None
 
     class Refusing:
-        def nfact(self, _m):  # noqa: ANN001, ANN202
+        def nfact(self, _m):
             raise RuntimeError("refused")
 
     solver._kkt._solver = Refusing()
