@@ -12,7 +12,9 @@ Figures per row: NLP solve time (IPOPT wall time), culling time (predictions (7.
 bounds), iteration time = both; fallbacks; decision variables (total / free after fixing the culled ones);
 dual variables before / after culling (Tab. 10.3). Writes section ``mpc`` of docs/BENCHMARKS.md.
 
-Usage: ``.venv/bin/python scripts/bench_mpc.py [--duration 400] [--no-write]``
+Usage: ``.venv/bin/python scripts/bench_mpc.py [--duration 400] [--no-write] [--solvers | --pairs]``
+(``--solvers``: IPOPT against fatrop, section ``mpc_solvers``; ``--pairs``: the NLPs without culled pairs, section
+``mpc_pairs``)
 """
 
 from __future__ import annotations
@@ -90,27 +92,71 @@ def reference_run(duration: float) -> tuple[list[tuple[float, np.ndarray, list[O
     return situations, figs
 
 
-def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = None,
-           slot_variants: bool = True, warm_start_duals: bool | None = None,
-           **cfg_kw: Any) -> dict[str, np.ndarray | float]:
-    """Re-solve the recorded situations in order with a fresh controller (``cfg_kw``: further NMPCConfig
-    fields); per iteration what it solved and how long it took (:func:`summary` makes the row's figures)."""
-    path, _ = pf_kiel_path()
-    cfg = replace(NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants), **cfg_kw)
-    if warm_start_duals is not None:
-        cfg = replace(cfg, warm_start_duals=warm_start_duals)
-    if k_max is not None:  # fewer obstacle slots than the default (k_max = 0: the NLP without collision avoidance)
-        cfg = replace(cfg, k_max=k_max)
-    mpc = PathFollowingNMPC(cfg)
-    mpc.set_path(path)
-    mpc.prebuild()  # the slot-sized NLPs: their one-off build is not part of any iteration
-    n = len(situations)
-    keys = ("solve", "cull", "fallback", "free", "dual_before", "dual_after", "present", "iters", "nlp", "acceptable",
-            "solver_fallback", *(f"culled_{rule}" for rule in FACE_RULES))
-    a = {k: np.zeros(n) for k in keys}
-    a["u"] = np.zeros((n, cfg.N + 1))
-    for i, (t, x, obs) in enumerate(situations):
+class ProfiledNMPC(PathFollowingNMPC):
+    """The shipped controller, recording per step the wall time IPOPT spent in the NLP's functions (CasADi's
+    ``t_wall_nlp_*`` statistics, differenced solve by solve per NLP) and the rows of the NLP solved."""
+
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        self.fn_time = 0.0
+        self.rows = 0
+        self._fn_prev: dict[Any, float] = {}
+        super().__init__(*args, **kw)
+
+    def _solve_with(self, args, sel, lbg, ubg, which):  # type: ignore[no-untyped-def]
+        out = super()._solve_with(args, sel, lbg, ubg, which)
+        key = (which, "lam_g0" in args, None if sel is None else sel.variant)
+        total = sum(float(v) for k, v in out.stats.items() if k.startswith("t_wall_nlp_"))
+        self.fn_time += total - self._fn_prev.get(key, 0.0)
+        self._fn_prev[key] = total
+        self.rows = int(self._g.numel()) if sel is None else int(getattr(sel, "n_g", np.size(getattr(sel, "ig", []))))
+        return out
+
+
+class ExactPatternNMPC(ProfiledNMPC):
+    """The bound of pair-sized NLPs: one NLP per exact pattern of enabled pairs, each block on its own stage's pose
+    (no pose copies, no links, no selectors), built when the pattern first occurs (the patterns hardly repeat, so
+    nearly every iteration builds one; the build is not counted in the solve)."""
+
+    def _pair_selection(self, enabled, poses, exact=True):  # type: ignore[no-untyped-def]
+        return super()._pair_selection(enabled, poses, exact=True)
+
+
+class Replayer:
+    """A fresh controller that re-solves recorded situations in order (``cfg_kw``: further NMPCConfig fields;
+    ``exact_patterns``: :class:`ExactPatternNMPC`, with pair_variants) and records per iteration what it solved
+    and how long it took (:func:`summary` makes the row's figures)."""
+
+    def __init__(self, form: ConstraintForm, culling: bool, n: int, k_max: int | None = None,
+                 slot_variants: bool = True, warm_start_duals: bool | None = None, exact_patterns: bool = False,
+                 **cfg_kw: Any) -> None:
+        path, _ = pf_kiel_path()
+        cfg = replace(NMPCConfig(constraint_form=form, culling=culling, slot_variants=slot_variants), **cfg_kw)
+        if warm_start_duals is not None:
+            cfg = replace(cfg, warm_start_duals=warm_start_duals)
+        if k_max is not None:  # fewer obstacle slots than the default (k_max = 0: the NLP without collision avoidance)
+            cfg = replace(cfg, k_max=k_max)
+        if exact_patterns:
+            cfg = replace(cfg, pair_variants=True)
+        self.mpc = mpc = (ExactPatternNMPC if exact_patterns else ProfiledNMPC)(cfg)
+        mpc.set_path(path)
+        mpc.prebuild()  # the slot-sized NLPs: their one-off build is not part of any iteration
+        keys = ("solve", "cull", "fallback", "free", "dual_before", "dual_after", "present", "iters", "nlp",
+                "acceptable", "solver_fallback", "fn", "rows", "built", "build_time",
+                *(f"culled_{rule}" for rule in FACE_RULES))
+        self.a = {k: np.zeros(n) for k in keys}
+        self.a["u"] = np.zeros((n, cfg.N + 1))
+
+    def step(self, i: int, situation: tuple[float, np.ndarray, list[Obstacle]]) -> None:
+        t, x, obs = situation
+        mpc, a = self.mpc, self.a
+        mpc.fn_time = 0.0
+        n_built = len(mpc._variants)
+        t_step = time.perf_counter()
         r = mpc.step(t, x, obs)
+        wall = time.perf_counter() - t_step
+        a["built"][i] = len(mpc._variants) - n_built
+        a["build_time"][i] = max(wall - r.solve_time - r.cull_time, 0.0) if a["built"][i] else 0.0
+        a["fn"][i], a["rows"][i] = mpc.fn_time, mpc.rows
         a["u"][i] = r.u_plan[:, 0]
         a["acceptable"][i] = r.solver_status == "Solved_To_Acceptable_Level"
         a["solver_fallback"][i] = r.solver_fallback
@@ -120,7 +166,28 @@ def replay(form: ConstraintForm, culling: bool, situations, k_max: int | None = 
             r.n_obstacles_before > 0
         for rule in FACE_RULES:
             a[f"culled_{rule}"][i] = r.culled_by.get(rule, 0)
-    return {**a, "n_w": float(mpc.n_w), "n_core_w": float(mpc.n_core_w)}
+
+    def result(self) -> dict[str, np.ndarray | float]:
+        return {**self.a, "n_w": float(self.mpc.n_w), "n_core_w": float(self.mpc.n_core_w)}
+
+
+def replay(form: ConstraintForm, culling: bool, situations, **kw: Any) -> dict[str, np.ndarray | float]:
+    """Re-solve the recorded situations in order with a fresh controller (:class:`Replayer`)."""
+    rp = Replayer(form, culling, len(situations), **kw)
+    for i, sit in enumerate(situations):
+        rp.step(i, sit)
+    return rp.result()
+
+
+def interleaved_replays(variants: dict[str, dict], situations, repeats: int) -> dict[str, dict]:
+    """As :func:`best_replays`, but interleaved per iteration: ``repeats`` controllers per variant all solve
+    situation i before any solves i + 1, so a slow stretch of the shared host hits every variant alike."""
+    reps = {name: [Replayer(n=len(situations), **kw) for _ in range(repeats)] for name, kw in variants.items()}
+    for i, sit in enumerate(situations):
+        for r in range(repeats):
+            for name in variants:
+                reps[name][r].step(i, sit)
+    return {name: summary(combined([rp.result() for rp in rs])) for name, rs in reps.items()}
 
 
 def summary(a: dict[str, np.ndarray | float]) -> dict[str, float | dict[str, np.ndarray]]:
@@ -144,7 +211,9 @@ def summary(a: dict[str, np.ndarray | float]) -> dict[str, float | dict[str, np.
         # per iteration, for the split of the totals; slot: the NLP solved had an obstacle slot
         "per_it": {"solve": solve, "cull": cull, "iters": iters, "slot": nlp > float(a["n_core_w"]),
                    "u": np.asarray(a.get("u", np.zeros((len(solve), 0)))), "fallback": np.asarray(a["fallback"]),
-                   "solver_fallback": np.asarray(a["solver_fallback"])},
+                   "solver_fallback": np.asarray(a["solver_fallback"]), "fn": np.asarray(a["fn"]),
+                   "rows": np.asarray(a["rows"]), "nlp": nlp, "built": np.asarray(a["built"]),
+                   "build_time": np.asarray(a["build_time"])},
     }
 
 
@@ -156,6 +225,9 @@ def combined(runs: list[dict[str, np.ndarray | float]]) -> dict[str, np.ndarray 
     out["solver_fallback"] = np.max(np.stack([np.asarray(r["solver_fallback"]) for r in runs]), axis=0)
     for key in ("solve", "cull"):
         out[key] = np.min(np.stack([np.asarray(r[key]) for r in runs]), axis=0)
+    # the function time of the replay with the lowest solve time of the iteration
+    best = np.argmin(np.stack([np.asarray(r["solve"]) for r in runs]), axis=0)
+    out["fn"] = np.stack([np.asarray(r["fn"]) for r in runs])[best, np.arange(best.size)]
     return out
 
 
@@ -254,6 +326,84 @@ def solver_table(situations, figs: dict[str, float], args: argparse.Namespace, l
     emit_section("mpc_solvers", md, write=not args.no_write)
 
 
+def pairs_table(situations, figs: dict[str, float], args: argparse.Namespace, load: float) -> None:
+    """Section ``mpc_pairs``: per form, the slot-sized NLPs (shipped), the pair-sized NLPs (``pair_variants``), the
+    NLP of each exact pattern (the bound) and no culling, on the iterations where culling leaves an obstacle slot
+    (the encounter phase) and on all; the rows of one form interleaved; where each solve's time goes."""
+    forms = [ConstraintForm(f) for f in args.forms.split(",")] if args.forms else list(ConstraintForm)
+    names = {"slots": "slot-sized (shipped)", "pairs": "pair-sized (`pair_variants`)",
+             "exact": "one NLP per exact pattern (bound)", "off": "no culling"}
+    md = [
+        "## NMPC: NLPs without the culled pairs, encounter phase first (scripts/bench_mpc.py --pairs)",
+        "",
+        f"{machine_line()} · load average {load:.2f} at the start (a 2-core host shared with other work: read the "
+        "ratios, measured in one run with the rows of a form interleaved, before the absolute times)",
+        "",
+        f"Situations: {len(situations)} MPC iterations of a {args.duration:.0f} s closed loop on the `pf_kiel` path "
+        f"(reference run: RMS {figs['rms_cte_m']:.2f} m, min signed distance {figs['min_signed_distance_m']:.2f} m). "
+        "IPOPT, culling on unless *no culling*. NLPs: *slot-sized*: the kept slots' blocks at every stage, a pair "
+        "that culling disables keeps its rows (unbounded) and its variables (fixed); *pair-sized*: only the enabled "
+        "pairs, each on a pose copy with 3 linear rows picking its stage (one-hot parameters), one NLP per number of "
+        "enabled pairs, cached; *exact pattern*: only the enabled pairs, each on its stage's pose (nothing extra), "
+        "one NLP per pattern, built when the pattern first occurs (not counted in the solve). *Encounter*: the "
+        "iterations whose culling leaves an obstacle slot (decided by the slot-sized row; the same iterations in "
+        "every row). Times in ms, per iteration the lowest of "
+        f"{args.repeats} replays, the rows' replays interleaved iteration by iteration; *iteration* = NLP solve + "
+        "obstacle preparation and culling; *functions* / *rest*: "
+        "the solve's time in the NLP's functions (CasADi's `t_wall_nlp_*`) and the rest (IPOPT with MUMPS, set-up "
+        "included), per IPOPT iteration; *NLPs built*: over the whole run, with their median build time; *plan "
+        "diff*: largest difference of the planned rudder to the slot-sized row's, deg.",
+        "",
+        "| form | NLP | encounter: iterations | solve median | iteration median | iteration p95 | solve total | "
+        "IPOPT it. total | functions / rest per IPOPT it. | NLP vars / rows median | whole run: solve total | "
+        "iteration median | NLPs built (median ms) | fallbacks | plan diff |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    ratios: list[str] = []
+    t_start = time.perf_counter()
+    for form in forms:
+        variants = {"slots": dict(form=form, culling=True), "pairs": dict(form=form, culling=True, pair_variants=True),
+                    "exact": dict(form=form, culling=True, exact_patterns=True),
+                    "off": dict(form=form, culling=False)}
+        best = interleaved_replays(variants, situations, args.repeats)
+        enc = best["slots"]["per_it"]["slot"]
+        for name, r in best.items():
+            pi = r["per_it"]
+            it = pi["solve"] + pi["cull"]
+            diff = np.rad2deg(np.abs(pi["u"] - best["slots"]["per_it"]["u"]).max())
+            n_it = pi["iters"][enc].sum()
+            fn, rest = pi["fn"][enc].sum(), (pi["solve"] - pi["fn"])[enc].sum()
+            built = pi["built"] > 0
+            bt = f"{int(pi['built'].sum())} ({1e3 * np.median(pi['build_time'][built]):.0f})" if built.any() else "0"
+
+            def ms(v: np.ndarray, q: float | None = None) -> str:
+                if v.size == 0:
+                    return "-"
+                return f"{1e3 * (np.median(v) if q is None else np.percentile(v, q)):.1f}"
+
+            md.append(f"| {form.value} | {names[name]} | {int(enc.sum())} | {ms(pi['solve'][enc])} | {ms(it[enc])} | "
+                      f"{ms(it[enc], 95)} | {1e3 * pi['solve'][enc].sum():.0f} | {int(n_it)} | "
+                      f"{1e3 * fn / max(n_it, 1):.2f} / {1e3 * rest / max(n_it, 1):.2f} | "
+                      f"{np.median(pi['nlp'][enc]):.0f} / {np.median(pi['rows'][enc]):.0f} | "
+                      f"{1e3 * pi['solve'].sum():.0f} | {ms(it)} | {bt} | {int(pi['fallback'].sum())} | {diff:.2g} |")
+            print(md[-1])
+        sl, off = best["slots"]["per_it"], best["off"]["per_it"]
+        for name in ("pairs", "exact"):
+            o = best[name]["per_it"]
+            ratios.append(f"{form.value}: {names[name]} over slot-sized on the encounter iterations: solve median "
+                          f"{np.median(o['solve'][enc]) / np.median(sl['solve'][enc]):.2f}, total "
+                          f"{o['solve'][enc].sum() / sl['solve'][enc].sum():.2f}, functions "
+                          f"{o['fn'][enc].sum() / sl['fn'][enc].sum():.2f}, rest "
+                          f"{(o['solve'] - o['fn'])[enc].sum() / (sl['solve'] - sl['fn'])[enc].sum():.2f}; with "
+                          f"culling over without (solve totals) {o['solve'][enc].sum() / off['solve'][enc].sum():.2f} "
+                          f"(slot-sized {sl['solve'][enc].sum() / off['solve'][enc].sum():.2f})")
+    md += ["", "Ratios (same run):", ""] + [f"- {r}" for r in ratios]
+    print(f"pairs table: {time.perf_counter() - t_start:.0f} s wall")
+    for r in ratios:
+        print(r)
+    emit_section("mpc_pairs", md, write=not args.no_write)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=400.0, help="simulated time of the situations (s)")
@@ -264,7 +414,11 @@ def main() -> None:
     ap.add_argument("--fatrop-culling", action="store_true", help="with --solvers: also fatrop with culling")
     ap.add_argument("--fatrop-forms", default="all",
                     help="with --solvers: the forms with fatrop rows (comma-separated, default all)")
-    ap.add_argument("--forms", default="", help="with --solvers: comma-separated constraint forms (default: all)")
+    ap.add_argument("--forms", default="",
+                    help="with --solvers or --pairs: comma-separated constraint forms (default: all)")
+    ap.add_argument("--pairs", action="store_true",
+                    help="only the table of the NLPs without culled pairs per form (section mpc_pairs), encounter "
+                         "phase first")
     args = ap.parse_args()
     load = os.getloadavg()[0]
     t0 = time.perf_counter()
@@ -274,6 +428,9 @@ def main() -> None:
           f"fallbacks {int(figs['fallbacks'])}")
     if args.solvers:
         solver_table(situations, figs, args, load)
+        return
+    if args.pairs:
+        pairs_table(situations, figs, args, load)
         return
     rows = []
     for form in ConstraintForm:

@@ -172,6 +172,12 @@ class NMPCConfig:
     # solve an NLP with only the slots that have a free dual variable this iteration (see the module docstring);
     # False: always the NLP with all k_max slots
     slot_variants: bool = True
+    # solve an NLP with only the enabled (stage, slot) pairs (the pair-sized NLPs, one per number of enabled pairs,
+    # built on first use, ~0.2 s each; see the module docstring): a pair that culling disables costs the solve no
+    # row, variable or function evaluation, each enabled pair 3 pose-copy variables and 3 linear rows that pick its
+    # stage. IPOPT only (fatrop solves the slot-sized NLPs). Off by default: on the encounter phase of pf_kiel the
+    # solves took longer than with the slot-sized NLPs (docs/MPC.md)
+    pair_variants: bool = False
     # directory of compiled NLPs (nlp_compile.py): "" = CasADi's SX virtual machine evaluates the functions; a
     # directory = each NLP is compiled to C once (cached there; 16-50 s each at -O1) and solves take ~23 % less
     # time, same iterations; no compiler or a failed compile -> the symbolic NLP, with a warning
@@ -258,7 +264,9 @@ class MPCResult:
     path_window_covers: bool = True  # False: the horizon could reach beyond the window (n_seg_window too small)
     retried: bool = False  # solved a second time from fresh dual certificates (retry_fresh_duals)
     solver: str = ""  # the NLP solver whose solution this is ("ipopt" or "fatrop"; "" for a fallback before a solve)
-    solver_fallback: bool = False  # solver "fatrop": its solve was not usable (or unsafe) and IPOPT solved too
+    # solver "fatrop": its solve was not usable (or unsafe) and IPOPT solved too; pair_variants: the pair-sized NLP's
+    # solve was not usable and the slot-sized NLP solved too
+    solver_fallback: bool = False
 
     @property
     def fallback_used(self) -> bool:
@@ -280,6 +288,15 @@ class SlotSelection:
     ig: np.ndarray
     ip: np.ndarray
 
+    @property
+    def variant(self) -> int:
+        """Key of the NLP solved (:meth:`PathFollowingNMPC._variant`): its number of slots."""
+        return self.n_slots
+
+    @property
+    def n_vars(self) -> int:
+        return int(self.iw.size)
+
     def restrict(self, args: dict[str, Any]) -> dict[str, Any]:
         """The full NLP's solver arguments for the k-slot NLP."""
         idx = {"x0": self.iw, "lbx": self.iw, "ubx": self.iw, "lam_x0": self.iw, "p": self.ip, "lbg": self.ig,
@@ -298,6 +315,82 @@ class SlotSelection:
             v[idx] = np.asarray(sol[key], dtype=float).ravel()
             out[key] = v
         return out
+
+
+@dataclass(frozen=True)
+class PairSelection:
+    """A pair-sized NLP (only the enabled (stage, slot) pairs, each on a pose copy linked to its stage,
+    :meth:`~msv_controller.nmpc_collision.CollisionBlock.pair_terms`) inside the full one, for one solve.
+
+    ``w_pos``/``w_src``: positions of the pair NLP's variables that the full NLP has (core, then the pairs' dual
+    blocks) and their indices in the full NLP; ``q_pos``/``q_val``: the pose copies and their guess (the stage
+    poses of the warm start). The same for rows (``g_pos``/``g_src``; the link rows, equalities, are the rest) and
+    parameters (``p_pos``/``p_src``; ``s_pos``/``s_val`` the one-hot stage selectors).
+    """
+
+    n_pairs: int
+    n_w: int
+    n_g: int
+    n_p: int
+    w_pos: np.ndarray
+    w_src: np.ndarray
+    q_pos: np.ndarray
+    q_val: np.ndarray
+    g_pos: np.ndarray
+    g_src: np.ndarray
+    p_pos: np.ndarray
+    p_src: np.ndarray
+    s_pos: np.ndarray
+    s_val: np.ndarray
+    key: tuple[Any, ...] = ()  # the NLP's key if not ("pairs", n_pairs) (scripts/bench_mpc.py: exact patterns)
+
+    @property
+    def variant(self) -> tuple[Any, ...]:
+        return self.key or ("pairs", self.n_pairs)
+
+    @property
+    def n_vars(self) -> int:
+        return self.n_w
+
+    def restrict(self, args: dict[str, Any]) -> dict[str, Any]:
+        """The full NLP's solver arguments for the pair NLP (pose copies free, link rows = 0)."""
+        out: dict[str, Any] = {}
+        for key, v in args.items():
+            v = np.asarray(v, dtype=float).ravel()
+            if key in ("x0", "lbx", "ubx", "lam_x0"):
+                o = np.zeros(self.n_w)
+                o[self.w_pos] = v[self.w_src]
+                q: np.ndarray | float = {"lbx": -np.inf, "ubx": np.inf, "lam_x0": 0.0}.get(key, 0.0)
+                o[self.q_pos] = self.q_val if key == "x0" else q
+            elif key == "p":
+                o = np.zeros(self.n_p)
+                o[self.p_pos] = v[self.p_src]
+                o[self.s_pos] = self.s_val
+            else:  # lbg, ubg, lam_g0
+                o = np.zeros(self.n_g)
+                o[self.g_pos] = v[self.g_src]
+            out[key] = o
+        return out
+
+    def expand(self, sol: dict[str, Any], w0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, n_w: int,
+               n_g: int) -> dict[str, Any]:
+        """The pair NLP's solution in the full layout: a disabled pair's variables at their fixed values (0), its
+        rows' values and multipliers 0 (their bounds are infinite); the pose copies and links dropped."""
+        x = np.where(lbx == ubx, lbx, w0)
+        x[self.w_src] = np.asarray(sol["x"], dtype=float).ravel()[self.w_pos]
+        out: dict[str, Any] = {"x": x, "f": float(sol["f"])}
+        for key, n, pos, src in (("g", n_g, self.g_pos, self.g_src), ("lam_g", n_g, self.g_pos, self.g_src),
+                                 ("lam_x", n_w, self.w_pos, self.w_src)):
+            v = np.zeros(n)
+            v[src] = np.asarray(sol[key], dtype=float).ravel()[pos]
+            out[key] = v
+        return out
+
+
+def pair_stage_ranges(n_pairs: int, n_stages: int, per_stage: int) -> list[tuple[int, int]]:
+    """Stages ``[lo, hi)`` that pair j of ``n_pairs`` can be at when the pairs are ordered stage-major with at most
+    ``per_stage`` per stage: at least j // per_stage stages before it, (n_pairs - 1 - j) // per_stage after it."""
+    return [(j // per_stage, n_stages - (n_pairs - 1 - j) // per_stage) for j in range(n_pairs)]
 
 
 def next_mpc_time(t: float, dt: float) -> float:
@@ -336,7 +429,8 @@ class _Solve:
     safe: bool = False
     usable: bool = False
     solver: str = "ipopt"  # which solver produced it
-    fallback: bool = False  # fatrop's solve was not usable (or unsafe) and IPOPT solved the NLP too
+    fallback: bool = False  # fatrop's (or the pair-sized NLP's) solve was not usable, IPOPT's slot NLP solved too
+    nlp_vars: int = 0  # variables of the NLP that gave this solution
 
 
 class PathFollowingNMPC:
@@ -460,7 +554,7 @@ class PathFollowingNMPC:
         self._nlp_full = nlp
         self.compiled_libraries: list[Any] = []  # the compiled NLPs in use (compiled_nlp_dir)
         self._solver = self._nlpsol("nmpc", nlp)
-        self._variants: dict[tuple[int, Any], Any] = {(cfg.k_max, False): self._solver}
+        self._variants: dict[tuple[Any, Any], Any] = {(cfg.k_max, False): self._solver}
         # index helpers into w
         stride = N_XE + nu
         self._ix = np.array([[k * stride + i for i in range(N_XE)] for k in range(N + 1)])
@@ -605,7 +699,7 @@ class PathFollowingNMPC:
         lbg = np.concatenate([self._lbg[: self._n_core_g], lbg_c])
         ubg = np.concatenate([self._ubg[: self._n_core_g], ubg_c])
         args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
-        sel = self._slot_selection()
+        sel = self._selection(w0[self._ix])
         if cfg.warm_start_duals and cfg.solver == "ipopt":
             # IPOPT's multipliers, shifted, only into an NLP without obstacle rows (every slot culled or empty)
             # whose path window is that of the previous solve: warm-started multipliers of the dual collision
@@ -640,7 +734,7 @@ class PathFollowingNMPC:
         common = dict(solver_status=status_str, solve_time=solve_time, cull_time=cull_time,
                       iterations=int(st.get("iter_count", 0)), max_slack=max_slack, **stats,
                       n_decision_vars=self.n_w, n_free_vars=int(np.sum(lbx < ubx)),
-                      n_nlp_vars=self.n_w if sel is None else sel.iw.size,
+                      n_nlp_vars=a.nlp_vars,
                       path_segments=(win.first_segment, win.last_segment), path_window_covers=win.covers,
                       retried=retried, solver=a.solver, solver_fallback=a.fallback)
         usable = a.usable
@@ -675,12 +769,14 @@ class PathFollowingNMPC:
             setattr(res, k, v)
         return res
 
-    def _solve(self, args: dict[str, Any], sel: SlotSelection | None, lbg: np.ndarray, ubg: np.ndarray) -> _Solve:
-        """One solve of the full NLP's ``args`` (the slot-sized NLP of ``sel`` if given), judged; with multipliers
-        in ``args`` by the IPOPT instance that starts from them. With ``solver: fatrop`` the stage-wise NLP is
-        solved by fatrop first; if that is not usable (failed, infeasible, an exception) or needs more collision
-        slack than ``slack_accept``, IPOPT solves the same NLP from the same guess (``_Solve.fallback``) and the
-        better of the two is kept; the time of both counts."""
+    def _solve(self, args: dict[str, Any], sel: SlotSelection | PairSelection | None, lbg: np.ndarray,
+               ubg: np.ndarray) -> _Solve:
+        """One solve of the full NLP's ``args`` (the slot- or pair-sized NLP of ``sel`` if given), judged; with
+        multipliers in ``args`` by the IPOPT instance that starts from them. A pair-sized NLP (``pair_variants``)
+        that is not usable is solved again as the slot-sized NLP (``_Solve.fallback``). With ``solver: fatrop`` the
+        stage-wise NLP is solved by fatrop first; if that is not usable (failed, infeasible, an exception) or needs
+        more collision slack than ``slack_accept``, IPOPT solves the same NLP from the same guess
+        (``_Solve.fallback``) and the better of the two is kept; the time of both counts."""
         if self.cfg.solver == "fatrop":
             a = self._solve_with(args, sel, lbg, ubg, "fatrop")
             if a.usable and a.safe:
@@ -693,15 +789,24 @@ class PathFollowingNMPC:
             keep = b if b.usable and (b.safe or not a.usable or b.max_slack < a.max_slack) else a
             keep.solve_time = a.solve_time + b.solve_time
             return keep
-        return self._solve_with(args, sel, lbg, ubg, "ipopt")
+        a = self._solve_with(args, sel, lbg, ubg, "ipopt")
+        if isinstance(sel, PairSelection) and not a.usable:
+            # the pair-sized NLP failed (an exception, infeasible, not converged): the slot-sized NLP of the same
+            # solve, the reference formulation, from the same guess; the time of both counts
+            log.info("pair-sized NLP '%s': the slot-sized NLP solves the same problem", a.status)
+            b = self._solve_with(args, self._slot_selection(), lbg, ubg, "ipopt")
+            b.fallback = True
+            b.solve_time += a.solve_time
+            return b
+        return a
 
-    def _solve_with(self, args: dict[str, Any], sel: SlotSelection | None, lbg: np.ndarray, ubg: np.ndarray,
-                    which: str) -> _Solve:
+    def _solve_with(self, args: dict[str, Any], sel: SlotSelection | PairSelection | None, lbg: np.ndarray,
+                    ubg: np.ndarray, which: str) -> _Solve:
         cfg = self.cfg
         warm = "lam_g0" in args and which == "ipopt"
         if which == "fatrop":
             args = {k: v for k, v in args.items() if k not in ("lam_x0", "lam_g0")}
-        k = cfg.k_max if sel is None else sel.n_slots  # the slot-sized NLP of sel (same solutions)
+        k = cfg.k_max if sel is None else sel.variant  # the slot- or pair-sized NLP of sel (same solutions)
         solver = self._variant(k, warm, which)  # built on first use (not counted in the solve time)
         run_args = args if sel is None else sel.restrict(args)
         t_s = time.perf_counter()
@@ -714,7 +819,8 @@ class PathFollowingNMPC:
             st = {"return_status": f"exception: {exc}", "success": False}
             sol = None
         out = _Solve(sol=sol, stats=st, solve_time=time.perf_counter() - t_s,
-                     status=str(st.get("return_status", "unknown")), solver=which)
+                     status=str(st.get("return_status", "unknown")), solver=which,
+                     nlp_vars=self.n_w if sel is None else sel.n_vars)
         if sol is None:
             return out
         out.w = np.asarray(sol["x"], dtype=float).ravel()
@@ -744,13 +850,16 @@ class PathFollowingNMPC:
         return self.path.window(theta0 - cfg.path_window_margin,
                                 theta0 + self.model.u0 * reach + cfg.path_window_margin, cfg.n_seg_window)
 
-    def _variant(self, k: int, warm: bool = False, which: str = "ipopt") -> Any:
-        """The NLP with k obstacle slots (k = k_max: the full one), built once on first use; ``warm``: the IPOPT
-        instance that starts from given multipliers (``warm_start_duals``); ``which``: "fatrop" for its stage-wise
-        form (:class:`msv_controller.nmpc_stagewise.StagewiseSolver`)."""
-        key = (k, warm) if which == "ipopt" else (k, which)
+    def _variant(self, k: int | tuple[Any, ...], warm: bool = False, which: str = "ipopt") -> Any:
+        """The NLP with k obstacle slots (k = k_max: the full one; k = ("pairs", P): the pair-sized NLP of P enabled
+        pairs), built once on first use; ``warm``: the IPOPT instance that starts from given multipliers
+        (``warm_start_duals``); ``which``: "fatrop" for its stage-wise form
+        (:class:`msv_controller.nmpc_stagewise.StagewiseSolver`)."""
+        key: tuple[Any, Any] = (k, warm) if which == "ipopt" else (k, which)
         solver = self._variants.get(key)
-        if solver is None:
+        if solver is None and isinstance(k, tuple):  # the pair-sized NLP (IPOPT only)
+            solver = self._variants[key] = self._nlpsol(f"nmpc_p{len(self._variants)}", self._pair_nlp_of(k), warm)
+        elif solver is None and isinstance(k, int):
             nlp = self._slot_nlp(k)
             name = f"nmpc_k{k}" if k < self.cfg.k_max else "nmpc"  # one name: a compiled library serves both
             if which == "fatrop":
@@ -767,6 +876,25 @@ class PathFollowingNMPC:
         blk = CollisionBlock(self.cfg, self.model, X, self.cfg.dt, self.n_core_w, self._n_core_g, n_slots=k)
         return {"x": ca.vertcat(*w, *blk.w), "p": ca.vertcat(*params, *blk.params), "f": cost + blk.cost,
                 "g": ca.vertcat(*g, *blk.g)}
+
+    def _pair_nlp_of(self, key: tuple[Any, ...]) -> dict[str, Any]:
+        """The pair-sized NLP of a :attr:`PairSelection.variant` key: ("pairs", P), or ("exact", stages) for the NLP
+        of one pattern (the pairs' stages; no pose copies)."""
+        if key[0] == "exact":
+            return self._pair_nlp(len(key[1]), [(k, k + 1) for k in key[1]], copies=False)
+        return self._pair_nlp(int(key[1]))
+
+    def _pair_nlp(self, n_pairs: int, ranges: Sequence[tuple[int, int]] | None = None,
+                  copies: bool = True) -> dict[str, Any]:
+        """The reference NLP with ``n_pairs`` enabled (stage, slot) pairs on pose copies (symbolic,
+        :meth:`~msv_controller.nmpc_collision.CollisionBlock.pair_terms`); ``ranges`` default
+        :func:`pair_stage_ranges`."""
+        w, g, params, cost, _ = self._core
+        col = self._collision
+        if ranges is None:
+            ranges = pair_stage_ranges(n_pairs, col.n_stages, self.cfg.k_max)
+        pw, pg, pp, pc = col.pair_terms(n_pairs, ranges, copies)
+        return {"x": ca.vertcat(*w, *pw), "p": ca.vertcat(*params, *pp), "f": cost + pc, "g": ca.vertcat(*g, *pg)}
 
     def _stagewise(self, name: str, nlp: dict[str, Any], k: int) -> StagewiseSolver:
         """fatrop on the stage-wise form of the k-slot NLP, with the IPOPT budget's tolerances."""
@@ -814,6 +942,53 @@ class PathFollowingNMPC:
         if self.cfg.solver == "fatrop":  # its stage-wise NLPs (IPOPT's, the fallback, are built on first use)
             for k in (range(self.cfg.k_max + 1) if self.cfg.slot_variants else [self.cfg.k_max]):
                 self._variant(k, which="fatrop")
+
+    def _selection(self, x_guess: np.ndarray) -> SlotSelection | PairSelection | None:
+        """What this solve solves: the pair-sized NLP of the enabled pairs (``pair_variants``, IPOPT) when some
+        pair of a kept slot is disabled, else the slot-sized NLP of the kept slots, else (None) the full one."""
+        cfg, col = self.cfg, self._collision
+        kept = col.kept_slots
+        if not (cfg.pair_variants and cfg.solver == "ipopt" and kept.size and col.cs.block_w):
+            return self._slot_selection()
+        enabled = col.enabled_pairs()
+        n_st, K = enabled.shape
+        if enabled.sum() == n_st * kept.size:  # every pair of the kept slots enabled: nothing to drop
+            return self._slot_selection()
+        return self._pair_selection(enabled, col.stage_poses(x_guess))
+
+    def _pair_selection(self, enabled: np.ndarray, poses: np.ndarray, exact: bool = False) -> PairSelection:
+        """Index maps of the pair-sized NLP for the ``enabled`` (n_stages, k_max) pairs; ``poses`` (n_stages, 3)
+        the stage poses of the guess (the pose copies' guess). ``exact``: the NLP of this one pattern instead, each
+        block on its stage's pose (no copies; one NLP per pattern, for measurements: the patterns hardly repeat)."""
+        cs = self._collision.cs
+        bw, bg, bp = cs.block_w, cs.block_g, cs.block_p
+        n_st, K = enabled.shape
+        stage, slot = np.nonzero(enabled)  # stage-major, as pair_stage_ranges assumes
+        P = int(stage.size)
+        ranges = [(int(k), int(k) + 1) for k in stage] if exact else pair_stage_ranges(P, n_st, K)
+        blocks = stage * K + slot
+        nw0, ng0, np0 = self.n_core_w, self._n_core_g, self._n_core_p
+        # per pair: variables [q (3), block (bw)], rows [link (3), block (bg)], parameters [block (bp), s (range)]
+        j = np.arange(P)
+        nq = 0 if exact else 3  # the pose copy
+        w_start = nw0 + j * (nq + bw)
+        g_start = ng0 + j * (nq + bg)
+        s_len = np.array([0 if exact else hi - lo for lo, hi in ranges], dtype=int)
+        p_start = np0 + j * bp + np.concatenate([[0], np.cumsum(s_len)[:-1]]).astype(int)
+        w_pos = np.concatenate([np.arange(nw0), (w_start[:, None] + nq + np.arange(bw)).ravel()])
+        w_src = np.concatenate([np.arange(nw0), (nw0 + blocks[:, None] * bw + np.arange(bw)).ravel()])
+        g_pos = np.concatenate([np.arange(ng0), (g_start[:, None] + nq + np.arange(bg)).ravel()])
+        g_src = np.concatenate([np.arange(ng0), (ng0 + blocks[:, None] * bg + np.arange(bg)).ravel()])
+        p_pos = np.concatenate([np.arange(np0), (p_start[:, None] + np.arange(bp)).ravel()])
+        p_src = np.concatenate([np.arange(np0), (np0 + blocks[:, None] * bp + np.arange(bp)).ravel()])
+        s_pos = np.concatenate([p_start[i] + bp + np.arange(s_len[i]) for i in range(P)]) if P else np.zeros(0, int)
+        s_val = np.concatenate([(np.arange(lo, hi) == stage[i]).astype(float) for i, (lo, hi) in enumerate(ranges)]
+                               ) if P and not exact else np.zeros(0)
+        return PairSelection(n_pairs=P, n_w=nw0 + P * (nq + bw), n_g=ng0 + P * (nq + bg),
+                             n_p=np0 + P * bp + int(s_len.sum()), w_pos=w_pos, w_src=w_src,
+                             q_pos=(w_start[:, None] + np.arange(nq)).ravel(), q_val=poses[stage, :nq].ravel(),
+                             g_pos=g_pos, g_src=g_src, p_pos=p_pos, p_src=p_src, s_pos=s_pos.astype(int),
+                             s_val=s_val, key=("exact", tuple(stage.tolist())) if exact else ())
 
     def _slot_selection(self) -> SlotSelection | None:
         """The slots with a free variable at any stage (``CollisionBlock.kept_slots`` of this solve), as a

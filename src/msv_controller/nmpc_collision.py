@@ -30,6 +30,7 @@ from msv_controller.collision import (
     ConstraintForm,
     VesselShape,
     dual_certificate,
+    obstacle_constraints,
     pad_halfspaces,
 )
 from msv_controller.culling import FACE_RULES, CullingConfig, CullingResult, cull, input_sequences
@@ -119,6 +120,7 @@ class CollisionBlock:
         for T in self.t_term:
             etas.append(ca.vertcat(xN[0] + T * (cN * xN[3] - sN * xN[4]), xN[1] + T * (sN * xN[3] + cN * xN[4]),
                                    xN[2]))
+        self.etas = etas  # the stage poses (symbolic), for the pair-sized NLPs (pair_terms)
         self.cs = CollisionConstraintSet(self.form, self.vessel, etas, n_slots=n_slots,
                                          n_faces=cfg.n_faces_max, d_safe=cfg.d_safe, config=self.ccfg)
         self.w = [self.cs.w] if self.cs.n_w else []
@@ -153,6 +155,63 @@ class CollisionBlock:
                                       backface_obstacle=cfg.cull_backface_obstacle,
                                       backface_vessel=cfg.cull_backface_vessel, guard_radius=self.cull_guard)
         self._model = model
+
+    def pair_terms(self, n_pairs: int, stage_range: Sequence[tuple[int, int]], copies: bool = True
+                   ) -> tuple[list[Any], list[Any], list[Any], Any]:
+        """Variables, rows, parameters and slack cost of ``n_pairs`` (stage, slot) pairs of an NLP that holds only
+        the enabled pairs (the pair-sized NLPs of :class:`~msv_controller.nmpc.PathFollowingNMPC`).
+
+        Pair j is the dual block of :func:`~msv_controller.collision.obstacle_constraints` (the same variables and
+        rows as a block of the full NLP) on a pose copy ``q_j`` (3 variables) with the linear rows
+        ``q_j - sum_k s_jk eta_k = 0``: the one-hot parameter ``s_j`` picks the stage, so one NLP serves every
+        pattern with ``n_pairs`` enabled pairs. ``stage_range[j] = (lo, hi)``: the stages pair j can be at (the
+        pairs are ordered stage-major, at most ``k_max`` per stage), the only ones in its link rows.
+        Layout per pair: variables ``[q_j, block]``, rows ``[link_j, block]``, parameters ``[obstacle, s_j]``.
+        ``copies`` False (every range one stage wide: an NLP of one exact pattern): the block on the stage's pose
+        itself, no copy, no link, no selector.
+        """
+        cfg = self.cfg
+        nf = cfg.n_faces_max
+        S0 = float(cfg.S_diag[0]) if len(cfg.S_diag) else 0.0
+        w: list[Any] = []
+        g: list[Any] = []
+        params: list[Any] = []
+        cost: Any = 0.0
+        for j in range(n_pairs):
+            lo, hi = stage_range[j]
+            if not copies and hi - lo != 1:
+                raise ValueError("pairs without pose copies need one stage per pair")
+            P = ca.SX.sym(f"pair{j}", 3 * nf)
+            q = ca.SX.sym(f"q{j}", 3) if copies else self.etas[lo]
+            blk = obstacle_constraints(self.form, q, self.vessel, ca.horzcat(P[0:nf], P[nf:2 * nf]), P[2 * nf:],
+                                       cfg.d_safe, self.ccfg, name=f"j{j}_")
+            if copies:
+                s = ca.SX.sym(f"s{j}", hi - lo)
+                w += [q, blk.w]
+                g += [q - sum((s[k - lo] * self.etas[k] for k in range(lo, hi)), ca.SX.zeros(3)), blk.g]
+                params += [P, s]
+            else:
+                w.append(blk.w)
+                g.append(blk.g)
+                params.append(P)
+            if blk.slack.numel():
+                cost += self.dt * (S0 * ca.sumsqr(blk.slack) + cfg.slack_l1 * ca.sum1(blk.slack))
+        return w, g, params, cost
+
+    def enabled_pairs(self) -> np.ndarray:
+        """(n_stages, k_max) bool of the last prepare: the pairs with a free mu (a disabled pair, and an empty
+        slot, has every variable fixed at 0 and its rows unbounded)."""
+        cs = self.cs
+        if cs.block_w == 0:
+            return np.zeros((self.n_stages, self.cfg.k_max), dtype=bool)
+        return np.asarray(cs.per_block(self._ubw)[:, :, :cs.block_mu].max(axis=2) > 0.0)
+
+    def stage_poses(self, x_guess: np.ndarray) -> np.ndarray:
+        """(n_stages, 3) numeric stage poses of a state guess (N + 1, >= 6), as the NLP's ``etas``."""
+        poses = np.asarray(x_guess[1:self.cfg.N + 1, 0:3], dtype=float)
+        if self.t_term.size:
+            poses = np.concatenate([poses, self._terminal_poses_np(np.asarray(x_guess[self.cfg.N, 0:6]))[:, 0:3]])
+        return poses
 
     @cached_property
     def rollout(self) -> ca.Function:
