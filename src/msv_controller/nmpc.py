@@ -27,6 +27,14 @@ iteration whose culling (or empty slots) leaves only k slots with any free dual 
 slots. Every variable of a dropped slot is fixed and its rows are unbounded, so both NLPs have the same
 solutions; the result is written back into the full layout (warm start, diagnostics unchanged).
 
+Pair-sized NLPs (``pair_variants``, off by default): a kept slot's pairs that culling disables still have their
+(unbounded) rows and fixed variables in the slot-sized NLP. With the option, such an iteration solves an NLP of only
+the enabled (stage, slot) pairs, one per number of enabled pairs (culling's exact pattern hardly ever repeats, its
+count does), each pair's dual block on a pose copy whose 3 linear rows pick its stage through one-hot parameters
+(:meth:`~msv_controller.nmpc_collision.CollisionBlock.pair_terms`, :class:`PairSelection`). Measured on the
+``pf_kiel`` encounters it is slower than the slot-sized NLP (the links couple the stages in IPOPT's KKT system;
+docs/MPC.md), hence off.
+
 Each iteration is warm-started from the previous solution shifted by one step. A CPU-time budget
 (``max_cpu_time``) bounds a solve. If IPOPT fails, the result is infeasible, or the collision slack exceeds
 its tolerance, the controller falls back to the previous feasible plan shifted in time or, when that has run
