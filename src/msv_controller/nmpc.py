@@ -1037,12 +1037,15 @@ class PathFollowingNMPC:
 
     def _plan_clearance(self, plan: MPCResult, t: float, x_hat: np.ndarray, tau: np.ndarray) -> float:
         """Smallest exact signed distance to the current obstacle stages of the hulls that the plan's remaining
-        inputs give when applied from the current estimate (not of its stale prediction: the vessel has left it)."""
+        inputs give when applied from the current estimate (not of its stale prediction: the vessel has left it);
+        -inf when that rollout is not finite (the plan cannot be checked, so it does not count as clear)."""
         from msv_controller.geometry import signed_distance, transform_points
 
         polys = self._collision.stage_polygons
         fp = self.model.geometry.footprint
         xs = self._rollout(plan, t, x_hat, tau)
+        if not np.all(np.isfinite(xs)):
+            return -math.inf
         best = np.inf
         for k in range(self.cfg.N):
             if t + self.cfg.dt * (k + 1) > plan.t_plan[-1]:
