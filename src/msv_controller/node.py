@@ -151,6 +151,7 @@ class ControllerNode(Node):
         self._safe_tau_fb = np.zeros(3)
         # an odometry that came while the first reference is awaited (reference_wait): (t, x_hat)
         self._early: tuple[float, np.ndarray] | None = None
+        self._started = False  # the reference wait is over
         self._reference_deadline = time.monotonic() + cfg.reference_wait
         self._sync: LockstepSync[np.ndarray] = LockstepSync(
             self, self._lacking, self._release, lambda: self.params.config, self.diag.problem, what="odometry",
@@ -231,7 +232,7 @@ class ControllerNode(Node):
             self._publish_fallback(t)
             return
         x_hat = np.concatenate([eta, nu])
-        if self._waiting_for_reference():  # still starting up: only the newest estimate is answered
+        if not self._started and self._waiting_for_reference():  # starting up: only the newest estimate is answered
             if self._early is not None:
                 self.diag.count("replaced_while_waiting_for_reference")
             self._early = (t, x_hat)
@@ -260,8 +261,9 @@ class ControllerNode(Node):
 
     def _end_reference_wait(self) -> None:
         """A reference came or the wait for it ended: the early odometry (if any) goes to the synchronizer."""
-        if self._waiting_for_reference():
+        if self._started or self._waiting_for_reference():
             return
+        self._started = True
         self._early_timer.cancel()
         early, self._early = self._early, None
         if early is not None:
