@@ -11,8 +11,8 @@ runs are real time instead (default layout ``composed+poll``, 10 s) and the figu
 latency median and p99 of the sim's own measurement (section ``dp_ab_latency``).
 
 The old revision runs from a temporary ``git worktree`` put first on ``PYTHONPATH`` of the node processes
-(the launcher is this tree's: ``--rev`` must accept its command lines, true since the container exists,
-2026-12-16). Writes the section ``dp_ab`` of docs/BENCHMARKS.md.
+(the launcher is this tree's: ``--rev`` must accept its command lines, true of every revision that has
+``msv_ros.container``). Writes the section ``dp_ab`` of docs/BENCHMARKS.md.
 
     scripts/bench_dp_ab.py [--rev 951ef9d] [--pairs 3] [--duration 35] [--layout composed] [--no-write]
     scripts/bench_dp_ab.py --mode realtime [--rev ...] [--pairs 3] [--duration 10] [--layout composed+poll]
