@@ -145,6 +145,7 @@ class Replayer:
                 *(f"culled_{rule}" for rule in FACE_RULES))
         self.a = {k: np.zeros(n) for k in keys}
         self.a["u"] = np.zeros((n, cfg.N + 1))
+        self.a["counts"] = np.zeros((n, mpc._collision.n_stages))  # enabled pairs per stage (kept slots only)
 
     def step(self, i: int, situation: tuple[float, np.ndarray, list[Obstacle]]) -> None:
         t, x, obs = situation
@@ -157,6 +158,8 @@ class Replayer:
         a["built"][i] = len(mpc._variants) - n_built
         a["build_time"][i] = max(wall - r.solve_time - r.cull_time, 0.0) if a["built"][i] else 0.0
         a["fn"][i], a["rows"][i] = mpc.fn_time, mpc.rows
+        if mpc._collision.kept_slots.size:
+            a["counts"][i] = mpc._collision.enabled_pairs().sum(axis=1)
         a["u"][i] = r.u_plan[:, 0]
         a["acceptable"][i] = r.solver_status == "Solved_To_Acceptable_Level"
         a["solver_fallback"][i] = r.solver_fallback
@@ -213,7 +216,8 @@ def summary(a: dict[str, np.ndarray | float]) -> dict[str, float | dict[str, np.
                    "u": np.asarray(a.get("u", np.zeros((len(solve), 0)))), "fallback": np.asarray(a["fallback"]),
                    "solver_fallback": np.asarray(a["solver_fallback"]), "fn": np.asarray(a["fn"]),
                    "rows": np.asarray(a["rows"]), "nlp": nlp, "built": np.asarray(a["built"]),
-                   "build_time": np.asarray(a["build_time"])},
+                   "build_time": np.asarray(a["build_time"]),
+                   "counts": np.asarray(a.get("counts", np.zeros((len(solve), 0))))},
     }
 
 
@@ -397,7 +401,18 @@ def pairs_table(situations, figs: dict[str, float], args: argparse.Namespace, lo
                           f"{(o['solve'] - o['fn'])[enc].sum() / (sl['solve'] - sl['fn'])[enc].sum():.2f}; with "
                           f"culling over without (solve totals) {o['solve'][enc].sum() / off['solve'][enc].sum():.2f} "
                           f"(slot-sized {sl['solve'][enc].sum() / off['solve'][enc].sum():.2f})")
+    # how often a cache of NLPs keyed by the enabled pairs per bin of W stages would have to build (W = 1: the exact
+    # per-stage counts; W = N: the number of enabled pairs, the pair-sized NLPs' key), signed distance's slot-sized row
+    counts = best["slots"]["per_it"]["counts"][enc]
+    n_st = counts.shape[1]
+    keys = {W: len({tuple(np.add.reduceat(c, np.arange(0, n_st, W)).astype(int)) for c in counts})
+            for W in (1, 2, 4, 7, n_st)}
     md += ["", "Ratios (same run):", ""] + [f"- {r}" for r in ratios]
+    md += ["", f"Cache keys on the {int(enc.sum())} encounter iterations ({forms[-1].value}): enabled pairs counted "
+           "per bin of W stages take " + ", ".join(f"{v} different values for W = {W}" for W, v in keys.items()) +
+           f" (W = {n_st}: the number of enabled pairs, the pair-sized NLPs' key; W = 1: pairs per stage). Only the "
+           "total repeats, so a cache keyed by where the pairs are would build an NLP in almost every iteration."]
+    print(md[-1])
     print(f"pairs table: {time.perf_counter() - t_start:.0f} s wall")
     for r in ratios:
         print(r)
