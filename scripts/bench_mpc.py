@@ -111,6 +111,15 @@ class ProfiledNMPC(PathFollowingNMPC):
         self.rows = int(self._g.numel()) if sel is None else int(getattr(sel, "n_g", np.size(getattr(sel, "ig", []))))
         return out
 
+    def prebuild(self) -> None:
+        """The slot-sized NLPs only: the pair-sized ones are built on first use here, so that the table counts how
+        many different ones a run needs (and ExactPatternNMPC never uses them)."""
+        pairs, self.cfg.pair_variants = self.cfg.pair_variants, False
+        try:
+            super().prebuild()
+        finally:
+            self.cfg.pair_variants = pairs
+
 
 class ExactPatternNMPC(ProfiledNMPC):
     """The bound of pair-sized NLPs: one NLP per exact pattern of enabled pairs, each block on its own stage's pose

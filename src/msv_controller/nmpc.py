@@ -865,8 +865,9 @@ class PathFollowingNMPC:
         (:class:`msv_controller.nmpc_stagewise.StagewiseSolver`)."""
         key: tuple[Any, Any] = (k, warm) if which == "ipopt" else (k, which)
         solver = self._variants.get(key)
-        if solver is None and isinstance(k, tuple):  # the pair-sized NLP (IPOPT only)
-            solver = self._variants[key] = self._nlpsol(f"nmpc_p{len(self._variants)}", self._pair_nlp_of(k), warm)
+        if solver is None and isinstance(k, tuple):  # the pair-sized NLP (IPOPT only; symbolic: up to N k_max of them)
+            solver = self._variants[key] = self._nlpsol(f"nmpc_p{len(self._variants)}", self._pair_nlp_of(k), warm,
+                                                        compiled=False)
         elif solver is None and isinstance(k, int):
             nlp = self._slot_nlp(k)
             name = f"nmpc_k{k}" if k < self.cfg.k_max else "nmpc"  # one name: a compiled library serves both
@@ -913,7 +914,7 @@ class PathFollowingNMPC:
         return StagewiseSolver(name, nlp, cfg.N, float(cfg.dt * self.model.u_rate_max[0]), k * cs.block_w,
                                k * cs.block_g, opts)
 
-    def _nlpsol(self, name: str, nlp: dict[str, Any], warm: bool = False) -> BufferedSolver:
+    def _nlpsol(self, name: str, nlp: dict[str, Any], warm: bool = False, compiled: bool = True) -> BufferedSolver:
         """IPOPT on ``nlp``: its functions compiled (``compiled_nlp_dir``), else evaluated by CasADi's SX VM;
         called on numpy buffers (:class:`msv_numeric.fastcall.BufferedSolver`: the same solve without the DM
         conversion of each argument and result, 0.5-1 ms per solve).
@@ -925,7 +926,7 @@ class PathFollowingNMPC:
         cfg = self.cfg
         opts = self._nlp_opts_warm if warm else self._nlp_opts
         nlp = {**nlp, "f": ca.cse(nlp["f"]), "g": ca.cse(nlp["g"])}
-        if cfg.compiled_nlp_dir:
+        if cfg.compiled_nlp_dir and compiled:
             try:
                 solver, lib = compiled_nlpsol(name, nlp, opts, cfg.compiled_nlp_dir, cfg.compile_flags)
                 self.compiled_libraries.append(lib)
@@ -936,12 +937,14 @@ class PathFollowingNMPC:
 
     @property
     def n_nlps(self) -> int:
-        """How many NLPs this controller uses: the full one and, with ``slot_variants``, one per k < k_max."""
+        """How many NLPs this controller uses: the full one and, with ``slot_variants``, one per k < k_max (the
+        pair-sized NLPs of ``pair_variants`` not counted: they are never compiled)."""
         return 1 + (self.cfg.k_max if self.cfg.slot_variants else 0)
 
     def prebuild(self) -> None:
         """Build every slot-sized NLP now (~0.5 s each) instead of on first use: for a real-time loop that solves
-        in line (a first use would hold that solve up; a background solve does not block), and for benchmarks."""
+        in line (a first use would hold that solve up; a background solve does not block), and for benchmarks. With
+        ``pair_variants`` also the pair-sized NLPs (P = 1 .. N k_max - 1 enabled pairs, 0.15-0.4 s each)."""
         if self.cfg.slot_variants:
             for k in range(self.cfg.k_max):
                 self._variant(k)
@@ -950,6 +953,9 @@ class PathFollowingNMPC:
         if self.cfg.solver == "fatrop":  # its stage-wise NLPs (IPOPT's, the fallback, are built on first use)
             for k in (range(self.cfg.k_max + 1) if self.cfg.slot_variants else [self.cfg.k_max]):
                 self._variant(k, which="fatrop")
+        if self.cfg.pair_variants and self.cfg.solver == "ipopt":  # one per number of enabled pairs (~10 s in all)
+            for n in range(1, self._collision.n_stages * self.cfg.k_max):
+                self._variant(("pairs", n))
 
     def _selection(self, x_guess: np.ndarray) -> SlotSelection | PairSelection | None:
         """What this solve solves: the pair-sized NLP of the enabled pairs (``pair_variants``, IPOPT) when some

@@ -196,3 +196,22 @@ def test_pair_selection_maps_back_into_the_full_layout() -> None:
     assert np.all(np.isin(np.arange(mpc.n_w - 5, mpc.n_w), dropped))
     np.testing.assert_array_equal(out["x"][-5:], 0.25)
     np.testing.assert_array_equal(out["g"][np.setdiff1d(np.arange(mpc._g.numel()), sel.g_src)], 0.0)
+
+
+def test_prebuild_builds_the_pair_sized_nlps_symbolically(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
+    """prebuild() with pair_variants builds one NLP per number of enabled pairs (1 .. N k_max - 1), and never hands
+    them to the NLP compiler (up to N k_max of them; the compiled NLPs are the slot-sized ones)."""
+    import msv_controller.nmpc as nmpc_mod
+
+    compiled: list[str] = []
+
+    def no_compiler(name: str, *args: object, **kw: object) -> None:
+        compiled.append(name)
+        raise RuntimeError("no compiler in this test")
+
+    monkeypatch.setattr(nmpc_mod, "compiled_nlpsol", no_compiler)
+    mpc = PathFollowingNMPC(NMPCConfig(N=4, t_hor=10.0, k_max=1, pair_variants=True, compiled_nlp_dir=str(tmp_path)))
+    mpc.prebuild()
+    assert all((("pairs", n), False) in mpc._variants for n in (1, 2, 3))
+    assert (("pairs", 4), False) not in mpc._variants  # 4 of 4 enabled: the slot-sized NLP is solved
+    assert compiled and not any(name.startswith("nmpc_p") for name in compiled)
