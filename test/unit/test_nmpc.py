@@ -542,7 +542,7 @@ def test_multipliers_warm_start_only_a_collision_free_nlp_of_the_same_window(mon
     warm_calls: list[bool] = []
     solve = mpc._solve
 
-    def recording(args, sel, lbg, ubg):  # noqa: ANN001, ANN202
+    def recording(args, sel, lbg, ubg):
         warm_calls.append("lam_g0" in args)
         return solve(args, sel, lbg, ubg)
 
