@@ -48,7 +48,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -700,7 +700,6 @@ class PathFollowingNMPC:
         except Exception as exc:  # noqa: BLE001 - a bad obstacle must never stop the controller
             log.warning("obstacle preparation failed: %s", exc)
             return self._fallback(t, x_hat, u_applied, MPCStatus.INVALID_INPUT, f"obstacles rejected: {exc}")
-        cull_time = time.perf_counter() - t_c
         self._collision.initial_guess(w0, w0[self._ix][:, 0:3], shifted_duals)
         cull_time = time.perf_counter() - t_c  # obstacle preparation, culling and dual guess
         p = np.concatenate([np.asarray(v, dtype=float).ravel() for v in p_core] + [p_col])
@@ -1178,7 +1177,3 @@ class PathFollowingNMPC:
                         solver_status=why, message=msg, n_decision_vars=self.n_w)
         self._last = res
         return res
-
-    def with_config(self, **changes: Any) -> PathFollowingNMPC:
-        """A new controller with some parameters changed (rebuilds the NLP)."""
-        return PathFollowingNMPC(replace(self.cfg, **changes), self.model)
