@@ -439,6 +439,24 @@ class _Solve:
     solver: str = "ipopt"  # which solver produced it
     fallback: bool = False  # fatrop's (or the pair-sized NLP's) solve was not usable, IPOPT's slot NLP solved too
     nlp_vars: int = 0  # variables of the NLP that gave this solution
+    retried: bool = False  # solved once more from fresh dual certificates (retry_fresh_duals)
+
+
+@dataclass
+class _Prepared:
+    """An iteration's NLP data (:meth:`PathFollowingNMPC._prepare`), for its solve and its judgement."""
+
+    t: float
+    x_hat: np.ndarray
+    u_applied: np.ndarray
+    tau: np.ndarray
+    theta0: float
+    win: Any  # the path window (PathWindow)
+    args: dict[str, Any]  # x0, p, lbx, ubx, lbg, ubg (and the multipliers, if warm-started)
+    sel: SlotSelection | PairSelection | None
+    shifted_duals: Any
+    cull_time: float
+    stats: dict[str, Any]
 
 
 class PathFollowingNMPC:
@@ -661,10 +679,20 @@ class PathFollowingNMPC:
 
     def step(self, t: float, x_hat: np.ndarray, obstacles: Sequence[Any] = (),
              tau_ext: np.ndarray | None = None) -> MPCResult:
-        """Run one MPC iteration at time ``t`` from the estimate ``x_hat`` (6,) with AIS ``obstacles``.
+        """Run one MPC iteration at time ``t`` from the estimate ``x_hat`` (6,) with AIS ``obstacles``:
+        :meth:`_prepare` the NLP's data, :meth:`_solve_iteration`, :meth:`_judge` the solution.
 
         Never raises on bad input or solver failure: the result's status says what happened.
         """
+        prep = self._prepare(t, x_hat, obstacles, tau_ext)
+        if isinstance(prep, MPCResult):
+            return prep
+        return self._judge(prep, self._solve_iteration(prep))
+
+    def _prepare(self, t: float, x_hat: np.ndarray, obstacles: Sequence[Any],
+                 tau_ext: np.ndarray | None) -> _Prepared | MPCResult:
+        """The iteration's NLP data: theta_i on the path, the path window, x_0 = x_hat_i and u_0 fixed (6.73b),
+        the warm start, the obstacles' parameters after culling; a fallback result for bad input."""
         cfg = self.cfg
         u_applied = self.current_command(t)
         x_hat = np.asarray(x_hat, dtype=float).reshape(-1)
@@ -706,7 +734,15 @@ class PathFollowingNMPC:
         lbg = np.concatenate([self._lbg[: self._n_core_g], lbg_c])
         ubg = np.concatenate([self._ubg[: self._n_core_g], ubg_c])
         args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
-        sel = self._selection(w0[self._ix])
+        return _Prepared(t=t, x_hat=x_hat, u_applied=u_applied, tau=tau, theta0=theta0, win=win, args=args,
+                         sel=self._selection(w0[self._ix]), shifted_duals=shifted_duals, cull_time=cull_time,
+                         stats=stats)
+
+    def _solve_iteration(self, prep: _Prepared) -> _Solve:
+        """Solve the prepared NLP (multipliers warm-started where they help); once more from fresh dual
+        certificates if the shifted duals leave it needing collision slack (``retry_fresh_duals``)."""
+        cfg, t, args, sel, win = self.cfg, prep.t, prep.args, prep.sel, prep.win
+        lbg, ubg = args["lbg"], args["ubg"]
         if cfg.warm_start_duals and cfg.solver == "ipopt":
             # IPOPT's multipliers, shifted, only into an NLP without obstacle rows (every slot culled or empty)
             # whose path window is that of the previous solve: warm-started multipliers of the dual collision
@@ -718,32 +754,39 @@ class PathFollowingNMPC:
             if lam is not None:
                 args["lam_x0"], args["lam_g0"] = lam
         a = self._solve(args, sel, lbg, ubg)
-        retried = False
-        if a.usable and not a.safe and shifted_duals is not None and cfg.retry_fresh_duals:
+        a.retried = False
+        if a.usable and not a.safe and prep.shifted_duals is not None and cfg.retry_fresh_duals:
             # trapped in a plan that needs the collision slack: the shifted duals may be what holds it there (the
             # primal-dual NLP is nonconvex), so solve once more from geometric certificates of every pair
-            w1 = w0.copy()
+            w1 = args["x0"].copy()
             self._collision.initial_guess(w1, w1[self._ix][:, 0:3], None)
             b = self._solve({**args, "x0": w1}, sel, lbg, ubg)
-            retried = True
             log.info("MPC at t=%.2f: slack %.3g from the shifted duals, %.3g from fresh certificates", t,
                      a.max_slack, b.max_slack)
             both = a.solve_time + b.solve_time
             if b.usable and (b.safe or b.max_slack < a.max_slack):
                 a = b
             a.solve_time = both
+            a.retried = True
+        return a
+
+    def _judge(self, prep: _Prepared, a: _Solve) -> MPCResult:
+        """The iteration's result from its solve: accepted (optimal, suboptimal, softened, unavoidable) or a
+        fallback (the previous plan shifted, or holding the rudder), with the solve's figures."""
+        cfg, t, x_hat, u_applied, tau, theta0 = self.cfg, prep.t, prep.x_hat, prep.u_applied, prep.tau, prep.theta0
         sol, st, solve_time, status_str = a.sol, a.stats, a.solve_time, a.status
         if sol is None:
             res = self._fallback(t, x_hat, u_applied, MPCStatus.FALLBACK_HOLD, status_str, tau)
-            res.solve_time, res.cull_time = solve_time, cull_time
+            res.solve_time, res.cull_time = solve_time, prep.cull_time
             return res
+        lbx, ubx, win = prep.args["lbx"], prep.args["ubx"], prep.win
         wopt, viol, max_slack, feasible, safe = a.w, a.viol, a.max_slack, a.feasible, a.safe
-        common = dict(solver_status=status_str, solve_time=solve_time, cull_time=cull_time,
-                      iterations=int(st.get("iter_count", 0)), max_slack=max_slack, **stats,
+        common = dict(solver_status=status_str, solve_time=solve_time, cull_time=prep.cull_time,
+                      iterations=int(st.get("iter_count", 0)), max_slack=max_slack, **prep.stats,
                       n_decision_vars=self.n_w, n_free_vars=int(np.sum(lbx < ubx)),
                       n_nlp_vars=a.nlp_vars,
                       path_segments=(win.first_segment, win.last_segment), path_window_covers=win.covers,
-                      retried=retried, solver=a.solver, solver_fallback=a.fallback)
+                      retried=a.retried, solver=a.solver, solver_fallback=a.fallback)
         usable = a.usable
         if usable and not safe:
             # no collision-free plan: keep the previous feasible plan (shifted) if it still keeps clear of the
