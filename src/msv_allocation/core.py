@@ -33,6 +33,7 @@ import numpy as np
 from msv_allocation.config import AllocationConfig, validate
 from msv_allocation.nonlinear import NonlinearAllocation
 from msv_allocation.qp import LinearizedQP, allocation_cost
+from msv_model.capabilities import ForceModel, require_force_model
 from msv_model.cybership2 import CyberShip2
 from msv_numeric.fastcall import BufferedFunction
 
@@ -128,10 +129,16 @@ class AllocationResult:
 class _AllocatorBase:
     """Model functions, bounds, reference and the previous command shared by the allocators."""
 
-    def __init__(self, model: CyberShip2 | None = None, config: AllocationConfig | None = None) -> None:
-        self.model = model if model is not None else CyberShip2()
+    def __init__(self, model: ForceModel | None = None, config: AllocationConfig | None = None) -> None:
+        # the allocation needs g(x, u) (a force model) and, per actuator, bounds and a rate limit (6.24c)-(6.24d):
+        # what every actuator layout holds (msv_model.layout)
+        self.model = require_force_model(model if model is not None else CyberShip2(), "the control allocation")
         self.config = config if config is not None else AllocationConfig()
-        validate(self.config, self.model.n_u)
+        try:
+            validate(self.config, self.model.n_u)
+        except ValueError as e:
+            raise ValueError(f"allocation for vessel {self.model.name!r} with {self.model.n_u} actuators "
+                             f"({self.model.actuators.describe()}): {e}") from None
         cfg, n_u = self.config, self.model.n_u
         self.n_u = n_u
         self.W_u = np.asarray(cfg.W_u, dtype=float)
@@ -258,8 +265,8 @@ class Allocator(_AllocatorBase):
 
     Parameters
     ----------
-    model : CyberShip2, optional
-        The shared vessel model (default Tab. 9.1).
+    model : ForceModel, optional
+        The shared vessel model (:mod:`msv_model.capabilities`; default CyberShip II, Tab. 9.1).
     config : AllocationConfig, optional
         Weights and settings (default Tab. 9.2).
 
@@ -271,7 +278,7 @@ class Allocator(_AllocatorBase):
     (<Status.OK: 'ok'>, <Solver.QP: 'osqp'>)
     """
 
-    def __init__(self, model: CyberShip2 | None = None, config: AllocationConfig | None = None) -> None:
+    def __init__(self, model: ForceModel | None = None, config: AllocationConfig | None = None) -> None:
         super().__init__(model, config)
         cfg = self.config
         self.qp = LinearizedQP(

@@ -34,7 +34,8 @@ from sensor_msgs.msg import JointState
 
 from msv_allocation.config import AllocationConfig, validate
 from msv_allocation.core import AllocationInputError, AllocationResult, Allocator, Status
-from msv_model.cybership2 import CyberShip2
+from msv_model.capabilities import require_force_model
+from msv_model.registry import make_vessel
 from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
 from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, defer, run_node
@@ -48,7 +49,8 @@ class NodeParams:
     Attributes
     ----------
     vessel : str
-        Vessel parameter set for :class:`~msv_model.cybership2.CyberShip2` (bundled name or YAML path).
+        The vessel (:func:`msv_model.registry.make_vessel`: a registered name or a YAML parameter file); the
+        allocation needs a force model g(x, u) (:class:`msv_model.capabilities.ForceModel`).
     diagnostics_period : float
         Minimum simulated time between two diagnostics messages [s]; 0 publishes one per τ*.
     sync_timeout : float
@@ -79,7 +81,7 @@ class AllocationNode(Node):
         super().__init__("msv_allocation", **kwargs)
         self.node_params = declare_dataclass_parameters(self, NodeParams(), validate=_validate_node,
             fixed=("vessel", "diagnostics_period"))
-        self.model = CyberShip2(self.node_params.config.vessel)
+        self.model = require_force_model(make_vessel(self.node_params.config.vessel), "the control allocation")
         self.params = declare_dataclass_parameters(
             self, AllocationConfig(), validate=lambda c: validate(c, self.model.n_u)
         )
@@ -194,7 +196,7 @@ class AllocationNode(Node):
     def _publish(self, stamp: int, t: float, u: np.ndarray, tau: np.ndarray) -> None:
         """u* and g(x̂, u*) stamped exactly ``stamp`` (ns, the stamp of τ*: lockstep pairs them by it); g(x̂, u*),
         which only the recorder and viewers read, after the chain (``defer``)."""
-        self.pub_u.publish(wire.encode_actuators(t, u, stamp_ns=stamp))
+        self.pub_u.publish(wire.encode_actuators(t, u, self.model.actuators, stamp_ns=stamp))
         defer(self, self._publish_realized, stamp, t, tau)
 
     def _publish_realized(self, stamp: int, t: float, tau: np.ndarray) -> None:

@@ -52,7 +52,7 @@ import casadi as ca
 import numpy as np
 
 from msv_model.base import rotation_ca
-from msv_model.cybership2 import CyberShip2
+from msv_model.capabilities import ForceModel, require_force_model
 from msv_numeric.fastcall import BufferedFunction
 
 
@@ -175,14 +175,15 @@ class FeedbackLinearizationController:
 
     Parameters
     ----------
-    model : CyberShip2
-        The shared vessel model (M, n(x) = (C + D) nu, wind force (5.56)).
+    model : ForceModel
+        The shared vessel model, a force model (:mod:`msv_model.capabilities`: M, n(x) = (C + D) nu, wind
+        force (5.56)).
     config : FeedbackLinearizationConfig
         Poles and feed-forward switches.
     """
 
-    def __init__(self, model: CyberShip2, config: FeedbackLinearizationConfig | None = None) -> None:
-        self.model = model
+    def __init__(self, model: ForceModel, config: FeedbackLinearizationConfig | None = None) -> None:
+        self.model = require_force_model(model, "the DP controller (feedback linearization (6.11))")
         self.config = config if config is not None else FeedbackLinearizationConfig()
         self._zeros3, self._zeros2 = np.zeros(3), np.zeros(2)
         self._build()

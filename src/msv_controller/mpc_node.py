@@ -59,9 +59,10 @@ from msv_controller.culling_view import CullingView
 from msv_controller.nmpc import MPCResult, NMPCConfig, PathFollowingNMPC, next_mpc_time
 from msv_controller.obstacle_memory import ObstacleMemory
 from msv_guidance.path import WaypointPath
-from msv_model.mariner import Mariner
+from msv_model.capabilities import require_planning_model
+from msv_model.registry import make_vessel
 from msv_ros import convert, qos, wire
-from msv_ros.convert import MARINER_ACTUATORS, MessageError
+from msv_ros.convert import MessageError
 from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, run_node
 from msv_ros.sync import LockstepSync, Release, validate_sync
 
@@ -72,6 +73,9 @@ class MPCNodeParams:
 
     Attributes
     ----------
+    vessel : the vessel the NMPC plans for (:func:`msv_model.registry.make_vessel`: a registered name or a YAML
+        parameter file); it must be a model the NMPC can plan with (:class:`msv_model.capabilities.PlanningModel`:
+        one rudder, a service speed, a hull polygon)
     obstacle_timeout : s of simulated time after which a target without a new report is dropped
     sync_timeout : wall s after a /clock tick without its odometry after which the tick is answered directly
     sync_give_up : consecutive ticks without their odometry after which ticks are answered at once (0: never)
@@ -84,6 +88,7 @@ class MPCNodeParams:
         (for real time; see the module docstring)
     """
 
+    vessel: str = "mariner"
     obstacle_timeout: float = 120.0
     sync_timeout: float = 0.2
     sync_give_up: int = 0
@@ -96,6 +101,8 @@ class MPCNodeParams:
 
 
 def _validate_node(p: MPCNodeParams) -> None:
+    if not p.vessel:
+        raise ValueError("vessel: must not be empty")
     if not (p.obstacle_timeout > 0.0 and p.diagnostics_period >= 0.0 and p.obstacle_delay >= 0.0):
         raise ValueError("obstacle_timeout must be > 0, diagnostics_period and obstacle_delay >= 0")
     validate_sync(p, allow_no_wait=False)  # a tick answered before its odometry would not use the estimate
@@ -115,11 +122,12 @@ class MPCNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("msv_mpc", **kwargs)
         self.node_params = declare_dataclass_parameters(self, MPCNodeParams(), validate=_validate_node,
-            fixed=("diagnostics_period", "waypoints", "solve_in_background"))
+            fixed=("vessel", "diagnostics_period", "waypoints", "solve_in_background"))
         self.params = declare_dataclass_parameters(self, NMPCConfig(), validate=_validate_mpc, prefix="mpc.",
             fixed="the NMPC is built at start")
         np_ = self.node_params.config
-        self.mpc = PathFollowingNMPC(self.params.config, Mariner())
+        self.model = require_planning_model(make_vessel(np_.vessel), "the path-following NMPC")
+        self.mpc = PathFollowingNMPC(self.params.config, self.model)  # type: ignore[arg-type]  # typed Mariner there
         if self.params.config.compiled_nlp_dir:  # every NLP now, so that no compile happens during the run
             t0 = time.monotonic()
             self.mpc.prebuild()
@@ -322,7 +330,7 @@ class MPCNode(Node):
         u = self.mpc.current_command(t)
         if not np.all(np.isfinite(u)):
             u = np.zeros(1)
-        m = wire.encode_actuators(t, u, MARINER_ACTUATORS, stamp_ns=stamp)  # exactly the step's stamp (lockstep)
+        m = wire.encode_actuators(t, u, self.model.actuators, stamp_ns=stamp)  # exactly the step's stamp (lockstep)
         self.pub_u.publish(m)
         self._last_msg = m
         self._last_answered = t

@@ -46,7 +46,8 @@ from msv_controller.feedback_linearization import (
     saturate,
 )
 from msv_guidance.reference import ReferenceTrajectory
-from msv_model import CyberShip2
+from msv_model.capabilities import require_force_model
+from msv_model.registry import make_vessel
 from msv_model.wind import true_wind_from_velocity
 from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
@@ -60,7 +61,8 @@ class ControllerNodeConfig:
 
     Attributes
     ----------
-    vessel : bundled vessel name or YAML path for :class:`msv_model.CyberShip2`.
+    vessel : the vessel (:func:`msv_model.registry.make_vessel`: a registered name or a YAML parameter file); the
+        controller needs a force model (:class:`msv_model.capabilities.ForceModel`: M, n(x), wind force).
     poles_x, poles_y, poles_psi : closed-loop poles [1/s] (Tab. 9.2).
     disturbance_feedforward, wind_feedforward, flatness_feedforward : switches of
         :class:`FeedbackLinearizationConfig` (Sec. 9.1.4, Fig. 9.7a, (6.16)).
@@ -131,7 +133,7 @@ class ControllerNode(Node):
         self.params = declare_dataclass_parameters(self, ControllerNodeConfig(), validate=validate_config,
             fixed=("vessel", "diagnostics_period", "reference_wait"))
         cfg = self.params.config
-        self.model = CyberShip2(cfg.vessel)
+        self.model = require_force_model(make_vessel(cfg.vessel), "the DP controller")
         self._cfg = cfg
         self.ctrl = FeedbackLinearizationController(self.model, cfg.control())
         self.diag = Diagnostics(self, period=cfg.diagnostics_period)

@@ -239,9 +239,10 @@ class Estimator:
         vessel = self.model.vessel
         if vessel is None:
             raise ValueError("the observer model has no vessel (its actuator bounds and rate limits are needed)")
-        self.limits = ActuatorLimits(vessel)  # type: ignore[arg-type]
+        self.vessel = vessel  # the vessel model (its actuator layout names the commands' joints)
+        self.limits = ActuatorLimits(vessel)
         # actuator state: what the plant applied over the last step (starts at the initial controls u_0)
-        self.u_applied = within_bounds(vessel, self.u)  # type: ignore[arg-type]
+        self.u_applied = within_bounds(vessel, self.u)
         self.counters: dict[str, int] = dict.fromkeys(COUNTER_KEYS, 0)
         self._dt_ns = to_ns(cfg.dt_ekf)
         self._timeout_ns = to_ns(cfg.measurement_timeout)
@@ -710,5 +711,5 @@ class Estimator:
         out["p_std"] = np.sqrt(np.clip(np.diag(f.P), 0.0, None)).tolist()
         out["model"] = self.cfg.model.value
         if self.cfg.model is ModelKind.MARINER:
-            out["u0"] = float(self.model.vessel.u0)  # type: ignore[attr-defined]
+            out["u0"] = float(self.vessel.u0)  # type: ignore[attr-defined]
         return out

@@ -40,9 +40,10 @@ import numpy as np
 
 from msv_estimator.config import EstimatorConfig, ModelKind
 from msv_model import wind
-from msv_model.base import rotation_ca
-from msv_model.cybership2 import CyberShip2
+from msv_model.base import VesselModel, rotation_ca
+from msv_model.capabilities import ForceModel, require_force_model, require_vessel
 from msv_model.frames import wrap_angle
+from msv_model.registry import make_vessel
 from msv_numeric.fastcall import BufferedFunction
 
 
@@ -85,7 +86,7 @@ class ObserverModel:
     x_angle: tuple[int, ...]
     idx_d: slice | None = None
     idx_wind: slice | None = None
-    vessel: object = field(default=None, repr=False)
+    vessel: VesselModel | None = field(default=None, repr=False)
     _G_Qc_Gt: np.ndarray = field(init=False, repr=False)
     _fa: BufferedFunction = field(init=False, repr=False)
     _hc: BufferedFunction = field(init=False, repr=False)
@@ -183,9 +184,11 @@ def _build_hc(h: ca.SX, x: ca.SX) -> ca.Function:
     return ca.Function("hC", [x], [h, ca.jacobian(h, x)], ["x"], ["h", "C"])
 
 
-def lumped_model(cfg: EstimatorConfig, vessel: CyberShip2 | None = None) -> ObserverModel:
-    """Lumped disturbance model (9.4)-(9.7): x_ext = [eta, nu, d], d in NED."""
-    cs = vessel or CyberShip2(cfg.vessel)
+def lumped_model(cfg: EstimatorConfig, vessel: ForceModel | None = None) -> ObserverModel:
+    """Lumped disturbance model (9.4)-(9.7): x_ext = [eta, nu, d], d in NED (``vessel``: default ``cfg.vessel``
+    through :func:`msv_model.registry.make_vessel`; a force model)."""
+    cs = require_force_model(vessel if vessel is not None else make_vessel(cfg.vessel),
+                             "the lumped observer model (9.4)")
     x = ca.SX.sym("x", 9)
     u = ca.SX.sym("u", cs.n_u)
     xs, d = x[0:6], x[6:9]
@@ -221,9 +224,11 @@ def wind_measurement_ca(x: ca.SX) -> ca.SX:
     return ca.vertcat(V_wa, gamma_wa)
 
 
-def combined_model(cfg: EstimatorConfig, vessel: CyberShip2 | None = None) -> ObserverModel:
-    """Combined lumped + wind model (9.10)-(9.15): x_ext = [eta, nu, d, V_wt, beta_wt]."""
-    cs = vessel or CyberShip2(cfg.vessel)
+def combined_model(cfg: EstimatorConfig, vessel: ForceModel | None = None) -> ObserverModel:
+    """Combined lumped + wind model (9.10)-(9.15): x_ext = [eta, nu, d, V_wt, beta_wt] (``vessel``: as
+    :func:`lumped_model`)."""
+    cs = require_force_model(vessel if vessel is not None else make_vessel(cfg.vessel),
+                             "the combined observer model (9.10)")
     x = ca.SX.sym("x", 11)
     u = ca.SX.sym("u", cs.n_u)
     xs, d = x[0:6], x[6:9]
@@ -256,17 +261,17 @@ def combined_model(cfg: EstimatorConfig, vessel: CyberShip2 | None = None) -> Ob
     )
 
 
-def mariner_model(cfg: EstimatorConfig, vessel: object | None = None) -> ObserverModel:
+def mariner_model(cfg: EstimatorConfig, vessel: VesselModel | None = None) -> ObserverModel:
     """Mariner EKF model (10.11)-(10.12): x = [eta, nu] (total surge speed u = u0 + u~), G = I.
 
-    ``x_dot = f(x, delta)`` is the shared Mariner model (10.1) (``msv_model.mariner``) without external force.
+    ``x_dot = f(x, u)`` is the vessel's own model without external force: the shared Mariner model (10.1)
+    (``msv_model.mariner``) for ``cfg.vessel = mariner`` (``vessel``: default ``cfg.vessel`` through
+    :func:`msv_model.registry.make_vessel`).
     """
-    from msv_model.mariner import Mariner
-
-    mv = vessel or Mariner()
-    fm = mv.casadi_dynamics()  # type: ignore[attr-defined]
+    mv = require_vessel(vessel if vessel is not None else make_vessel(cfg.vessel), "the Mariner observer model (10.11)")
+    fm = mv.casadi_dynamics()
     x = ca.SX.sym("x", 6)
-    u = ca.SX.sym("u", 1)
+    u = ca.SX.sym("u", mv.n_u)
     f_ext = fm(x, u, ca.SX.zeros(3))  # (10.11a)-(10.11b)
     h = x[0:3]  # (10.11c)
     G = np.eye(6)  # "chosen to be a unit matrix", Sec. 10.1.3
@@ -274,7 +279,7 @@ def mariner_model(cfg: EstimatorConfig, vessel: object | None = None) -> Observe
     return ObserverModel(
         kind=ModelKind.MARINER,
         state_names=("x", "y", "psi", "u", "v", "r"),
-        n_u=1,
+        n_u=mv.n_u,
         G=G,
         Qc=Qc,
         fa=_build_fa(f_ext, x, u),
@@ -287,12 +292,12 @@ def mariner_model(cfg: EstimatorConfig, vessel: object | None = None) -> Observe
     )
 
 
-def build_model(cfg: EstimatorConfig, vessel: object | None = None) -> ObserverModel:
-    """The observer model named by ``cfg.model``."""
+def build_model(cfg: EstimatorConfig, vessel: VesselModel | None = None) -> ObserverModel:
+    """The observer model named by ``cfg.model`` of ``vessel`` (default: ``cfg.vessel`` from the registry)."""
     if cfg.model is ModelKind.LUMPED:
-        return lumped_model(cfg, vessel)  # type: ignore[arg-type]
+        return lumped_model(cfg, None if vessel is None else require_force_model(vessel, "the lumped model (9.4)"))
     if cfg.model is ModelKind.COMBINED:
-        return combined_model(cfg, vessel)  # type: ignore[arg-type]
+        return combined_model(cfg, None if vessel is None else require_force_model(vessel, "the combined model (9.10)"))
     if cfg.model is ModelKind.MARINER:
         return mariner_model(cfg, vessel)
     raise ValueError(f"unknown observer model {cfg.model}")

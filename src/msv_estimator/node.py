@@ -82,7 +82,7 @@ from msv_estimator.estimator import (
 from msv_estimator.models import Channel, ObserverModel
 from msv_model.wind import apparent_wind_from_vector
 from msv_ros import qos, wire
-from msv_ros.convert import CYBERSHIP2_ACTUATORS, MARINER_ACTUATORS, Frame, Level, MessageError, diagnostics_msg
+from msv_ros.convert import Frame, Level, MessageError, diagnostics_msg
 from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
 from msv_ros.sync import LockstepSync, PeriodicSchedule, Release, validate_sync
 
@@ -142,7 +142,7 @@ class EstimatorNode(Node):
         cfg = self.params.config
         self.add_on_set_parameters_callback(self._reject_changes)
         self.est = Estimator(cfg)
-        self.layout = MARINER_ACTUATORS if cfg.model is ModelKind.MARINER else CYBERSHIP2_ACTUATORS
+        self.layout = self.est.vessel.actuators  # the joints of allocation/actuators, as the vessel model names them
         self.diag = Diagnostics(self, period=cfg.diagnostics_period)
         self._reported = dict.fromkeys(COUNTER_KEYS, 0)
         # the measurement schedules (dt_y, Tab. 9.2: the simulator samples at t = 0, dt_y, 2 dt_y, ...)

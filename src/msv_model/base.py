@@ -7,6 +7,8 @@ from typing import Any, Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
+from msv_model.layout import ActuatorLayout
+
 # State of every 3-DOF plant: x = [x_n, y_e, psi, u, v, r] (NED pose, FRD body velocity).
 N_X = 6
 IDX_ETA = slice(0, 3)
@@ -17,11 +19,15 @@ IDX_NU = slice(3, 6)
 class VesselModel(Protocol):
     """A 3-DOF surface vessel x_dot = f(x, u, tau_ext).
 
-    ``u`` is the actuator vector (thesis order, named by ``actuator_names``); ``tau_ext`` (3,) is an external
-    body-frame (FRD) force such as the wind force (5.56) or a disturbance.
+    ``u`` is the actuator vector, described by ``actuators`` (:class:`~msv_model.layout.ActuatorLayout`: names
+    in thesis order, kinds, units, bounds, rate limits; ``n_u``, ``actuator_names``, ``u_min``, ``u_max`` and
+    ``u_rate_max`` are the same numbers); ``tau_ext`` (3,) is an external body-frame (FRD) force such as the
+    wind force (5.56) or a disturbance. What a user needs beyond this (the DP controller a force model, the
+    NMPC a model it can plan with) is a capability, :mod:`msv_model.capabilities`.
     """
 
     name: str
+    actuators: ActuatorLayout
     n_u: int
     actuator_names: tuple[str, ...]
     u_min: np.ndarray

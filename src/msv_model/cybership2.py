@@ -24,10 +24,23 @@ import numpy as np
 
 from msv_model import propulsion, wind
 from msv_model.base import rotation_ca
+from msv_model.layout import Actuator, ActuatorKind, ActuatorLayout
 from msv_model.params import CyberShip2Params, load_cybership2
 from msv_numeric.fastcall import BufferedFunction
 
 ACTUATOR_NAMES = ("propeller_port", "rudder_port", "propeller_starboard", "rudder_starboard", "tunnel_bow")
+_KINDS = (ActuatorKind.SPEED, ActuatorKind.ANGLE, ActuatorKind.SPEED, ActuatorKind.ANGLE, ActuatorKind.SPEED)
+
+
+def actuator_layout(params: CyberShip2Params | str | Path = "cybership2") -> ActuatorLayout:
+    """u = [omega_pr,l, delta_pr,l, omega_pr,r, delta_pr,r, omega_tt] (shaft speeds rad/s, rudder angles rad)
+    with the bounds and rate limits of ``params`` (Tab. 9.1; parameters, a bundled name or a YAML path)."""
+    p = params if isinstance(params, CyberShip2Params) else load_cybership2(params)
+    pr, tt = p.propeller_rudder, p.tunnel_thruster
+    lo = (pr.omega_min, pr.delta_min, pr.omega_min, pr.delta_min, tt.omega_min)
+    hi = (pr.omega_max, pr.delta_max, pr.omega_max, pr.delta_max, tt.omega_max)
+    rate = (pr.omega_rate_max, pr.delta_rate_max, pr.omega_rate_max, pr.delta_rate_max, tt.omega_rate_max)
+    return ActuatorLayout.of(Actuator(*a) for a in zip(ACTUATOR_NAMES, _KINDS, lo, hi, rate, strict=True))
 
 
 @dataclass(frozen=True)
@@ -53,7 +66,7 @@ class CyberShip2:
     """
 
     n_u = 5
-    actuator_names = ACTUATOR_NAMES
+    actuator_names: tuple[str, ...] = ACTUATOR_NAMES
 
     def __init__(self, params: CyberShip2Params | str | Path = "cybership2") -> None:
         p = params if isinstance(params, CyberShip2Params) else load_cybership2(params)
@@ -68,11 +81,8 @@ class CyberShip2:
         self.M = self.M_rb - self.M_am
         self.M_inv = np.linalg.inv(self.M)
         pr, tt = p.propeller_rudder, p.tunnel_thruster
-        self.u_min = np.array([pr.omega_min, pr.delta_min, pr.omega_min, pr.delta_min, tt.omega_min])
-        self.u_max = np.array([pr.omega_max, pr.delta_max, pr.omega_max, pr.delta_max, tt.omega_max])
-        self.u_rate_max = np.array(
-            [pr.omega_rate_max, pr.delta_rate_max, pr.omega_rate_max, pr.delta_rate_max, tt.omega_rate_max]
-        )
+        self.actuators = actuator_layout(p)
+        self.u_min, self.u_max, self.u_rate_max = self.actuators.u_min, self.actuators.u_max, self.actuators.u_rate_max
         # thrust configuration B_T (5.64): port unit, starboard unit, bow tunnel thruster
         self.B_T = np.hstack(
             [

@@ -33,6 +33,7 @@ import numpy as np
 import yaml
 
 from msv_model import wind
+from msv_model.layout import Actuator, ActuatorKind, ActuatorLayout
 from msv_model.params import WindCoefficients
 
 DATA_FILE = Path(__file__).resolve().parent / "data" / "mariner.yaml"
@@ -243,6 +244,14 @@ def _build_dynamics(p: MarinerParams) -> ca.Function:
     return ca.Function("f", [x, u, tau], [xdot], ["x", "u", "tau_ext"], ["xdot"])
 
 
+def actuator_layout(params: MarinerParams | None = None) -> ActuatorLayout:
+    """u = [delta]: the rudder angle (rad) with the bounds and rate limit (10.2) of ``params`` (default: the
+    packaged numbers)."""
+    p = params or load_mariner_params()
+    return ActuatorLayout.of([Actuator("rudder", ActuatorKind.ANGLE, float(p.u_min[0]), float(p.u_max[0]),
+                                       float(p.u_rate_max[0]))])
+
+
 class Mariner:
     """The Mariner-class vessel model (10.1), Tab. 10.1.
 
@@ -257,6 +266,7 @@ class Mariner:
 
     def __init__(self, params: MarinerParams | None = None) -> None:
         self.params = params or load_mariner_params()
+        self.actuators = actuator_layout(self.params)
         self.u_min = self.params.u_min.copy()
         self.u_max = self.params.u_max.copy()
         self.u_rate_max = self.params.u_rate_max.copy()

@@ -160,5 +160,7 @@ def load_yaml(name_or_path: str | Path) -> dict[str, Any]:
 
 
 def load_cybership2(name_or_path: str | Path = "cybership2") -> CyberShip2Params:
-    """Load CyberShip II parameters (Tab. 9.1) from YAML."""
-    return _build(CyberShip2Params, load_yaml(name_or_path), str(name_or_path))
+    """Load CyberShip II parameters (Tab. 9.1) from YAML (an optional ``model:`` key is the registry's,
+    :mod:`msv_model.registry`)."""
+    data = {k: v for k, v in load_yaml(name_or_path).items() if k != "model"}
+    return _build(CyberShip2Params, data, str(name_or_path))

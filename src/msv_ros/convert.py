@@ -19,7 +19,6 @@ Conventions
 from __future__ import annotations
 
 import enum
-import functools
 import math
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -45,7 +44,8 @@ from std_msgs.msg import ColorRGBA
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
-from msv_model import frames
+from msv_model import cybership2, frames, mariner
+from msv_model.layout import ActuatorKind, ActuatorLayout
 from msv_model.obstacles import Obstacle
 from msv_numeric.fastcall import all_finite
 
@@ -504,49 +504,21 @@ def vector3_from_fields(
 # ----------------------------------------------------------------------------------------- actuators
 
 
-class JointKind(enum.Enum):
-    """Which JointState field carries an actuator's value."""
+# The layouts are the vessel models' (msv_model.layout: every model carries its own as ``model.actuators``); a
+# node passes its model's. A speed (ActuatorKind.SPEED, rad/s) goes to a joint's ``velocity``, an angle
+# (ActuatorKind.ANGLE, rad) to its ``position``; the other field of the joint is 0.
 
-    VELOCITY = "velocity"  # shaft / thruster speed
-    POSITION = "position"  # rudder angle
-
-
-@dataclass(frozen=True)
-class ActuatorLayout:
-    """Names and kinds of the actuators, in thesis order of the vector u."""
-
-    names: tuple[str, ...]
-    kinds: tuple[JointKind, ...]
-
-    def __post_init__(self) -> None:
-        if len(self.names) != len(self.kinds) or len(set(self.names)) != len(self.names):
-            raise ValueError("ActuatorLayout: names must be unique and match kinds in length")
-
-    @property
-    def size(self) -> int:
-        return len(self.names)
-
-    @functools.cached_property
-    def velocity_mask(self) -> np.ndarray:
-        """True where u_i is a speed (``velocity``), False for an angle (``position``)."""
-        return np.array([k is JointKind.VELOCITY for k in self.kinds])
-
-
-# u = [ω_pr,l, δ_pr,l, ω_pr,r, δ_pr,r, ω_tt] (docs/INTERFACES.md, allocation/actuators)
-CYBERSHIP2_ACTUATORS = ActuatorLayout(
-    names=("propeller_port", "rudder_port", "propeller_starboard", "rudder_starboard", "tunnel_bow"),
-    kinds=(
-        JointKind.VELOCITY, JointKind.POSITION, JointKind.VELOCITY, JointKind.POSITION, JointKind.VELOCITY,
-    ),
-)
-# u = [δ]
-MARINER_ACTUATORS = ActuatorLayout(names=("rudder",), kinds=(JointKind.POSITION,))
+#: the bundled CyberShip II's layout, u = [omega_pr,l, delta_pr,l, omega_pr,r, delta_pr,r, omega_tt]
+CYBERSHIP2_ACTUATORS = cybership2.actuator_layout()
+#: the bundled Mariner's layout, u = [delta]
+MARINER_ACTUATORS = mariner.actuator_layout()
 
 
 def actuators_msg(t: float, u: np.ndarray, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS) -> JointState:
     """sensor_msgs/JointState of an actuator vector u (thesis order and units).
 
-    Speeds go to ``velocity``, rudder angles to ``position``; the other field of a joint is 0.
+    Joint names from ``layout`` (the vessel model's, ``model.actuators``); speeds go to ``velocity``, angles to
+    ``position``; the other field of a joint is 0.
     """
     pos, vel = actuator_fields(u, layout)
     msg = JointState()
@@ -560,7 +532,7 @@ def actuators_msg(t: float, u: np.ndarray, layout: ActuatorLayout = CYBERSHIP2_A
 def actuator_fields(u: np.ndarray, layout: ActuatorLayout = CYBERSHIP2_ACTUATORS) -> tuple[np.ndarray, np.ndarray]:
     """``(position, velocity)`` of :func:`actuators_msg`'s joints, in ``layout.names`` order (validated)."""
     u = _vec("actuators u", u, layout.size)
-    mask = layout.velocity_mask
+    mask = layout.speed_mask
     return np.where(mask, 0.0, u), np.where(mask, u, 0.0)
 
 
@@ -587,12 +559,12 @@ def actuators_from_fields(
         if arr.shape != (n,):
             raise MessageError(f"actuators: {field} has {arr.size} values for {n} joints")
     if in_order:
-        u = np.where(layout.velocity_mask, vel, pos)
+        u = np.where(layout.speed_mask, vel, pos)
     else:
         index = {name: i for i, name in enumerate(names)}
         u = np.empty(layout.size)
         for k, (name, kind) in enumerate(zip(layout.names, layout.kinds, strict=True)):
-            u[k] = (vel if kind is JointKind.VELOCITY else pos)[index[name]]
+            u[k] = (vel if kind is ActuatorKind.SPEED else pos)[index[name]]
     if not all_finite(u):
         raise MessageError(f"actuators: non-finite value in {u.tolist()}")
     return u
@@ -1051,7 +1023,6 @@ __all__: Sequence[str] = [
     "ActuatorLayout",
     "DiagnosticsReading",
     "Frame",
-    "JointKind",
     "Level",
     "MessageError",
     "ReferenceSamples",

@@ -7,6 +7,7 @@ import enum
 import math
 from dataclasses import dataclass, field
 
+from msv_model.capabilities import require_vessel
 from msv_model.registry import make_vessel
 from msv_sim.core import Plant, SensorConfig, SensorFaults, SimConfig, WindConfig, WindMode
 
@@ -26,7 +27,8 @@ class SimNodeConfig:
 
     Attributes
     ----------
-    vessel : vessel parameter set (bundled name cybership2 | mariner, or a YAML path).
+    vessel : the vessel (:func:`msv_model.registry.make_vessel`: a registered name such as cybership2 or
+        mariner, or a YAML parameter file).
     mode : LOCKSTEP waits for each step's command (reproducible), REALTIME steps at the wall-clock pace
         times realtime_factor.
     dt : integration and publication step [s] of simulated time.
@@ -140,7 +142,7 @@ def sensor_faults(c: SimNodeConfig, sensor: str) -> SensorFaults:
 def build_plant(c: SimNodeConfig) -> Plant:
     """The plant of a simulator configuration."""
     validate_sim_config(c)
-    return Plant(make_vessel(c.vessel), SimConfig(
+    return Plant(require_vessel(make_vessel(c.vessel), "the simulator"), SimConfig(
         dt=c.dt, x0=tuple(c.x0), u0=tuple(c.u0), seed=c.seed,
         wind=WindConfig(c.wind_mode, c.wind_speed, c.wind_direction, c.wind_weibull_shape,
                         c.wind_direction_std, c.wind_resample_period),

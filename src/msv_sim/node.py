@@ -30,18 +30,13 @@ from std_msgs.msg import Empty
 
 from msv_model.wind import apparent_wind_vector_body, true_wind_velocity
 from msv_ros import convert, qos, wire
-from msv_ros.convert import ActuatorLayout, Frame, JointKind, MessageError
+from msv_ros.convert import Frame, MessageError
 from msv_ros.diagnostics import Diagnostics
 from msv_ros.graph import MatchReporter, Subscribed
 from msv_ros.params import declare_dataclass_parameters
 from msv_ros.spin import spin_lean
 from msv_sim.config import Mode, SimNodeConfig, build_plant, validate_sim_config
 from msv_sim.core import StepOutput
-
-
-def _layout(names: tuple[str, ...]) -> ActuatorLayout:
-    kinds = tuple(JointKind.POSITION if "rudder" in n else JointKind.VELOCITY for n in names)
-    return ActuatorLayout(names=names, kinds=kinds)
 
 
 class SimNode(Node):
@@ -53,7 +48,7 @@ class SimNode(Node):
         c = self.params.config
         self.plant = build_plant(c)
         self.model = self.plant.model
-        self.layout = _layout(tuple(self.model.actuator_names))
+        self.layout = self.model.actuators  # joint names and kinds of allocation/actuators, sim/actuators_applied
         self.R_pose = np.diag(np.square(c.pose_std))
         self.wind_truth_every = max(1, int(round(c.wind_truth_period / c.dt)))
         self.n_steps = int(round(c.final_time / c.dt))

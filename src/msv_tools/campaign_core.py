@@ -354,7 +354,7 @@ def dp_kpis(sc: scenarios.Scenario, keep: dict[str, Any] | None = None) -> dict[
     from typing import cast
 
     from msv_guidance.config import build_reference
-    from msv_model import CyberShip2
+    from msv_model.registry import make_vessel
     from msv_tools.bag import Bag
     from msv_tools.consistency import ConsistencyRun, consistency_of, sampler
     from msv_tools.dp_analysis import DPRun, Series, compute_kpis
@@ -362,7 +362,7 @@ def dp_kpis(sc: scenarios.Scenario, keep: dict[str, Any] | None = None) -> dict[
 
     sampled = sampler()  # NEES / NIS read from the same run (msv_tools.consistency.run_consistency's figures)
     r = run_inprocess(sc, observer=sampled)
-    vessel = CyberShip2(sc.config("msv_controller").vessel)
+    vessel = make_vessel(sc.config("msv_controller").vessel)
     target = np.asarray(build_reference(sc.config("msv_guidance")).evaluate(float(r.t[-1]))[0], dtype=float)[:3]
     empty = Series.empty(6)
     run = DPRun(bag=cast(Bag, _NoBag(sc.name)), truth=Series(r.t, r.x), measurement=empty,

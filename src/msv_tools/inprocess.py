@@ -24,7 +24,8 @@ from msv_controller.feedback_linearization import FeedbackLinearizationControlle
 from msv_estimator.estimator import Estimator
 from msv_estimator.models import Channel
 from msv_guidance.config import build_reference
-from msv_model import CyberShip2
+from msv_model.capabilities import ForceModel, require_force_model
+from msv_model.registry import make_vessel
 from msv_sim.config import build_plant
 from msv_tools import scenario as scenarios
 
@@ -61,7 +62,7 @@ class DPCores:
     reference: Any  # the guidance's reference trajectory (evaluate(t) -> eta*, eta*', eta*'')
     controller: FeedbackLinearizationController
     allocator: Allocator
-    model: CyberShip2
+    model: ForceModel  # the controller's and the allocation's vessel model
     tau_min: np.ndarray  # controller output limits [N, N, N m] (FRD)
     tau_max: np.ndarray
     dt: float  # s, the plant's step
@@ -69,10 +70,12 @@ class DPCores:
 
 
 def build_dp_cores(sc: scenarios.Scenario, duration: float | None = None) -> DPCores:
-    """Plant, estimator, guidance, controller and allocation of a resolved DP scenario (what its nodes build)."""
+    """Plant, estimator, guidance, controller and allocation of a resolved DP scenario (what its nodes build;
+    every vessel model through :func:`msv_model.registry.make_vessel`, so a registered plug-in vessel runs here
+    as in the graph)."""
     sim_cfg = sc.config("msv_sim")
     ccfg = sc.config("msv_controller")
-    model = CyberShip2(ccfg.vessel)
+    model = require_force_model(make_vessel(ccfg.vessel), "the DP controller and the allocation")
     return DPCores(
         plant=build_plant(sim_cfg),
         estimator=Estimator(sc.config("msv_estimator")),

@@ -36,7 +36,8 @@ from msv_controller.obstacle_memory import ObstacleMemory
 from msv_estimator.estimator import Estimator
 from msv_estimator.models import Channel
 from msv_guidance.path import WaypointPath
-from msv_model.mariner import Mariner
+from msv_model.capabilities import require_planning_model
+from msv_model.registry import make_vessel
 from msv_sim.config import build_plant
 from msv_tools import scenario as scenarios
 from msv_tools.dp_analysis import Series
@@ -106,8 +107,8 @@ def run_pf_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
         bcfg = dataclasses.replace(bcfg, source_path=str(DEFAULT_LOG))
     bridge = AisBridge(bcfg.source(), bcfg.tracker())
     ncfg, mcfg = mpc_configs(sc)
-    model = Mariner()
-    mpc = PathFollowingNMPC(mcfg, model)
+    model = require_planning_model(make_vessel(ncfg.vessel), "the path-following NMPC")
+    mpc = PathFollowingNMPC(mcfg, model)  # type: ignore[arg-type]  # typed Mariner there
     wp = sc.config("msv_guidance").waypoints or ncfg.waypoints
     mpc.set_path(WaypointPath.from_waypoints(np.reshape(np.asarray(wp, dtype=float), (-1, 2))))
     memory = ObstacleMemory()

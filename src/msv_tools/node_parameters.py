@@ -52,12 +52,12 @@ def _controller(given: Mapping[str, Any]) -> list[ParameterSet]:
 def _allocation(given: Mapping[str, Any]) -> list[ParameterSet]:
     from msv_allocation.config import AllocationConfig, validate
     from msv_allocation.node import NodeParams, _validate_node
-    from msv_model import CyberShip2
+    from msv_model.registry import make_vessel
 
     def check(cfg: AllocationConfig) -> None:
         vessel = str(given.get("vessel", NodeParams().vessel))
         try:
-            n_u = CyberShip2(vessel).n_u
+            n_u = make_vessel(vessel).n_u
         except Exception:  # noqa: BLE001 - a bad vessel is reported by its own check
             return
         validate(cfg, n_u)
