@@ -78,12 +78,13 @@ class ControllerNodeConfig:
     """
 
     vessel: str = "cybership2"
-    poles_x: tuple[float, float] = (-0.2, -0.2)
-    poles_y: tuple[float, float] = (-0.2, -0.2)
-    poles_psi: tuple[float, float] = (-0.6, -0.7)
-    disturbance_feedforward: bool = True
-    wind_feedforward: bool = False
-    flatness_feedforward: bool = False
+    # the core's defaults (Tab. 9.2), written once in FeedbackLinearizationConfig
+    poles_x: tuple[float, float] = FeedbackLinearizationConfig.poles_x
+    poles_y: tuple[float, float] = FeedbackLinearizationConfig.poles_y
+    poles_psi: tuple[float, float] = FeedbackLinearizationConfig.poles_psi
+    disturbance_feedforward: bool = FeedbackLinearizationConfig.disturbance_feedforward
+    wind_feedforward: bool = FeedbackLinearizationConfig.wind_feedforward
+    flatness_feedforward: bool = FeedbackLinearizationConfig.flatness_feedforward
     tau_min: tuple[float, float, float] = (-4.0, -4.0, -2.5)
     tau_max: tuple[float, float, float] = (8.0, 4.0, 2.5)
     reference_wait: float = 5.0
