@@ -224,12 +224,15 @@ def test_cli_refuses_a_bad_file_before_starting_a_cluster(tmp_path: Path) -> Non
 
 def test_cli_interrupted_then_resumed_completes_only_the_missing_run(serial: dict[int, dict[str, Any]],
                                                                      tmp_path: Path) -> None:
-    """SIGINT (Ctrl-C) to msv-campaign after its first run: exit code 130, the finished run kept; --resume
-    runs only the other one, and the table equals the serial runs."""
+    """SIGINT (Ctrl-C) to msv-campaign after its first run: exit code 130, the finished runs kept; --resume
+    runs only the others, and the table equals the serial runs. Six runs of about a second each, so that the
+    interrupt lands before the last one ends even when this process is slow to be scheduled."""
+    import re
     import signal
 
+    seeds = [1, 2, 3, 4, 5, 6]
     cfile = tmp_path / "c.yaml"
-    cfile.write_text(json.dumps(DOC))
+    cfile.write_text(json.dumps({**DOC, "seeds": seeds}))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "msv_tools.campaign", str(cfile), "--workers", "1", "--out", str(out)]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -241,14 +244,20 @@ def test_cli_interrupted_then_resumed_completes_only_the_missing_run(serial: dic
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
-    assert "interrupted; 1 rows kept" in err
-    assert len(camp.read_results(out)) == 1  # the tables hold what finished
+    m = re.search(r"interrupted; (\d+) rows kept", err)
+    assert m is not None, err
+    kept = int(m.group(1))
+    assert 1 <= kept < len(seeds)
+    assert len(camp.read_results(out)) == kept  # the tables hold what finished
     r = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    assert "1 of 2 runs already done" in r.stderr and "running 1" in r.stderr
+    assert f"{kept} of {len(seeds)} runs already done" in r.stderr and f"running {len(seeds) - kept}" in r.stderr
     rows = camp.read_results(out)
-    assert [row["seed"] for row in rows] == [1, 2]
+    assert sorted(row["seed"] for row in rows) == seeds
+    assert all(row["status"] == "ok" for row in rows)
     kpis = [k for k in core.DP_KPIS if k != "real_time_factor"]
+    rows = [row for row in rows if row["seed"] in serial]
+    assert len(rows) == len(serial)
     for row in rows:
         assert [row[k] for k in kpis] == pytest.approx([serial[row["seed"]][k] for k in kpis], rel=0, abs=0,
                                                        nan_ok=True)
