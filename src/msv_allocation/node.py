@@ -10,7 +10,7 @@ Thin: converts each message once (msv_ros.convert; FLU/ENU -> FRD/NED), calls
 - pub ``allocation/tau_realized`` (WrenchStamped, base_link): g(x̂, u*)
 - pub ``msv_allocation/diagnostics`` (DiagnosticArray): solve times, status, slack, fallback, linearization error
 
-u* goes out first; g(x̂, u*) and the diagnostics values follow through ``msv_ros.node_utils.defer`` (in a
+u* goes out first; g(x̂, u*) and the diagnostics values follow through ``msv_ros.spin.defer`` (in a
 container: once the chain has reached the simulator, so that they do not delay its command).
 
 Bad input: τ* or x̂ with NaN/Inf or a wrong frame is rejected and reported; for a rejected τ* the last safe
@@ -38,7 +38,10 @@ from msv_model.capabilities import require_force_model
 from msv_model.registry import make_vessel
 from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
-from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, defer, run_node
+from msv_ros.diagnostics import Diagnostics
+from msv_ros.graph import Subscribed
+from msv_ros.params import declare_dataclass_parameters
+from msv_ros.spin import defer, run_node
 from msv_ros.sync import LockstepSync, Release, validate_sync
 
 

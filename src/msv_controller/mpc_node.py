@@ -63,7 +63,10 @@ from msv_model.capabilities import require_planning_model
 from msv_model.registry import make_vessel
 from msv_ros import convert, qos, wire
 from msv_ros.convert import MessageError
-from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, run_node
+from msv_ros.diagnostics import Diagnostics
+from msv_ros.graph import Subscribed
+from msv_ros.params import declare_dataclass_parameters
+from msv_ros.spin import run_node
 from msv_ros.sync import LockstepSync, Release, validate_sync
 
 

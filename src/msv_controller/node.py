@@ -13,7 +13,7 @@ namespace, docs/INTERFACES.md):
 - out ``controller/tau_feedback`` (WrenchStamped, base_link FLU): tau_fb before the feed-forwards.
 - out ``msv_controller/diagnostics`` (DiagnosticArray): see docs/CONTROLLER.md.
 
-tau*_c goes out first; tau_fb and the diagnostics values follow through ``msv_ros.node_utils.defer`` (in a
+tau*_c goes out first; tau_fb and the diagnostics values follow through ``msv_ros.spin.defer`` (in a
 container: once the chain has reached the simulator).
 
 Input pairing (:class:`msv_ros.sync.LockstepSync`): when a feed-forward is on and its input has been seen
@@ -51,7 +51,10 @@ from msv_model.registry import make_vessel
 from msv_model.wind import true_wind_from_velocity
 from msv_ros import convert, qos, wire
 from msv_ros.convert import Frame, MessageError
-from msv_ros.node_utils import Diagnostics, Subscribed, declare_dataclass_parameters, defer, run_node
+from msv_ros.diagnostics import Diagnostics
+from msv_ros.graph import Subscribed
+from msv_ros.params import declare_dataclass_parameters
+from msv_ros.spin import defer, run_node
 from msv_ros.sync import LockstepSync, Release, validate_sync
 
 

@@ -83,7 +83,9 @@ from msv_estimator.models import Channel, ObserverModel
 from msv_model.wind import apparent_wind_from_vector
 from msv_ros import qos, wire
 from msv_ros.convert import Frame, Level, MessageError, diagnostics_msg
-from msv_ros.node_utils import Diagnostics, declare_dataclass_parameters, run_node
+from msv_ros.diagnostics import Diagnostics
+from msv_ros.params import declare_dataclass_parameters
+from msv_ros.spin import run_node
 from msv_ros.sync import LockstepSync, PeriodicSchedule, Release, validate_sync
 
 # estimator counters that are problems (logged, level WARN) when they grow; divergences are logged with their

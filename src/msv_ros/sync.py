@@ -98,7 +98,7 @@ class ExactTimeSync(Generic[P]):
     release : ``release(t, payload, why)``: answer the trigger (called exactly once per trigger, from
         :meth:`trigger`, :meth:`update`, :meth:`poll` or :meth:`reset`).
     settings : returns the node's current config with ``sync_timeout`` and ``sync_give_up``.
-    report : ``report(key, text)`` for the problems (a :class:`msv_ros.node_utils.Diagnostics`'s ``problem``).
+    report : ``report(key, text)`` for the problems (a :class:`msv_ros.diagnostics.Diagnostics`'s ``problem``).
     what, fallback : words of the reports: the trigger ("odometry", "tick") and what its answer uses instead.
     count_overtaken : an overtaken trigger counts (and reports) a miss of each input it lacked.
     give_up_after : per input, the misses after which it is given up instead of ``sync_give_up``.
