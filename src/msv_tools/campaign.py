@@ -29,7 +29,9 @@ import argparse
 import dataclasses
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -263,6 +265,19 @@ def _one(a: argparse.Namespace) -> int:
     return 0 if row["status"] == "ok" else 1
 
 
+def _raise_interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _stop_on_signals() -> None:
+    """SIGINT and SIGTERM end the campaign as Ctrl-C does (the finished rows kept, exit code 130): also when it
+    was started in the background, which leaves SIGINT ignored, and when a batch system or ``kill`` sends
+    SIGTERM. Main thread only (Python's rule for signal handlers)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, _raise_interrupt)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="msv-campaign", description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("campaign", nargs="?", help="campaign file (YAML), e.g. config/campaigns/dp_seeds.yaml")
@@ -309,6 +324,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"msv-campaign: {line}", file=sys.stderr)
         return 2
     out = Path(a.out) if a.out else default_out(campaign)
+    _stop_on_signals()
     from distributed import Client
 
     cluster = None

@@ -224,7 +224,8 @@ def test_cli_refuses_a_bad_file_before_starting_a_cluster(tmp_path: Path) -> Non
 
 def test_cli_interrupted_then_resumed_completes_only_the_missing_run(serial: dict[int, dict[str, Any]],
                                                                      tmp_path: Path) -> None:
-    """SIGINT (Ctrl-C) to msv-campaign after its first run: exit code 130, the finished runs kept; --resume
+    """SIGINT (Ctrl-C) to msv-campaign after its first run, also when it was started with SIGINT ignored (a
+    background job): exit code 130, the finished runs kept; --resume
     runs only the others, and the table equals the serial runs. Six runs of about a second each, so that the
     interrupt lands before the last one ends even when this process is slow to be scheduled."""
     import re
@@ -235,7 +236,9 @@ def test_cli_interrupted_then_resumed_completes_only_the_missing_run(serial: dic
     cfile.write_text(json.dumps({**DOC, "seeds": seeds}))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "msv_tools.campaign", str(cfile), "--workers", "1", "--out", str(out)]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # started as from a background job (SIGINT inherited as ignored): msv-campaign installs its own handlers
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     journal = out / camp.JOURNAL
     deadline = time.monotonic() + 300
     while not (journal.exists() and journal.read_text().count("\n") >= 1) and time.monotonic() < deadline:
