@@ -130,7 +130,7 @@ class MPCNode(Node):
             fixed="the NMPC is built at start")
         np_ = self.node_params.config
         self.model = require_planning_model(make_vessel(np_.vessel), "the path-following NMPC")
-        self.mpc = PathFollowingNMPC(self.params.config, self.model)  # type: ignore[arg-type]  # typed Mariner there
+        self.mpc = PathFollowingNMPC(self.params.config, self.model)
         if self.params.config.compiled_nlp_dir:  # every NLP now, so that no compile happens during the run
             t0 = time.monotonic()
             self.mpc.prebuild()

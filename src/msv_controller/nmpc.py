@@ -61,6 +61,7 @@ from msv_controller.nlp_compile import compiled_nlpsol
 from msv_controller.nmpc_collision import CollisionBlock, shift_stages
 from msv_controller.nmpc_stagewise import StagewiseSolver
 from msv_guidance.path import SEG_PARAMS, PathWindow, WaypointPath, path_error_ca, path_point_ca, timing_law
+from msv_model.capabilities import PlanningModel
 from msv_model.mariner import Mariner
 from msv_numeric.fastcall import BufferedSolver
 
@@ -465,10 +466,11 @@ class PathFollowingNMPC:
     Parameters
     ----------
     config : controller parameters
-    model : the vessel model (default :class:`~msv_model.mariner.Mariner`)
+    model : the vessel model, a :class:`~msv_model.capabilities.PlanningModel` (default
+        :class:`~msv_model.mariner.Mariner`)
     """
 
-    def __init__(self, config: NMPCConfig | None = None, model: Mariner | None = None) -> None:
+    def __init__(self, config: NMPCConfig | None = None, model: PlanningModel | None = None) -> None:
         self.cfg = config or NMPCConfig()
         self.model = model or Mariner()
         self.n_u = self.model.n_u

@@ -108,7 +108,7 @@ def run_pf_inprocess(scenario: str | Path | dict[str, Any] | scenarios.Scenario,
     bridge = AisBridge(bcfg.source(), bcfg.tracker())
     ncfg, mcfg = mpc_configs(sc)
     model = require_planning_model(make_vessel(ncfg.vessel), "the path-following NMPC")
-    mpc = PathFollowingNMPC(mcfg, model)  # type: ignore[arg-type]  # typed Mariner there
+    mpc = PathFollowingNMPC(mcfg, model)
     wp = sc.config("msv_guidance").waypoints or ncfg.waypoints
     mpc.set_path(WaypointPath.from_waypoints(np.reshape(np.asarray(wp, dtype=float), (-1, 2))))
     memory = ObstacleMemory()
