@@ -619,16 +619,14 @@ def execute(plan: LaunchPlan, *, quiet: bool = True, console: IO[str] | None = N
     gate, watch the run until it ends (see the module docstring), stop everything in order and summarize."""
     console = console or sys.stdout
     lease: domains.DomainLease | None = None
+    dds.apply()  # the launcher's own participant (/clock, start gate) as the nodes
     if plan.domain_id is None:
         watch, lease = _leased_domain(plan)
         domain = lease.domain
     else:
         domain = plan.domain_id
-        dds.apply()  # the launcher's own participant (/clock, start gate) as the nodes
-        watch = _ClockWatch(domain, plan.scenario.namespace)
-        foreign = watch.foreign_graph(plan.waits.foreign) if plan.waits.foreign > 0 else ""
+        watch, foreign = _watch(plan, domain)
         if foreign:  # nothing started yet: a second graph on one domain mixes both (duplicate /clock, tau, ...)
-            watch.close()
             raise DomainInUseError(f"ROS_DOMAIN_ID={domain} is in use by another graph ({foreign}); stop it or "
                                    f"choose another --domain-id")
     try:
@@ -638,20 +636,28 @@ def execute(plan: LaunchPlan, *, quiet: bool = True, console: IO[str] | None = N
             lease.release()
 
 
+def _watch(plan: LaunchPlan, domain: int) -> tuple[_ClockWatch, str]:
+    """The launcher's watch on ``domain`` and what other graph it found there ('' if none; the watch is then
+    closed), looking for ``waits.foreign`` s."""
+    watch = _ClockWatch(domain, plan.scenario.namespace)
+    foreign = watch.foreign_graph(plan.waits.foreign) if plan.waits.foreign > 0 else ""
+    if foreign:
+        watch.close()
+    return watch, foreign
+
+
 def _leased_domain(plan: LaunchPlan) -> tuple[_ClockWatch, domains.DomainLease]:
     """The lowest free id of LAUNCH_RANGE, leased, with the watch on it; an id another graph uses without a
     lease (a run started with an explicit id, a foreign tool) is skipped."""
-    dds.apply()
     skipped: list[int] = []
     while True:
         try:
             lease = domains.acquire(*domains.LAUNCH_RANGE, timeout=0.0, exclude=skipped)
         except TimeoutError as e:
             raise DomainInUseError(f"no free ROS_DOMAIN_ID: {e}; give one with --domain-id") from None
-        watch = _ClockWatch(lease.domain, plan.scenario.namespace)
-        if plan.waits.foreign <= 0 or not watch.foreign_graph(plan.waits.foreign):
+        watch, foreign = _watch(plan, lease.domain)
+        if not foreign:
             return watch, lease
-        watch.close()
         lease.release()
         skipped.append(lease.domain)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 import pytest
@@ -495,22 +496,39 @@ def test_consistency_and_adaptive_r_at_every_update(tmp_path, capsys):
     assert ", ".join(f"{v:.2f} s" for v in first) in text
 
 
+class Drawn(NamedTuple):
+    """One line of a saved figure, as the report drew it."""
+
+    label: str
+    color: Any
+    style: Any
+    x: Any
+    y: Any
+
+
+def capture_figures(monkeypatch: pytest.MonkeyPatch) -> dict[str, list[Drawn]]:
+    """``{png name: its lines}`` of every figure the report saves from now on (the figures are still written)."""
+    figs: dict[str, list[Drawn]] = {}
+    real_save = report._save
+
+    def keep(fig, p, dpi, rep):
+        figs[p.name] = [Drawn(ln.get_label(), ln.get_color(), ln.get_linestyle(), ln.get_xdata(), ln.get_ydata())
+                        for ax in fig.axes for ln in ax.get_lines()]
+        real_save(fig, p, dpi, rep)
+
+    monkeypatch.setattr(report, "_save", keep)
+    return figs
+
+
 def test_disturbance_figure_has_the_filters_sigma_beside_the_smoothers(dp_bag, tmp_path, monkeypatch):
     """Fig. 9.2/9.6 b: the re-run filter's sqrt(P_d) at every step next to the smoother's, which is never larger
     (the RTS smoother's covariance is at most the filter's)."""
     path, _ = dp_bag
-    figs = {}
-    real_save = report._save
-
-    def keep(fig, p, dpi, rep):
-        figs[p.name] = [(ln.get_label(), ln.get_xdata(), ln.get_ydata()) for ax in fig.axes for ln in ax.get_lines()]
-        real_save(fig, p, dpi, rep)
-
-    monkeypatch.setattr(report, "_save", keep)
+    figs = capture_figures(monkeypatch)
     report.make_report(path, report.ReportConfig(out_dir=tmp_path / "f", dpi=DPI))
     lines = figs["disturbances.png"]
-    filt = [ln for ln in lines if ln[0] == "filter √P_d (re-run, every step)"]
-    smooth = [ln for ln in lines if ln[0] == "smoother √P_d"]
+    filt = [(ln.label, ln.x, ln.y) for ln in lines if ln.label == "filter √P_d (re-run, every step)"]
+    smooth = [(ln.label, ln.x, ln.y) for ln in lines if ln.label == "smoother √P_d"]
     assert len(filt) == len(smooth) == 3
     for (_, tf, yf), (_, ts, ys) in zip(filt, smooth, strict=True):
         np.testing.assert_array_equal(tf, ts)
@@ -523,16 +541,9 @@ def test_disturbance_figure_has_the_filters_sigma_beside_the_smoothers(dp_bag, t
 def test_pf_ekf_states_figure_draws_the_published_sigma(pf_bag, tmp_path, monkeypatch):
     """Fig. 10.6: ekf_states.png holds the EKF's sigma as published in the odometry covariance."""
     path, _ = pf_bag
-    figs = {}
-    real_save = report._save
-
-    def keep(fig, p, dpi, rep):
-        figs[p.name] = [(ln.get_label(), ln.get_xdata(), ln.get_ydata()) for ax in fig.axes for ln in ax.get_lines()]
-        real_save(fig, p, dpi, rep)
-
-    monkeypatch.setattr(report, "_save", keep)
+    figs = capture_figures(monkeypatch)
     report.make_report(path, report.ReportConfig(out_dir=tmp_path / "f", dpi=DPI, truth_csv=path.with_suffix(".csv")))
-    sig = [ln for ln in figs["ekf_states.png"] if ln[0] == "EKF σ = √P"]
+    sig = [(ln.label, ln.x, ln.y) for ln in figs["ekf_states.png"] if ln.label == "EKF σ = √P"]
     assert len(sig) == 6
     t = np.asarray(sig[0][1])
     np.testing.assert_allclose(sig[0][2], 0.5 * np.sqrt(1.0 + t / 60.0), rtol=1e-9)  # x [m]
@@ -547,21 +558,14 @@ def test_compare_draws_each_form_with_its_caption_style(tmp_path, capsys, monkey
         p = tmp_path / f"{form.lower()}.mcap"
         write_pf_bag(p, final_time=30.0, amplitude=amp, form=form)
         bags.append(p)
-    figs = {}
-    real_save = report._save
-
-    def keep(fig, p, dpi, rep):
-        figs[p.name] = [(ln.get_label(), ln.get_color(), ln.get_linestyle(), ln.get_ydata())
-                        for ax in fig.axes for ln in ax.get_lines()]
-        real_save(fig, p, dpi, rep)
-
-    monkeypatch.setattr(report, "_save", keep)
+    figs = capture_figures(monkeypatch)
     out = tmp_path / "cmp"
     assert report.main([str(bags[0]), "--compare", str(bags[1]), "-o", str(out), "--dpi", str(DPI),
                         "--truth", str(bags[0].with_suffix(".csv"))]) == report.EXIT_OK
     text = capsys.readouterr().out
     assert_pngs(out, ("compare_ne_plane.png", "compare_cross_track.png"))
-    ct = {ln[0].split(",")[0]: ln for ln in figs["compare_cross_track.png"] if "RMS" in str(ln[0])}
+    ct = {ln.label.split(",")[0]: (ln.label, ln.color, ln.style, ln.y) for ln in figs["compare_cross_track.png"]
+          if "RMS" in str(ln.label)}
     assert set(ct) == {"indicator", "signed distance (7.56)"}
     assert ct["indicator"][1] == "tab:red" and ct["indicator"][2] == "-"
     assert ct["signed distance (7.56)"][1] == "tab:purple" and ct["signed distance (7.56)"][2] == ":"
